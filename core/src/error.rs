@@ -1,0 +1,211 @@
+//! Error types. Every fallible operation of the core returns one of these; nothing panics.
+
+use core::fmt;
+
+/// A configuration that the reference U-Net cannot be built from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConfigError {
+    /// `down_dims` is empty.
+    NoLevels,
+    /// More U-Net levels than [`crate::config::MAX_LEVELS`].
+    TooManyLevels { levels: usize, max: usize },
+    /// A dimension that must be positive is zero.
+    Zero { field: &'static str },
+    /// The horizon must be divisible by `2^(levels - 1)`: every level but the last halves it.
+    HorizonNotDivisible { horizon: u32, divisor: u32 },
+    /// GroupNorm needs `channels % n_groups == 0`.
+    ChannelsNotDivisible { channels: u32, n_groups: u32 },
+    /// `padding = k / 2` keeps the length only for odd kernels.
+    EvenKernel { kernel_size: u32 },
+    /// The sinusoidal step embedding needs an even width of at least 4 (`half - 1 > 0`).
+    StepEmbedDim { dim: u32 },
+    /// A size exceeds what the format or the int32 accumulators support.
+    TooLarge { field: &'static str, value: u64, max: u64 },
+}
+
+/// Requested sampler step counts that cannot work.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StepsError {
+    /// Zero inference steps.
+    Zero,
+    /// More inference steps than training timesteps: the step ratio would be 0.
+    MoreThanTrainSteps { steps: u32, train_steps: u32 },
+}
+
+/// Why a byte string is not a valid model file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ModelFileError {
+    /// The input ends before a structure it must contain.
+    Truncated { needed: u64, len: u64 },
+    /// The first four bytes are not `CRWY`.
+    BadMagic([u8; 4]),
+    /// A format version this core does not read.
+    UnsupportedVersion { found: u16, supported: u16 },
+    /// The stored CRC-32 does not match the contents.
+    ChecksumMismatch { stored: u32, computed: u32 },
+    /// The postcard header could not be decoded.
+    MalformedHeader,
+    /// The header's configuration is invalid.
+    Config(ConfigError),
+    /// A tensor table entry could not be decoded.
+    MalformedTensorEntry { index: u32 },
+    /// The tensor table does not list what the configuration needs, in order.
+    TensorNameMismatch { index: u32 },
+    /// A tensor has the wrong shape or data type for the configuration.
+    TensorShapeMismatch { index: u32 },
+    /// A tensor's data lies outside the data section, overlaps another, or is misaligned.
+    TensorOutOfBounds { index: u32 },
+    /// The table has a different number of tensors than the configuration needs.
+    TensorCount { expected: u32, found: u32 },
+    /// Header layout fields are inconsistent (offsets, lengths, padding).
+    Layout,
+}
+
+/// The core's error type.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Error {
+    Config(ConfigError),
+    Steps(StepsError),
+    ModelFile(ModelFileError),
+    /// A caller-provided buffer has the wrong length.
+    BufferLength { what: &'static str, expected: usize, got: usize },
+    /// A caller-provided scratch buffer is too small.
+    ScratchTooSmall { needed: usize, got: usize },
+    /// A diffusion timestep outside `0..num_train_timesteps`.
+    Timestep { t: u32, train_steps: u32 },
+    /// The parameter stream ran out or did not match the layer asking for it.
+    Params { expected: usize, got: usize },
+}
+
+impl From<ConfigError> for Error {
+    fn from(e: ConfigError) -> Self {
+        Error::Config(e)
+    }
+}
+impl From<StepsError> for Error {
+    fn from(e: StepsError) -> Self {
+        Error::Steps(e)
+    }
+}
+impl From<ModelFileError> for Error {
+    fn from(e: ModelFileError) -> Self {
+        Error::ModelFile(e)
+    }
+}
+impl From<ConfigError> for ModelFileError {
+    fn from(e: ConfigError) -> Self {
+        ModelFileError::Config(e)
+    }
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            ConfigError::NoLevels => write!(f, "down_dims is empty"),
+            ConfigError::TooManyLevels { levels, max } => {
+                write!(f, "{levels} U-Net levels, at most {max} supported")
+            }
+            ConfigError::Zero { field } => write!(f, "{field} must be positive"),
+            ConfigError::HorizonNotDivisible { horizon, divisor } => write!(
+                f,
+                "horizon {horizon} is not divisible by {divisor} (2^(levels-1))"
+            ),
+            ConfigError::ChannelsNotDivisible { channels, n_groups } => write!(
+                f,
+                "{channels} channels are not divisible by n_groups = {n_groups}"
+            ),
+            ConfigError::EvenKernel { kernel_size } => {
+                write!(f, "kernel_size {kernel_size} is even; the reference needs odd")
+            }
+            ConfigError::StepEmbedDim { dim } => {
+                write!(f, "step embedding width {dim} must be even and >= 4")
+            }
+            ConfigError::TooLarge { field, value, max } => {
+                write!(f, "{field} = {value} exceeds the maximum {max}")
+            }
+        }
+    }
+}
+
+impl fmt::Display for StepsError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            StepsError::Zero => write!(f, "the number of inference steps must be at least 1"),
+            StepsError::MoreThanTrainSteps { steps, train_steps } => write!(
+                f,
+                "{steps} inference steps exceed the {train_steps} training timesteps"
+            ),
+        }
+    }
+}
+
+impl fmt::Display for ModelFileError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            ModelFileError::Truncated { needed, len } => {
+                write!(f, "truncated model file: needs {needed} bytes, has {len}")
+            }
+            ModelFileError::BadMagic(m) => write!(f, "bad magic {m:02x?}, expected \"CRWY\""),
+            ModelFileError::UnsupportedVersion { found, supported } => write!(
+                f,
+                "model file format version {found} is not supported (this core reads {supported})"
+            ),
+            ModelFileError::ChecksumMismatch { stored, computed } => write!(
+                f,
+                "checksum mismatch: stored {stored:#010x}, computed {computed:#010x}"
+            ),
+            ModelFileError::MalformedHeader => write!(f, "malformed model file header"),
+            ModelFileError::Config(e) => write!(f, "invalid configuration in model file: {e}"),
+            ModelFileError::MalformedTensorEntry { index } => {
+                write!(f, "malformed tensor table entry {index}")
+            }
+            ModelFileError::TensorNameMismatch { index } => write!(
+                f,
+                "tensor table entry {index} is not the tensor the configuration needs there"
+            ),
+            ModelFileError::TensorShapeMismatch { index } => write!(
+                f,
+                "tensor table entry {index} has the wrong shape or dtype for the configuration"
+            ),
+            ModelFileError::TensorOutOfBounds { index } => write!(
+                f,
+                "tensor table entry {index} points outside the data section or is misaligned"
+            ),
+            ModelFileError::TensorCount { expected, found } => write!(
+                f,
+                "tensor table has {found} entries, the configuration needs {expected}"
+            ),
+            ModelFileError::Layout => write!(f, "inconsistent model file layout fields"),
+        }
+    }
+}
+
+impl fmt::Display for Error {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Error::Config(e) => e.fmt(f),
+            Error::Steps(e) => e.fmt(f),
+            Error::ModelFile(e) => e.fmt(f),
+            Error::BufferLength {
+                what,
+                expected,
+                got,
+            } => write!(f, "{what}: expected length {expected}, got {got}"),
+            Error::ScratchTooSmall { needed, got } => {
+                write!(f, "scratch too small: needs {needed} elements, got {got}")
+            }
+            Error::Timestep { t, train_steps } => {
+                write!(f, "timestep {t} outside 0..{train_steps}")
+            }
+            Error::Params { expected, got } => write!(
+                f,
+                "parameter stream mismatch: layer needs {expected} values, {got} left"
+            ),
+        }
+    }
+}
+
+impl core::error::Error for ConfigError {}
+impl core::error::Error for StepsError {}
+impl core::error::Error for ModelFileError {}
+impl core::error::Error for Error {}

@@ -1,0 +1,68 @@
+//! `crossway-core`: a `no_std`, allocation-free inference core for Diffusion Policy and
+//! Crossway Diffusion policies on microcontrollers.
+//!
+//! - [`unet`]: the conditional 1-D U-Net of the reference, as one graph over a kernel set.
+//! - [`nn`]: stateless f32 kernels (conv, transposed conv, GroupNorm + Mish, linear).
+//! - [`schedule`], [`sampler`]: `squaredcos_cap_v2`, DDPM and DDIM with diffusers semantics.
+//! - [`model_file`]: the model file, parsed and read in place (weights stay in flash).
+//! - [`params`]: the single definition of parameter names, shapes and order.
+//! - [`rng`], [`normalizer`], [`config`], [`error`].
+//!
+//! ```
+//! use crossway_core::config::{PolicyConfig, ScheduleConfig, UnetConfig};
+//! use crossway_core::model_file::{self, Model, TensorData};
+//! use crossway_core::params::for_each_tensor;
+//! use crossway_core::rng::GaussianRng;
+//! use crossway_core::sampler::{sample, sampler_scratch_len, SamplerConfig};
+//! use crossway_core::schedule::SchedulerKind;
+//!
+//! let cfg = UnetConfig {
+//!     action_dim: 2, horizon: 8, down_dims: heapless::Vec::from_slice(&[8, 16]).unwrap(),
+//!     kernel_size: 3, n_groups: 4, step_embed_dim: 8, global_cond_dim: 4, film_scale: true,
+//! };
+//! // Small deterministic weights, in the order the format defines.
+//! let mut names = Vec::new();
+//! let mut shapes = Vec::new();
+//! for_each_tensor(&cfg, &mut |name, shape| {
+//!     names.push(name.to_string());
+//!     shapes.push(shape.dims().to_vec());
+//!     Ok::<(), ()>(())
+//! }).unwrap();
+//! let datas: Vec<Vec<f32>> = shapes.iter().enumerate().map(|(i, s)| {
+//!     let n: u32 = s.iter().product();
+//!     (0..n).map(|j| ((i as u32 * 7 + j) % 13) as f32 * 0.01 - 0.06).collect()
+//! }).collect();
+//! let tensors: Vec<TensorData> = (0..names.len()).map(|i| TensorData {
+//!     name: &names[i], shape: &shapes[i], data: &datas[i],
+//! }).collect();
+//! let (sched, policy) = (ScheduleConfig::default(), PolicyConfig::default());
+//! let mut file = vec![0u8; model_file::encoded_len(&cfg, &sched, &policy, &tensors).unwrap()];
+//! model_file::write(&cfg, &sched, &policy, &tensors, &mut file).unwrap();
+//!
+//! // On the device: parse in place, then sample with caller-provided scratch.
+//! let model = Model::parse(&file).unwrap();
+//! let unet = model.unet().unwrap();
+//! let mut net_scratch = vec![0.0; unet.scratch_len()];
+//! let mut scratch = vec![0.0; sampler_scratch_len(16)];
+//! let mut actions = [0.0f32; 16];
+//! let cfg = SamplerConfig { kind: SchedulerKind::Ddim, steps: 10 };
+//! sample(&unet, &model.schedule().unwrap(), cfg, &[0.1, 0.2, 0.3, 0.4], &mut GaussianRng::new(7),
+//!        &mut (), &mut actions, &mut scratch, &mut net_scratch[..]).unwrap();
+//! assert!(actions.iter().all(|a| a.is_finite()));
+//! ```
+#![no_std]
+#![forbid(unsafe_code)]
+
+pub mod config;
+pub mod crc;
+pub mod error;
+pub mod model_file;
+pub mod nn;
+pub mod normalizer;
+pub mod params;
+pub mod rng;
+pub mod sampler;
+pub mod schedule;
+pub mod unet;
+
+pub use error::Error;

@@ -1,0 +1,387 @@
+//! The model file, format version 1, read in place from a byte slice.
+//!
+//! ```text
+//! offset  size  field
+//!      0     4  magic "CRWY"
+//!      4     2  format version (u16 LE) = 1
+//!      6     2  flags, 0
+//!      8     4  header length H (u32 LE): postcard Header followed by H's tensor entries
+//!     12     4  data offset D (u32 LE), a multiple of 16
+//!     16     4  file length L (u32 LE)
+//!     20     4  CRC-32 of bytes 0..20 and 24..L
+//!     24     H  postcard `Header`, then `tensor_count` postcard `TensorEntry`s
+//!      D  L-D  tensor data, little-endian, in the order of the table
+//! ```
+//! The table must list exactly the tensors of [`crate::params::for_each_tensor`] for the
+//! header's configuration, in that order, contiguous from the start of the data section.
+//! Bytes after `L` are ignored (flash past the end of the image).
+
+use core::fmt::Write as _;
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::{PolicyConfig, ScheduleConfig, UnetConfig};
+use crate::crc::Crc32;
+use crate::error::{Error, ModelFileError};
+use crate::nn::F32Slice;
+use crate::normalizer::Normalizer;
+use crate::params::{for_each_tensor, Shape};
+use crate::schedule::Schedule;
+use crate::unet::Unet;
+
+/// The first four bytes of every model file.
+pub const MAGIC: [u8; 4] = *b"CRWY";
+/// The format version this core reads and writes.
+pub const FORMAT_VERSION: u16 = 1;
+/// Bytes of the fixed prelude before the postcard header.
+pub const PRELUDE_LEN: usize = 24;
+/// Alignment of the data section within the file.
+pub const DATA_ALIGN: usize = 16;
+/// Longest tensor name the format accepts.
+pub const MAX_NAME_LEN: usize = 96;
+
+/// Configurations stored in the header.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Header {
+    pub unet: UnetConfig,
+    pub schedule: ScheduleConfig,
+    pub policy: PolicyConfig,
+    pub tensor_count: u32,
+}
+
+/// Element type of a stored tensor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum DType {
+    F32,
+}
+
+impl DType {
+    pub fn size(self) -> usize {
+        match self {
+            DType::F32 => 4,
+        }
+    }
+}
+
+/// One row of the tensor table.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TensorEntry<'a> {
+    pub name: &'a str,
+    pub dtype: DType,
+    pub shape: heapless::Vec<u32, 4>,
+    /// Byte offset from the start of the data section.
+    pub offset: u32,
+    /// Length in bytes.
+    pub len: u32,
+}
+
+fn read_u32(b: &[u8], at: usize) -> u32 {
+    u32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]])
+}
+
+/// A parsed model file: the header in RAM, everything else borrowed from the input.
+#[derive(Clone, Debug)]
+pub struct Model<'a> {
+    header: Header,
+    table: &'a [u8],
+    data: &'a [u8],
+    file_len: usize,
+}
+
+impl<'a> Model<'a> {
+    /// Validates `bytes` completely (layout, checksum, configuration, tensor table against the
+    /// configuration) without copying any tensor data.
+    pub fn parse(bytes: &'a [u8]) -> Result<Self, ModelFileError> {
+        let len = bytes.len() as u64;
+        if bytes.len() < PRELUDE_LEN {
+            return Err(ModelFileError::Truncated {
+                needed: PRELUDE_LEN as u64,
+                len,
+            });
+        }
+        let magic = [bytes[0], bytes[1], bytes[2], bytes[3]];
+        if magic != MAGIC {
+            return Err(ModelFileError::BadMagic(magic));
+        }
+        let version = u16::from_le_bytes([bytes[4], bytes[5]]);
+        if version != FORMAT_VERSION {
+            return Err(ModelFileError::UnsupportedVersion {
+                found: version,
+                supported: FORMAT_VERSION,
+            });
+        }
+        let header_len = read_u32(bytes, 8) as usize;
+        let data_offset = read_u32(bytes, 12) as usize;
+        let file_len = read_u32(bytes, 16) as usize;
+        if file_len > bytes.len() {
+            return Err(ModelFileError::Truncated {
+                needed: file_len as u64,
+                len,
+            });
+        }
+        let header_end = PRELUDE_LEN
+            .checked_add(header_len)
+            .ok_or(ModelFileError::Layout)?;
+        if bytes[6..8] != [0, 0]
+            || header_end > data_offset
+            || data_offset > file_len
+            || data_offset % DATA_ALIGN != 0
+        {
+            return Err(ModelFileError::Layout);
+        }
+        let stored = read_u32(bytes, 20);
+        let mut crc = Crc32::default();
+        crc.update(&bytes[..20]);
+        crc.update(&bytes[PRELUDE_LEN..file_len]);
+        let computed = crc.finish();
+        if stored != computed {
+            return Err(ModelFileError::ChecksumMismatch { stored, computed });
+        }
+        let (header, table) = postcard::take_from_bytes::<Header>(&bytes[PRELUDE_LEN..header_end])
+            .map_err(|_| ModelFileError::MalformedHeader)?;
+        header.unet.validate()?;
+        header.schedule.validate()?;
+        let data = &bytes[data_offset..file_len];
+        let model = Model {
+            header,
+            table,
+            data,
+            file_len,
+        };
+        model.check_table()?;
+        Ok(model)
+    }
+
+    /// Checks the table entry by entry against the tensors the configuration needs.
+    fn check_table(&self) -> Result<(), ModelFileError> {
+        let mut rest = self.table;
+        let mut index = 0u32;
+        let mut offset = 0usize;
+        let mut expected_name = heapless::String::<MAX_NAME_LEN>::new();
+        for_each_tensor(&self.header.unet, &mut |name, shape: Shape| {
+            let (entry, tail) = postcard::take_from_bytes::<TensorEntry<'_>>(rest)
+                .map_err(|_| ModelFileError::MalformedTensorEntry { index })?;
+            rest = tail;
+            expected_name.clear();
+            write!(expected_name, "{name}").map_err(|_| ModelFileError::Layout)?;
+            if entry.name != expected_name.as_str() {
+                return Err(ModelFileError::TensorNameMismatch { index });
+            }
+            if entry.dtype != DType::F32 || entry.shape.as_slice() != shape.dims() {
+                return Err(ModelFileError::TensorShapeMismatch { index });
+            }
+            let bytes = shape.numel() as usize * entry.dtype.size();
+            let end = offset + bytes;
+            if entry.offset as usize != offset || entry.len as usize != bytes || end > self.data.len()
+            {
+                return Err(ModelFileError::TensorOutOfBounds { index });
+            }
+            offset = end;
+            index += 1;
+            Ok(())
+        })?;
+        if index != self.header.tensor_count {
+            return Err(ModelFileError::TensorCount {
+                expected: index,
+                found: self.header.tensor_count,
+            });
+        }
+        if !rest.is_empty() || offset != self.data.len() {
+            return Err(ModelFileError::Layout);
+        }
+        Ok(())
+    }
+
+    pub fn header(&self) -> &Header {
+        &self.header
+    }
+
+    /// Length of the model image (trailing bytes of the input excluded).
+    pub fn file_len(&self) -> usize {
+        self.file_len
+    }
+
+    /// The tensor table.
+    pub fn tensors(&self) -> impl Iterator<Item = TensorEntry<'a>> + 'a {
+        let mut rest = self.table;
+        core::iter::from_fn(move || {
+            let (e, tail) = postcard::take_from_bytes::<TensorEntry<'a>>(rest).ok()?;
+            rest = tail;
+            Some(e)
+        })
+    }
+
+    /// The data of the tensor named `name`.
+    pub fn tensor(&self, name: &str) -> Option<F32Slice<'a>> {
+        let data = self.data;
+        self.tensors()
+            .find(|e| e.name == name)
+            .and_then(|e| F32Slice::new(&data[e.offset as usize..(e.offset + e.len) as usize]))
+    }
+
+    fn f32s(&self, from: usize, count: usize) -> F32Slice<'a> {
+        let data = self.data;
+        F32Slice::from_words(&data[4 * from..4 * (from + count)])
+    }
+
+    /// The action normalizer (the first two tensors).
+    pub fn action_normalizer(&self) -> Normalizer<'a> {
+        let a = self.header.unet.action_dim as usize;
+        Normalizer::from_parts(self.f32s(0, a), self.f32s(a, a))
+    }
+
+    /// The f32 U-Net over the parameters in the file.
+    pub fn unet(&self) -> Result<Unet<'a>, Error> {
+        let a = self.header.unet.action_dim as usize;
+        let n = self.data.len() / 4 - 2 * a;
+        Unet::new(self.header.unet.clone(), self.f32s(2 * a, n))
+    }
+
+    /// The training noise schedule.
+    pub fn schedule(&self) -> Result<Schedule, Error> {
+        Ok(Schedule::new(&self.header.schedule)?)
+    }
+}
+
+/// One tensor to write.
+#[derive(Clone, Copy, Debug)]
+pub struct TensorData<'a> {
+    pub name: &'a str,
+    pub shape: &'a [u32],
+    pub data: &'a [f32],
+}
+
+/// Why a model file could not be written.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WriteError {
+    /// The output buffer is smaller than [`encoded_len`].
+    BufferTooSmall { needed: usize, got: usize },
+    /// A name is longer than [`MAX_NAME_LEN`], a shape has rank 0 or above 4, or data and shape disagree.
+    BadTensor { index: usize },
+    /// The file would exceed 4 GiB.
+    TooLarge,
+    /// The result does not parse: the tensors do not match the configuration.
+    Invalid(ModelFileError),
+}
+
+impl core::fmt::Display for WriteError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            WriteError::BufferTooSmall { needed, got } => {
+                write!(f, "output buffer of {got} bytes, {needed} needed")
+            }
+            WriteError::BadTensor { index } => write!(f, "tensor {index} is malformed"),
+            WriteError::TooLarge => write!(f, "model file would exceed 4 GiB"),
+            WriteError::Invalid(e) => write!(f, "tensors do not match the configuration: {e}"),
+        }
+    }
+}
+
+impl core::error::Error for WriteError {}
+
+fn entry_of<'a>(t: &TensorData<'a>, index: usize, offset: usize) -> Result<TensorEntry<'a>, WriteError> {
+    let bad = WriteError::BadTensor { index };
+    let shape = Shape::new(t.shape).ok_or(bad)?;
+    if t.name.len() > MAX_NAME_LEN || shape.numel() != t.data.len() as u64 {
+        return Err(bad);
+    }
+    let len = u32::try_from(t.data.len() * 4).map_err(|_| WriteError::TooLarge)?;
+    Ok(TensorEntry {
+        name: t.name,
+        dtype: DType::F32,
+        shape: heapless::Vec::from_slice(t.shape).map_err(|_| bad)?,
+        offset: u32::try_from(offset).map_err(|_| WriteError::TooLarge)?,
+        len,
+    })
+}
+
+/// Serializes into `out`, returning bytes used; `measure_only` skips the writes.
+fn encode(header: &Header, tensors: &[TensorData<'_>], out: &mut [u8], measure_only: bool) -> Result<usize, WriteError> {
+    let mut buf = [0u8; 2 * MAX_NAME_LEN + 128];
+    let mut pos = PRELUDE_LEN;
+    let put = |bytes: &[u8], pos: &mut usize, out: &mut [u8]| {
+        if !measure_only {
+            out[*pos..*pos + bytes.len()].copy_from_slice(bytes);
+        }
+        *pos += bytes.len();
+    };
+    let h = postcard::to_slice(header, &mut buf).map_err(|_| WriteError::TooLarge)?;
+    put(h, &mut pos, out);
+    let mut offset = 0usize;
+    for (i, t) in tensors.iter().enumerate() {
+        let e = entry_of(t, i, offset)?;
+        offset += e.len as usize;
+        let b = postcard::to_slice(&e, &mut buf).map_err(|_| WriteError::BadTensor { index: i })?;
+        put(b, &mut pos, out);
+    }
+    let header_len = pos - PRELUDE_LEN;
+    let data_offset = pos.div_ceil(DATA_ALIGN) * DATA_ALIGN;
+    let file_len = data_offset + offset;
+    if file_len > u32::MAX as usize {
+        return Err(WriteError::TooLarge);
+    }
+    if measure_only {
+        return Ok(file_len);
+    }
+    out[pos..data_offset].fill(0);
+    let mut at = data_offset;
+    for t in tensors {
+        for &v in t.data {
+            out[at..at + 4].copy_from_slice(&v.to_le_bytes());
+            at += 4;
+        }
+    }
+    out[0..4].copy_from_slice(&MAGIC);
+    out[4..6].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out[6..8].fill(0);
+    out[8..12].copy_from_slice(&(header_len as u32).to_le_bytes());
+    out[12..16].copy_from_slice(&(data_offset as u32).to_le_bytes());
+    out[16..20].copy_from_slice(&(file_len as u32).to_le_bytes());
+    let mut crc = Crc32::default();
+    crc.update(&out[..20]);
+    crc.update(&out[PRELUDE_LEN..file_len]);
+    out[20..24].copy_from_slice(&crc.finish().to_le_bytes());
+    Ok(file_len)
+}
+
+fn header_for(unet: &UnetConfig, schedule: &ScheduleConfig, policy: &PolicyConfig, n: usize) -> Header {
+    Header {
+        unet: unet.clone(),
+        schedule: schedule.clone(),
+        policy: policy.clone(),
+        tensor_count: n as u32,
+    }
+}
+
+/// Bytes [`write`] needs for these configurations and tensors.
+pub fn encoded_len(
+    unet: &UnetConfig,
+    schedule: &ScheduleConfig,
+    policy: &PolicyConfig,
+    tensors: &[TensorData<'_>],
+) -> Result<usize, WriteError> {
+    let header = header_for(unet, schedule, policy, tensors.len());
+    encode(&header, tensors, &mut [], true)
+}
+
+/// Writes a model file into `out` and checks it by parsing it back. `tensors` must be those of
+/// [`crate::params::for_each_tensor`], in that order. Returns the file length.
+pub fn write(
+    unet: &UnetConfig,
+    schedule: &ScheduleConfig,
+    policy: &PolicyConfig,
+    tensors: &[TensorData<'_>],
+    out: &mut [u8],
+) -> Result<usize, WriteError> {
+    let header = header_for(unet, schedule, policy, tensors.len());
+    let needed = encode(&header, tensors, &mut [], true)?;
+    if out.len() < needed {
+        return Err(WriteError::BufferTooSmall {
+            needed,
+            got: out.len(),
+        });
+    }
+    let n = encode(&header, tensors, out, false)?;
+    Model::parse(&out[..n]).map_err(WriteError::Invalid)?;
+    Ok(n)
+}

@@ -1,0 +1,113 @@
+use super::F32Slice;
+
+/// Geometry of a 1-D convolution (zero padding, no dilation).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv1dSpec {
+    pub c_in: usize,
+    pub c_out: usize,
+    pub kernel: usize,
+    pub stride: usize,
+    pub padding: usize,
+}
+
+impl Conv1dSpec {
+    /// Output length for an input of `len_in` (PyTorch's formula).
+    pub fn out_len(&self, len_in: usize) -> usize {
+        (len_in + 2 * self.padding - self.kernel) / self.stride + 1
+    }
+    /// Output length of the transposed convolution with the same geometry.
+    pub fn transposed_out_len(&self, len_in: usize) -> usize {
+        (len_in - 1) * self.stride + self.kernel - 2 * self.padding
+    }
+}
+
+/// `y (c_out, out_len) = conv1d(x (c_in, len_in)) + bias`, or added to `y` when `accumulate`.
+/// Weights `(c_out, c_in, kernel)`.
+pub fn conv1d(
+    spec: Conv1dSpec,
+    x: &[f32],
+    len_in: usize,
+    w: F32Slice<'_>,
+    b: F32Slice<'_>,
+    y: &mut [f32],
+    accumulate: bool,
+) {
+    let len_out = spec.out_len(len_in);
+    let Conv1dSpec {
+        c_in,
+        c_out,
+        kernel,
+        stride,
+        padding,
+    } = spec;
+    for o in 0..c_out {
+        let yo = &mut y[o * len_out..(o + 1) * len_out];
+        let bias = b.get(o);
+        if accumulate {
+            yo.iter_mut().for_each(|v| *v += bias);
+        } else {
+            yo.fill(bias);
+        }
+        for i in 0..c_in {
+            let xi = &x[i * len_in..(i + 1) * len_in];
+            for kk in 0..kernel {
+                let wv = w.get((o * c_in + i) * kernel + kk);
+                // Output t reads input s = t * stride + kk - padding; keep 0 <= s < len_in.
+                let t_lo = padding.saturating_sub(kk).div_ceil(stride);
+                let t_hi = (len_in + padding).saturating_sub(kk).div_ceil(stride).min(len_out);
+                if t_lo >= t_hi {
+                    continue;
+                }
+                if stride == 1 {
+                    let s_lo = t_lo + kk - padding;
+                    let src = &xi[s_lo..s_lo + (t_hi - t_lo)];
+                    for (yv, &xv) in yo[t_lo..t_hi].iter_mut().zip(src) {
+                        *yv += wv * xv;
+                    }
+                } else {
+                    for t in t_lo..t_hi {
+                        yo[t] += wv * xi[t * stride + kk - padding];
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `y (c_out, out_len) = conv_transpose1d(x (c_in, len_in)) + bias`. Weights `(c_in, c_out, kernel)`.
+pub fn conv_transpose1d(
+    spec: Conv1dSpec,
+    x: &[f32],
+    len_in: usize,
+    w: F32Slice<'_>,
+    b: F32Slice<'_>,
+    y: &mut [f32],
+) {
+    let len_out = spec.transposed_out_len(len_in);
+    let Conv1dSpec {
+        c_in,
+        c_out,
+        kernel,
+        stride,
+        padding,
+    } = spec;
+    for o in 0..c_out {
+        y[o * len_out..(o + 1) * len_out].fill(b.get(o));
+    }
+    for i in 0..c_in {
+        let xi = &x[i * len_in..(i + 1) * len_in];
+        for o in 0..c_out {
+            let yo = &mut y[o * len_out..(o + 1) * len_out];
+            for kk in 0..kernel {
+                let wv = w.get((i * c_out + o) * kernel + kk);
+                // Input s writes output t = s * stride + kk - padding.
+                for (s, &xv) in xi.iter().enumerate() {
+                    let t = s * stride + kk;
+                    if t >= padding && t - padding < len_out {
+                        yo[t - padding] += wv * xv;
+                    }
+                }
+            }
+        }
+    }
+}
