@@ -214,7 +214,9 @@ impl UnetConfig {
                 Layer::BlockConv { stage, .. } | Layer::BlockResidual { stage, .. } => {
                     block_len(stage)
                 }
-                Layer::Resample { stage: Stage::Down(i) } => t >> (i + 1),
+                Layer::Resample {
+                    stage: Stage::Down(i),
+                } => t >> (i + 1),
                 Layer::Resample { stage } => block_len(stage),
                 Layer::FinalBlock { .. } | Layer::FinalOut => t,
             };

@@ -20,7 +20,11 @@ pub enum ConfigError {
     /// The sinusoidal step embedding needs an even width of at least 4 (`half - 1 > 0`).
     StepEmbedDim { dim: u32 },
     /// A size exceeds what the format or the int32 accumulators support.
-    TooLarge { field: &'static str, value: u64, max: u64 },
+    TooLarge {
+        field: &'static str,
+        value: u64,
+        max: u64,
+    },
 }
 
 /// Requested sampler step counts that cannot work.
@@ -68,13 +72,26 @@ pub enum Error {
     Steps(StepsError),
     ModelFile(ModelFileError),
     /// A caller-provided buffer has the wrong length.
-    BufferLength { what: &'static str, expected: usize, got: usize },
+    BufferLength {
+        what: &'static str,
+        expected: usize,
+        got: usize,
+    },
     /// A caller-provided scratch buffer is too small.
-    ScratchTooSmall { needed: usize, got: usize },
+    ScratchTooSmall {
+        needed: usize,
+        got: usize,
+    },
     /// A diffusion timestep outside `0..num_train_timesteps`.
-    Timestep { t: u32, train_steps: u32 },
+    Timestep {
+        t: u32,
+        train_steps: u32,
+    },
     /// The parameter stream ran out or did not match the layer asking for it.
-    Params { expected: usize, got: usize },
+    Params {
+        expected: usize,
+        got: usize,
+    },
 }
 
 impl From<ConfigError> for Error {
@@ -115,7 +132,10 @@ impl fmt::Display for ConfigError {
                 "{channels} channels are not divisible by n_groups = {n_groups}"
             ),
             ConfigError::EvenKernel { kernel_size } => {
-                write!(f, "kernel_size {kernel_size} is even; the reference needs odd")
+                write!(
+                    f,
+                    "kernel_size {kernel_size} is even; the reference needs odd"
+                )
             }
             ConfigError::StepEmbedDim { dim } => {
                 write!(f, "step embedding width {dim} must be even and >= 4")

@@ -172,7 +172,9 @@ impl<'a> Model<'a> {
             }
             let bytes = shape.numel() as usize * entry.dtype.size();
             let end = offset + bytes;
-            if entry.offset as usize != offset || entry.len as usize != bytes || end > self.data.len()
+            if entry.offset as usize != offset
+                || entry.len as usize != bytes
+                || end > self.data.len()
             {
                 return Err(ModelFileError::TensorOutOfBounds { index });
             }
@@ -279,7 +281,11 @@ impl core::fmt::Display for WriteError {
 
 impl core::error::Error for WriteError {}
 
-fn entry_of<'a>(t: &TensorData<'a>, index: usize, offset: usize) -> Result<TensorEntry<'a>, WriteError> {
+fn entry_of<'a>(
+    t: &TensorData<'a>,
+    index: usize,
+    offset: usize,
+) -> Result<TensorEntry<'a>, WriteError> {
     let bad = WriteError::BadTensor { index };
     let shape = Shape::new(t.shape).ok_or(bad)?;
     if t.name.len() > MAX_NAME_LEN || shape.numel() != t.data.len() as u64 {
@@ -296,7 +302,12 @@ fn entry_of<'a>(t: &TensorData<'a>, index: usize, offset: usize) -> Result<Tenso
 }
 
 /// Serializes into `out`, returning bytes used; `measure_only` skips the writes.
-fn encode(header: &Header, tensors: &[TensorData<'_>], out: &mut [u8], measure_only: bool) -> Result<usize, WriteError> {
+fn encode(
+    header: &Header,
+    tensors: &[TensorData<'_>],
+    out: &mut [u8],
+    measure_only: bool,
+) -> Result<usize, WriteError> {
     let mut buf = [0u8; 2 * MAX_NAME_LEN + 128];
     let mut pos = PRELUDE_LEN;
     let put = |bytes: &[u8], pos: &mut usize, out: &mut [u8]| {
@@ -344,7 +355,12 @@ fn encode(header: &Header, tensors: &[TensorData<'_>], out: &mut [u8], measure_o
     Ok(file_len)
 }
 
-fn header_for(unet: &UnetConfig, schedule: &ScheduleConfig, policy: &PolicyConfig, n: usize) -> Header {
+fn header_for(
+    unet: &UnetConfig,
+    schedule: &ScheduleConfig,
+    policy: &PolicyConfig,
+    n: usize,
+) -> Header {
     Header {
         unet: unet.clone(),
         schedule: schedule.clone(),

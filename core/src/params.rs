@@ -33,7 +33,10 @@ impl Shape {
         for (o, v) in d.iter_mut().zip(dims) {
             *o = v as u32;
         }
-        Shape { dims: d, rank: N as u8 }
+        Shape {
+            dims: d,
+            rank: N as u8,
+        }
     }
     pub fn dims(&self) -> &[u32] {
         &self.dims[..self.rank as usize]
@@ -192,8 +195,20 @@ pub fn for_each_tensor<E>(
 ) -> Result<(), E> {
     let a = cfg.action_dim as usize;
     let mut emit = |layer: Layer, w: Shape, b: Shape| -> Result<(), E> {
-        f(TensorName { layer, param: Param::Weight }, w)?;
-        f(TensorName { layer, param: Param::Bias }, b)
+        f(
+            TensorName {
+                layer,
+                param: Param::Weight,
+            },
+            w,
+        )?;
+        f(
+            TensorName {
+                layer,
+                param: Param::Bias,
+            },
+            b,
+        )
     };
     emit(Layer::ActionNormalizer, Shape::of([a]), Shape::of([a]))?;
     for_each_unet_layer(cfg, &mut emit)
@@ -209,13 +224,21 @@ pub fn for_each_unet_layer<E>(
     let cond = cfg.cond_dim();
     let film = if cfg.film_scale { 2 } else { 1 };
     let levels = cfg.levels();
-    f(Layer::StepLinear { index: 1 }, Shape::of([4 * d, d]), Shape::of([4 * d]))?;
-    f(Layer::StepLinear { index: 3 }, Shape::of([d, 4 * d]), Shape::of([d]))?;
+    f(
+        Layer::StepLinear { index: 1 },
+        Shape::of([4 * d, d]),
+        Shape::of([4 * d]),
+    )?;
+    f(
+        Layer::StepLinear { index: 3 },
+        Shape::of([d, 4 * d]),
+        Shape::of([d]),
+    )?;
     let block = |f: &mut dyn FnMut(Layer, Shape, Shape) -> Result<(), E>,
-                     stage: Stage,
-                     block: u8,
-                     cin: usize,
-                     cout: usize|
+                 stage: Stage,
+                 block: u8,
+                 cin: usize,
+                 cout: usize|
      -> Result<(), E> {
         let conv = |conv, norm| Layer::BlockConv {
             stage,
@@ -230,7 +253,11 @@ pub fn for_each_unet_layer<E>(
             Shape::of([film * cout, cond]),
             Shape::of([film * cout]),
         )?;
-        f(conv(1, false), Shape::of([cout, cout, k]), Shape::of([cout]))?;
+        f(
+            conv(1, false),
+            Shape::of([cout, cout, k]),
+            Shape::of([cout]),
+        )?;
         f(conv(1, true), Shape::of([cout]), Shape::of([cout]))?;
         if cin != cout {
             f(
@@ -248,7 +275,11 @@ pub fn for_each_unet_layer<E>(
         block(f, s, 0, cin, di)?;
         block(f, s, 1, di, di)?;
         if i + 1 < levels {
-            f(Layer::Resample { stage: s }, Shape::of([di, di, 3]), Shape::of([di]))?;
+            f(
+                Layer::Resample { stage: s },
+                Shape::of([di, di, 3]),
+                Shape::of([di]),
+            )?;
         }
         cin = di;
     }
@@ -260,11 +291,23 @@ pub fn for_each_unet_layer<E>(
         block(f, s, 0, 2 * cfg.dim(i + 1), di)?;
         block(f, s, 1, di, di)?;
         // ConvTranspose1d weights are (in, out, k).
-        f(Layer::Resample { stage: s }, Shape::of([di, di, 4]), Shape::of([di]))?;
+        f(
+            Layer::Resample { stage: s },
+            Shape::of([di, di, 4]),
+            Shape::of([di]),
+        )?;
     }
     let d0 = cfg.dim(0);
-    f(Layer::FinalBlock { norm: false }, Shape::of([d0, d0, k]), Shape::of([d0]))?;
-    f(Layer::FinalBlock { norm: true }, Shape::of([d0]), Shape::of([d0]))?;
+    f(
+        Layer::FinalBlock { norm: false },
+        Shape::of([d0, d0, k]),
+        Shape::of([d0]),
+    )?;
+    f(
+        Layer::FinalBlock { norm: true },
+        Shape::of([d0]),
+        Shape::of([d0]),
+    )?;
     f(
         Layer::FinalOut,
         Shape::of([cfg.action_dim as usize, d0, 1]),

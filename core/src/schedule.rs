@@ -20,13 +20,17 @@ pub enum SchedulerKind {
 #[derive(Clone, Debug)]
 pub struct Schedule {
     n: usize,
+    kind: BetaSchedule,
     clip_sample: bool,
     alphas_cumprod: [f32; MAX_TRAIN_TIMESTEPS],
 }
 
-fn alpha_bar(t: f32) -> f32 {
-    let c = libm::cosf((t + 0.008) / 1.008 * core::f32::consts::FRAC_PI_2);
-    c * c
+/// `alpha_bar(t) = cos^2(((t + 0.008) / 1.008) pi / 2)` at `t = i / n`, evaluated as
+/// `sin^2(((n - i) / n / 1.008) pi / 2)`: the same function, but exact in f32 near `t = 1`
+/// where the cosine form loses the last betas to cancellation.
+fn alpha_bar(i: usize, n: usize) -> f32 {
+    let s = libm::sinf((n - i) as f32 / n as f32 / 1.008 * core::f32::consts::FRAC_PI_2);
+    s * s
 }
 
 impl Schedule {
@@ -36,22 +40,23 @@ impl Schedule {
         let n = cfg.num_train_timesteps as usize;
         let mut s = Schedule {
             n,
+            kind: cfg.beta_schedule,
             clip_sample: cfg.clip_sample,
             alphas_cumprod: [0.0; MAX_TRAIN_TIMESTEPS],
         };
         let mut acp = 1.0f32;
         for i in 0..n {
-            acp *= 1.0 - s.beta_of(cfg.beta_schedule, i);
+            acp *= 1.0 - s.beta(i);
             s.alphas_cumprod[i] = acp;
         }
         Ok(s)
     }
 
-    fn beta_of(&self, kind: BetaSchedule, i: usize) -> f32 {
-        match kind {
+    /// `beta_t` of the training schedule (`t < num_train_timesteps`), in f32.
+    pub fn beta(&self, i: usize) -> f32 {
+        match self.kind {
             BetaSchedule::SquaredCosCapV2 => {
-                let n = self.n as f32;
-                let b = 1.0 - alpha_bar((i + 1) as f32 / n) / alpha_bar(i as f32 / n);
+                let b = 1.0 - alpha_bar(i + 1, self.n) / alpha_bar(i, self.n);
                 b.min(0.999)
             }
         }
@@ -65,12 +70,6 @@ impl Schedule {
     /// `alphas_cumprod[t]` for `t < num_train_timesteps`.
     pub fn alphas_cumprod(&self) -> &[f32] {
         &self.alphas_cumprod[..self.n]
-    }
-
-    /// `beta_t = 1 - acp_t / acp_(t-1)` as the schedule stores it (diffusers' betas up to rounding).
-    pub fn beta(&self, t: usize) -> f32 {
-        let prev = if t == 0 { 1.0 } else { self.alphas_cumprod[t - 1] };
-        1.0 - self.alphas_cumprod[t] / prev
     }
 
     /// The inference timesteps for `steps` steps ("leading" spacing, offset 0).

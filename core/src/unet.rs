@@ -279,10 +279,7 @@ impl<'a> F32Kernels<'a> {
     pub fn remaining(&self) -> usize {
         self.params.remaining()
     }
-    fn conv(
-        &mut self,
-        spec: Conv1dSpec,
-    ) -> Result<(F32Slice<'a>, F32Slice<'a>), Error> {
+    fn conv(&mut self, spec: Conv1dSpec) -> Result<(F32Slice<'a>, F32Slice<'a>), Error> {
         let w = self.params.take(spec.c_out * spec.c_in * spec.kernel)?;
         let b = self.params.take(spec.c_out)?;
         Ok((w, b))
@@ -408,7 +405,15 @@ impl UnetKernels for F32Kernels<'_> {
         };
         let (w, b) = self.conv(spec)?;
         let out = spec.out_len(len);
-        nn::conv1d(spec, &x[..channels * len], len, w, b, &mut y[..channels * out], false);
+        nn::conv1d(
+            spec,
+            &x[..channels * len],
+            len,
+            w,
+            b,
+            &mut y[..channels * out],
+            false,
+        );
         Ok(())
     }
 
@@ -428,7 +433,14 @@ impl UnetKernels for F32Kernels<'_> {
         };
         let (w, b) = self.conv(spec)?;
         let out = spec.transposed_out_len(len);
-        nn::conv_transpose1d(spec, &x[..channels * len], len, w, b, &mut y[..channels * out]);
+        nn::conv_transpose1d(
+            spec,
+            &x[..channels * len],
+            len,
+            w,
+            b,
+            &mut y[..channels * out],
+        );
         Ok(())
     }
 

@@ -54,7 +54,10 @@ pub fn conv1d(
                 let wv = w.get((o * c_in + i) * kernel + kk);
                 // Output t reads input s = t * stride + kk - padding; keep 0 <= s < len_in.
                 let t_lo = padding.saturating_sub(kk).div_ceil(stride);
-                let t_hi = (len_in + padding).saturating_sub(kk).div_ceil(stride).min(len_out);
+                let t_hi = (len_in + padding)
+                    .saturating_sub(kk)
+                    .div_ceil(stride)
+                    .min(len_out);
                 if t_lo >= t_hi {
                     continue;
                 }

@@ -1,0 +1,137 @@
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use anyhow::Result;
+use clap::ValueEnum;
+use crossway_core::config::{PolicyConfig, ScheduleConfig, UnetConfig};
+use crossway_core::model_file::Model;
+use crossway_core::rng::{GaussianRng, NoiseSource};
+use crossway_core::sampler::{sample, sampler_scratch_len, SamplerConfig};
+use crossway_core::schedule::SchedulerKind;
+
+use crate::model_io::{encode, random_tensors, read_model};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Preset {
+    /// down_dims 32, 64, 128: a microcontroller-sized U-Net.
+    Edge,
+    /// The reference Push-T image U-Net: down_dims 512, 1024, 2048 (about 252 M parameters).
+    Pusht,
+    All,
+}
+
+/// A U-Net configuration by preset name.
+pub fn preset_config(p: Preset) -> UnetConfig {
+    let dims: &[u32] = match p {
+        Preset::Edge => &[32, 64, 128],
+        _ => &[512, 1024, 2048],
+    };
+    UnetConfig {
+        action_dim: 2,
+        horizon: 16,
+        down_dims: heapless::Vec::from_slice(dims).unwrap(),
+        kernel_size: 5,
+        n_groups: 8,
+        step_embed_dim: if p == Preset::Edge { 64 } else { 128 },
+        // Two frames of (agent_pos 2 + 64 image features), as the reference Push-T encoder.
+        global_cond_dim: 132,
+        film_scale: true,
+    }
+}
+
+/// Median wall time of `f` over at least 3 runs and about `budget`.
+fn measure(budget: Duration, mut f: impl FnMut() -> Result<()>) -> Result<(Duration, usize)> {
+    f()?; // warm-up
+    let mut times = Vec::new();
+    let start = Instant::now();
+    while times.len() < 3 || start.elapsed() < budget {
+        let t = Instant::now();
+        f()?;
+        times.push(t.elapsed());
+    }
+    times.sort();
+    Ok((times[times.len() / 2], times.len()))
+}
+
+fn bench_model(label: &str, bytes: &[u8], seconds: f64, steps: u32) -> Result<()> {
+    let model = Model::parse(bytes)?;
+    let unet = model.unet()?;
+    let schedule = model.schedule()?;
+    let u = model.header().unet.clone();
+    let n = u.action_len();
+    let mut rng = GaussianRng::new(1);
+    let mut x = vec![0.0; n];
+    let mut cond = vec![0.0; u.global_cond_dim as usize];
+    rng.fill_gaussian(&mut x);
+    rng.fill_gaussian(&mut cond);
+    let mut eps = vec![0.0; n];
+    let mut net = vec![0.0; unet.scratch_len()];
+    let budget = Duration::from_secs_f64(seconds);
+    let (fwd, runs) = measure(budget, || {
+        Ok(unet.forward(&x, 50, &cond, &mut eps, &mut net)?)
+    })?;
+    let macs = u.macs() as f64;
+    println!(
+        "{label:<8} params {:>11}  MACs/step {:>13}  forward {:>10.3} ms  {:>7.2} GMAC/s  ({runs} runs)",
+        crossway_core::params::unet_param_count(&u),
+        u.macs(),
+        fwd.as_secs_f64() * 1e3,
+        macs / fwd.as_secs_f64() / 1e9
+    );
+    let mut actions = vec![0.0; n];
+    let mut scratch = vec![0.0; sampler_scratch_len(n)];
+    let cfg = SamplerConfig {
+        kind: SchedulerKind::Ddim,
+        steps,
+    };
+    let (s, runs) = measure(budget, || {
+        let mut noise = GaussianRng::new(2);
+        Ok(sample(
+            &unet,
+            &schedule,
+            cfg,
+            &cond,
+            &mut noise,
+            &mut (),
+            &mut actions,
+            &mut scratch,
+            &mut net[..],
+        )?)
+    })?;
+    println!(
+        "{label:<8} DDIM-{steps} sample {:>10.3} ms  {:>7.2} GMAC/s  ({runs} runs)",
+        s.as_secs_f64() * 1e3,
+        macs * steps as f64 / s.as_secs_f64() / 1e9
+    );
+    Ok(())
+}
+
+pub fn run(preset: Preset, model: Option<&Path>, seconds: f64, steps: u32) -> Result<()> {
+    println!(
+        "crossway bench: f32 core on this host ({} {}), single thread, release build expected",
+        std::env::consts::ARCH,
+        std::env::consts::OS
+    );
+    if let Some(p) = model {
+        let bytes = read_model(p)?;
+        return bench_model(&p.display().to_string(), &bytes, seconds, steps);
+    }
+    let presets = match preset {
+        Preset::All => vec![Preset::Edge, Preset::Pusht],
+        p => vec![p],
+    };
+    for p in presets {
+        let cfg = preset_config(p);
+        let tensors = random_tensors(&cfg, 0);
+        let bytes = encode(
+            &cfg,
+            &ScheduleConfig::default(),
+            &PolicyConfig::default(),
+            &tensors,
+        )?;
+        drop(tensors);
+        let label = format!("{p:?}").to_lowercase();
+        bench_model(&label, &bytes, seconds, steps)?;
+    }
+    Ok(())
+}

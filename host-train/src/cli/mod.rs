@@ -1,0 +1,156 @@
+//! The `crossway` command line.
+
+mod bench;
+mod inspect;
+mod sample;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand, ValueEnum};
+
+#[derive(Parser)]
+#[command(
+    name = "crossway",
+    version,
+    about = "Crossway Diffusion policies: host tools"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum SchedulerArg {
+    Ddim,
+    Ddpm,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum NamingArg {
+    DiffusionPolicy,
+    Lerobot,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print a model file's configuration, size, scratch and cost.
+    Inspect {
+        /// The model file.
+        model: PathBuf,
+    },
+    /// Convert a PyTorch U-Net state dict (safetensors) into a model file.
+    Import {
+        #[arg(long)]
+        safetensors: PathBuf,
+        /// TOML with [unet] (and optional [schedule], [policy], [normalizer]).
+        #[arg(long)]
+        config: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Key naming; detected from the keys when omitted.
+        #[arg(long, value_enum)]
+        naming: Option<NamingArg>,
+        /// Key prefix of the U-Net ("model." for diffusion_policy, "diffusion.unet." for LeRobot).
+        #[arg(long)]
+        prefix: Option<String>,
+    },
+    /// Sample an action sequence with the core for one observation-feature vector.
+    Sample {
+        #[arg(long)]
+        model: PathBuf,
+        /// JSON `{"cond": [f32, ...]}`: the U-Net's global condition without the step embedding.
+        #[arg(long)]
+        cond: PathBuf,
+        #[arg(long, default_value_t = 10)]
+        steps: u32,
+        #[arg(long, value_enum, default_value = "ddim")]
+        scheduler: SchedulerArg,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Write every denoising step as JSON.
+        #[arg(long)]
+        trace: Option<PathBuf>,
+    },
+    /// Benchmark one U-Net forward and one DDIM sample on this host.
+    Bench {
+        /// Configurations to run.
+        #[arg(long, value_enum, default_value = "all")]
+        preset: bench::Preset,
+        /// A model file to benchmark instead of a preset.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Seconds to spend measuring each case (at least 3 runs).
+        #[arg(long, default_value_t = 2.0)]
+        seconds: f64,
+        /// DDIM steps of the sampling benchmark.
+        #[arg(long, default_value_t = 10)]
+        steps: u32,
+    },
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Inspect { model } => inspect::run(&model),
+        Command::Import {
+            safetensors,
+            config,
+            out,
+            naming,
+            prefix,
+        } => {
+            let naming = naming.map(|n| match n {
+                NamingArg::DiffusionPolicy => crossway_core::params::Naming::DiffusionPolicy,
+                NamingArg::Lerobot => crossway_core::params::Naming::LeRobot,
+            });
+            let imported =
+                crate::import::import_files(&safetensors, &config, naming, prefix.as_deref())?;
+            crate::model_io::write_atomic(&out, &imported.model)?;
+            println!(
+                "imported {} ({:?} naming, prefix {:?}) -> {} ({} bytes)",
+                safetensors.display(),
+                imported.naming,
+                imported.prefix,
+                out.display(),
+                imported.model.len()
+            );
+            match imported.normalizer {
+                crate::import::NormalizerSource::Identity => eprintln!(
+                    "warning: no action normalizer in the config or state dict; using identity \
+                     (actions stay in normalized units)"
+                ),
+                src => println!("action normalizer from {src:?}"),
+            }
+            if imported.ignored > 0 {
+                println!("ignored {} tensors outside the U-Net", imported.ignored);
+            }
+            Ok(())
+        }
+        Command::Sample {
+            model,
+            cond,
+            steps,
+            scheduler,
+            seed,
+            trace,
+        } => sample::run(&model, &cond, steps, scheduler, seed, trace.as_deref()),
+        Command::Bench {
+            preset,
+            model,
+            seconds,
+            steps,
+        } => bench::run(preset, model.as_deref(), seconds, steps),
+    }
+}
+
+/// Entry point of the `crossway` binary.
+pub fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
