@@ -90,18 +90,14 @@ fn writer_rejects_tensors_that_do_not_match_the_config() {
     let cfg = small_config();
     let mut owned = Owned::of(&cfg);
     owned.shapes[4] = vec![owned.data[4].len() as u32];
-    let err = write(&cfg, &owned.views())
-        .err()
-        .expect("writer accepted a bad tensor");
+    let err = write_err(&cfg, &owned);
     assert_eq!(
         err,
         WriteError::Invalid(ModelFileError::TensorShapeMismatch { index: 4 })
     );
     let mut owned = Owned::of(&cfg);
     owned.names[3] = "down_modules.0.0.blocks.9.block.0.weight".into();
-    let err = write(&cfg, &owned.views())
-        .err()
-        .expect("writer accepted a bad tensor");
+    let err = write_err(&cfg, &owned);
     assert_eq!(
         err,
         WriteError::Invalid(ModelFileError::TensorNameMismatch { index: 3 })
@@ -111,11 +107,16 @@ fn writer_rejects_tensors_that_do_not_match_the_config() {
     owned.shapes.pop();
     owned.data.pop();
     assert!(matches!(
-        write(&cfg, &owned.views())
-            .err()
-            .expect("writer accepted a short table"),
+        write_err(&cfg, &owned),
         WriteError::Invalid(ModelFileError::MalformedTensorEntry { .. })
     ));
+}
+
+fn write_err(cfg: &crossway_core::config::UnetConfig, owned: &Owned) -> WriteError {
+    match write(cfg, &owned.views()) {
+        Ok(_) => panic!("the writer accepted tensors that do not match the configuration"),
+        Err(e) => e,
+    }
 }
 
 fn parse_is_total(bytes: &[u8]) {

@@ -237,6 +237,7 @@ fn mish_matches_its_definition() {
 }
 
 /// Direct definitions, written independently of the kernels.
+#[allow(clippy::too_many_arguments)]
 fn conv_ref(
     x: &[f32],
     c_in: usize,

@@ -290,7 +290,7 @@ fn normalizer(
             (None, None, Some(s), Some(o)) => {
                 check("[normalizer] action_scale", s)?;
                 check("[normalizer] action_offset", o)?;
-                if s.iter().any(|&v| v == 0.0) {
+                if s.contains(&0.0) {
                     bail!("[normalizer] action_scale contains 0: actions could not be unnormalized");
                 }
                 (s.clone(), o.clone())

@@ -256,6 +256,9 @@ def main():
     for k, v in trajs.items():
         with open(os.path.join(OUT, f"unet_a_{k}.json"), "w") as f:
             json.dump(v, f)
+    # The observation features of the DDIM-10 case, as `crossway sample --cond` reads them.
+    with open(os.path.join(OUT, "unet_a_cond.json"), "w") as f:
+        json.dump({"cond": trajs["ddim10"]["cond"]}, f)
     print("fixtures written to", OUT)
 
 
