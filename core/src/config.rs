@@ -220,7 +220,7 @@ impl UnetConfig {
                 Layer::Resample { stage } => block_len(stage),
                 Layer::FinalBlock { .. } | Layer::FinalOut => t,
             };
-            total += w.numel() * uses;
+            total = total.saturating_add(w.numel().saturating_mul(uses));
             Ok::<(), ()>(())
         });
         total

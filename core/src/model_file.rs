@@ -170,15 +170,16 @@ impl<'a> Model<'a> {
             if entry.dtype != DType::F32 || entry.shape.as_slice() != shape.dims() {
                 return Err(ModelFileError::TensorShapeMismatch { index });
             }
-            let bytes = shape.numel() as usize * entry.dtype.size();
-            let end = offset + bytes;
-            if entry.offset as usize != offset
-                || entry.len as usize != bytes
-                || end > self.data.len()
+            // In u64: sizes from the header must not wrap on 32-bit targets.
+            let bytes = shape.numel().saturating_mul(entry.dtype.size() as u64);
+            let end = (offset as u64).saturating_add(bytes);
+            if entry.offset as u64 != offset as u64
+                || entry.len as u64 != bytes
+                || end > self.data.len() as u64
             {
                 return Err(ModelFileError::TensorOutOfBounds { index });
             }
-            offset = end;
+            offset = end as usize;
             index += 1;
             Ok(())
         })?;

@@ -41,9 +41,11 @@ impl Shape {
     pub fn dims(&self) -> &[u32] {
         &self.dims[..self.rank as usize]
     }
-    /// Number of elements.
+    /// Number of elements (saturating at `u64::MAX`).
     pub fn numel(&self) -> u64 {
-        self.dims().iter().map(|&d| d as u64).product()
+        self.dims()
+            .iter()
+            .fold(1u64, |n, &d| n.saturating_mul(d as u64))
     }
 }
 

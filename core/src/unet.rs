@@ -522,7 +522,13 @@ impl<'a> Unet<'a> {
             act,
             cond,
         )?;
-        debug_assert_eq!(k.remaining(), 0);
-        Ok(())
+        // The graph and the tensor list come from one definition; a leftover means they diverged.
+        match k.remaining() {
+            0 => Ok(()),
+            left => Err(Error::Params {
+                expected: 0,
+                got: left,
+            }),
+        }
     }
 }

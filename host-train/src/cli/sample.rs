@@ -3,7 +3,7 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 use crossway_core::model_file::Model;
 use crossway_core::rng::GaussianRng;
-use crossway_core::sampler::{sample, sampler_scratch_len, SamplerConfig, Step};
+use crossway_core::sampler::{sample, sampler_scratch_len, Observer, SamplerConfig, Step};
 use crossway_core::schedule::SchedulerKind;
 use serde::{Deserialize, Serialize};
 
@@ -85,31 +85,23 @@ pub fn run(
     };
     let cfg = SamplerConfig { kind, steps };
     let mut rng = GaussianRng::new(seed);
-    if trace_path.is_some() {
-        sample(
-            &unet,
-            &schedule,
-            cfg,
-            &cond.cond,
-            &mut rng,
-            &mut record,
-            &mut actions,
-            &mut scratch,
-            &mut net[..],
-        )?;
+    let mut ignore = ();
+    let observer: &mut dyn Observer = if trace_path.is_some() {
+        &mut record
     } else {
-        sample(
-            &unet,
-            &schedule,
-            cfg,
-            &cond.cond,
-            &mut rng,
-            &mut (),
-            &mut actions,
-            &mut scratch,
-            &mut net[..],
-        )?;
-    }
+        &mut ignore
+    };
+    sample(
+        &unet,
+        &schedule,
+        cfg,
+        &cond.cond,
+        &mut rng,
+        observer,
+        &mut actions,
+        &mut scratch,
+        &mut net[..],
+    )?;
     let mut unnorm = actions.clone();
     model.action_normalizer().unnormalize(&mut unnorm);
     let a = u.action_dim as usize;
