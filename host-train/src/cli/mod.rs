@@ -144,6 +144,15 @@ fn run(cli: Cli) -> Result<()> {
     }
 }
 
+/// Writes command output to stdout; a closed pipe (`crossway sample ... | head`) is not an error.
+fn emit(text: &str) -> Result<()> {
+    use std::io::Write;
+    match std::io::stdout().lock().write_all(text.as_bytes()) {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        r => Ok(r?),
+    }
+}
+
 /// Entry point of the `crossway` binary.
 pub fn main() -> ExitCode {
     match run(Cli::parse()) {

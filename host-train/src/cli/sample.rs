@@ -1,3 +1,4 @@
+use std::fmt::Write as _;
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
@@ -105,11 +106,13 @@ pub fn run(
     let mut unnorm = actions.clone();
     model.action_normalizer().unnormalize(&mut unnorm);
     let a = u.action_dim as usize;
-    println!(
+    let mut out = String::new();
+    writeln!(
+        out,
         "{name} with {steps} steps, seed {seed}: {} actions of {a} values",
         u.horizon
-    );
-    println!("{:>4}  {:<32}  unnormalized", "step", "normalized");
+    )?;
+    writeln!(out, "{:>4}  {:<32}  unnormalized", "step", "normalized")?;
     for (i, (r, q)) in actions.chunks(a).zip(unnorm.chunks(a)).enumerate() {
         let f = |v: &[f32]| {
             v.iter()
@@ -117,16 +120,17 @@ pub fn run(
                 .collect::<Vec<_>>()
                 .join(" ")
         };
-        println!("{i:>4}  {:<32}  {}", f(r), f(q));
+        writeln!(out, "{i:>4}  {:<32}  {}", f(r), f(q))?;
     }
     if let Some(p) = trace_path {
         let json = serde_json::to_vec(&trace)?;
         write_atomic(p, &json)?;
-        println!(
+        writeln!(
+            out,
             "trace of {} steps written to {}",
             trace.steps.len(),
             p.display()
-        );
+        )?;
     }
-    Ok(())
+    super::emit(&out)
 }
