@@ -60,61 +60,42 @@ fn yes() -> bool {
     true
 }
 
+/// `[schedule]`; a missing key takes the core's [`ScheduleConfig::default`].
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct ScheduleToml {
-    #[serde(default = "hundred")]
     pub num_train_timesteps: u32,
-    #[serde(default = "yes")]
     pub clip_sample: bool,
-    #[serde(default = "cos")]
     pub beta_schedule: String,
-    #[serde(default = "epsilon")]
     pub prediction_type: String,
-}
-
-fn hundred() -> u32 {
-    100
-}
-fn cos() -> String {
-    "squaredcos_cap_v2".into()
-}
-fn epsilon() -> String {
-    "epsilon".into()
 }
 
 impl Default for ScheduleToml {
     fn default() -> Self {
+        let d = ScheduleConfig::default();
         ScheduleToml {
-            num_train_timesteps: 100,
-            clip_sample: true,
-            beta_schedule: cos(),
-            prediction_type: epsilon(),
+            num_train_timesteps: d.num_train_timesteps,
+            clip_sample: d.clip_sample,
+            beta_schedule: "squaredcos_cap_v2".into(),
+            prediction_type: "epsilon".into(),
         }
     }
 }
 
+/// `[policy]`; a missing key takes the core's [`PolicyConfig::default`].
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct PolicyToml {
-    #[serde(default = "two")]
     pub n_obs_steps: u32,
-    #[serde(default = "eight")]
     pub n_action_steps: u32,
-}
-
-fn two() -> u32 {
-    2
-}
-fn eight() -> u32 {
-    8
 }
 
 impl Default for PolicyToml {
     fn default() -> Self {
+        let d = PolicyConfig::default();
         PolicyToml {
-            n_obs_steps: 2,
-            n_action_steps: 8,
+            n_obs_steps: d.n_obs_steps,
+            n_action_steps: d.n_action_steps,
         }
     }
 }

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use crossway_core::config::{PolicyConfig, ScheduleConfig, UnetConfig};
-use crossway_core::model_file::{self, TensorData};
+use crossway_core::model_file::{self, Model, TensorData};
 use crossway_core::params::{for_each_tensor, Layer, Param};
 
 /// A tensor in canonical order, owned.
@@ -67,12 +67,14 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     result.with_context(|| format!("writing {}", path.display()))
 }
 
-/// Reads a model file into memory and checks it; errors name the file.
+/// Reads a model file into memory; [`parse_model`] then checks it.
 pub fn read_model(path: &Path) -> Result<Vec<u8>> {
-    let bytes = fs::read(path).with_context(|| format!("reading model {}", path.display()))?;
-    crossway_core::model_file::Model::parse(&bytes)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    Ok(bytes)
+    fs::read(path).with_context(|| format!("reading model {}", path.display()))
+}
+
+/// Parses model bytes read from `path`; errors name the file.
+pub fn parse_model<'a>(path: &Path, bytes: &'a [u8]) -> Result<Model<'a>> {
+    Model::parse(bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
 
 /// Tensors with PyTorch-style random weights (uniform in `±1/sqrt(fan_in)` for weights and

@@ -9,7 +9,7 @@ use crossway_core::rng::{GaussianRng, NoiseSource};
 use crossway_core::sampler::{sample, sampler_scratch_len, SamplerConfig};
 use crossway_core::schedule::SchedulerKind;
 
-use crate::model_io::{encode, random_tensors, read_model};
+use crate::model_io::{encode, parse_model, random_tensors, read_model};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum Preset {
@@ -53,8 +53,7 @@ fn measure(budget: Duration, mut f: impl FnMut() -> Result<()>) -> Result<(Durat
     Ok((times[times.len() / 2], times.len()))
 }
 
-fn bench_model(label: &str, bytes: &[u8], seconds: f64, steps: u32) -> Result<()> {
-    let model = Model::parse(bytes)?;
+fn bench_model(label: &str, model: &Model<'_>, seconds: f64, steps: u32) -> Result<()> {
     let unet = model.unet()?;
     let schedule = model.schedule()?;
     let u = model.header().unet.clone();
@@ -114,7 +113,12 @@ pub fn run(preset: Preset, model: Option<&Path>, seconds: f64, steps: u32) -> Re
     );
     if let Some(p) = model {
         let bytes = read_model(p)?;
-        return bench_model(&p.display().to_string(), &bytes, seconds, steps);
+        return bench_model(
+            &p.display().to_string(),
+            &parse_model(p, &bytes)?,
+            seconds,
+            steps,
+        );
     }
     let presets = match preset {
         Preset::All => vec![Preset::Edge, Preset::Pusht],
@@ -131,7 +135,7 @@ pub fn run(preset: Preset, model: Option<&Path>, seconds: f64, steps: u32) -> Re
         )?;
         drop(tensors);
         let label = format!("{p:?}").to_lowercase();
-        bench_model(&label, &bytes, seconds, steps)?;
+        bench_model(&label, &Model::parse(&bytes)?, seconds, steps)?;
     }
     Ok(())
 }

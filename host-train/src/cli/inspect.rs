@@ -2,15 +2,14 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use anyhow::Result;
-use crossway_core::model_file::Model;
 use crossway_core::params::unet_param_count;
 use crossway_core::sampler::sampler_scratch_len;
 
-use crate::model_io::read_model;
+use crate::model_io::{parse_model, read_model};
 
 pub fn run(path: &Path) -> Result<()> {
     let bytes = read_model(path)?;
-    let model = Model::parse(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let model = parse_model(path, &bytes)?;
     let h = model.header();
     let u = &h.unet;
     let mut out = String::new();

@@ -2,14 +2,13 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
-use crossway_core::model_file::Model;
 use crossway_core::rng::GaussianRng;
 use crossway_core::sampler::{sample, sampler_scratch_len, Observer, SamplerConfig, Step};
 use crossway_core::schedule::SchedulerKind;
 use serde::{Deserialize, Serialize};
 
 use super::SchedulerArg;
-use crate::model_io::{read_model, write_atomic};
+use crate::model_io::{parse_model, read_model, write_atomic};
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -40,8 +39,7 @@ pub fn run(
     trace_path: Option<&Path>,
 ) -> Result<()> {
     let bytes = read_model(model_path)?;
-    let model =
-        Model::parse(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", model_path.display()))?;
+    let model = parse_model(model_path, &bytes)?;
     let text = std::fs::read_to_string(cond_path)
         .with_context(|| format!("reading {}", cond_path.display()))?;
     let cond: CondFile = serde_json::from_str(&text).with_context(|| {
