@@ -209,7 +209,11 @@ impl UnetConfig {
         let _ = for_each_unet_layer(self, &mut |layer, w, _| {
             let uses = match layer {
                 Layer::BlockConv { norm: true, .. } | Layer::FinalBlock { norm: true } => 0,
-                Layer::ActionNormalizer => 0,
+                Layer::ActionNormalizer
+                | Layer::ObsNormalizer
+                | Layer::TrunkConv { .. }
+                | Layer::Keypoints
+                | Layer::ImageFc => 0,
                 Layer::StepLinear { .. } | Layer::BlockCond { .. } => 1,
                 Layer::BlockConv { stage, .. } | Layer::BlockResidual { stage, .. } => {
                     block_len(stage)
@@ -296,5 +300,241 @@ impl Default for PolicyConfig {
             n_obs_steps: 2,
             n_action_steps: 8,
         }
+    }
+}
+
+/// Most conv stages a plain image trunk may have.
+pub const MAX_STAGES: usize = 8;
+/// Channels per GroupNorm group in the image trunk: the reference swaps every BatchNorm(C)
+/// for GroupNorm(C / 16, C).
+pub const TRUNK_GROUP_CHANNELS: u32 = 16;
+
+/// The convolutional trunk of the image encoder.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Trunk {
+    /// Conv stages, each `Conv2d(k, stride, padding k/2) -> GroupNorm(C/16) -> ReLU`: the
+    /// microcontroller-sized trunk.
+    Plain {
+        widths: Vec<u32, MAX_STAGES>,
+        strides: Vec<u32, MAX_STAGES>,
+        kernel_size: u32,
+    },
+    /// torchvision's ResNet-18 without its pooling and classifier, every BatchNorm replaced by
+    /// GroupNorm(C/16, C) and convolutions without bias, as the reference builds it.
+    ResNet18,
+}
+
+/// The per-frame image encoder (model.md §2): crop, trunk, spatial softmax, Linear -> ReLU.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ImageEncoderConfig {
+    /// Side of the stored square RGB frame (96), given as `u8` HWC.
+    pub frame_size: u32,
+    /// Side of the centre crop the trunk sees (84); training crops at random offsets.
+    pub crop_size: u32,
+    pub trunk: Trunk,
+    /// Spatial-softmax keypoints (`Conv2d(C, K, 1)`), giving `2 K` expected coordinates.
+    pub keypoints: u32,
+    /// Width of `Linear(2 K, feature_dim) -> ReLU`.
+    pub feature_dim: u32,
+}
+
+/// How one observation frame becomes features: the normalized low-dim state first, then the
+/// image features. The U-Net condition is `n_obs_steps` such vectors, frame-major.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct EncoderConfig {
+    /// Low-dim state values per frame (agent_pos: 2; a keypoint observation: more).
+    pub low_dim: u32,
+    pub image: Option<ImageEncoderConfig>,
+}
+
+/// One conv layer of the image trunk, as the trunk graph runs it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv2dGeom {
+    pub c_in: usize,
+    pub c_out: usize,
+    pub kernel: usize,
+    pub stride: usize,
+    pub padding: usize,
+}
+
+impl Conv2dGeom {
+    /// Output side for a square input of side `size` (PyTorch's formula).
+    pub fn out_size(&self, size: usize) -> usize {
+        (size + 2 * self.padding - self.kernel) / self.stride + 1
+    }
+}
+
+/// ResNet-18's stage widths and the strides of their first blocks.
+pub const RESNET18_STAGES: [(u32, u32); 4] = [(64, 1), (128, 2), (256, 2), (512, 2)];
+
+impl ImageEncoderConfig {
+    /// Channels and side of the trunk's output.
+    pub fn trunk_output(&self) -> (usize, usize) {
+        let mut c = 3;
+        let mut s = self.crop_size as usize;
+        crate::params::for_each_trunk_conv(self, &mut |_, g: Conv2dGeom, size_in| {
+            c = g.c_out;
+            s = g.out_size(size_in);
+            Ok::<(), ()>(())
+        })
+        .ok();
+        (c, s)
+    }
+
+    /// Largest `channels * h * w` of any trunk activation, the crop included.
+    pub fn max_activation_len(&self) -> usize {
+        let crop = self.crop_size as usize;
+        let mut m = 3 * crop * crop;
+        crate::params::for_each_trunk_conv(self, &mut |_, g: Conv2dGeom, size_in| {
+            let s = g.out_size(size_in);
+            m = m.max(g.c_out * s * s);
+            Ok::<(), ()>(())
+        })
+        .ok();
+        m
+    }
+
+    /// Multiply-accumulates of one frame through trunk, keypoints and the linear layer.
+    pub fn macs(&self) -> u64 {
+        let mut total = 0u64;
+        crate::params::for_each_trunk_conv(self, &mut |_, g: Conv2dGeom, size_in| {
+            let s = g.out_size(size_in) as u64;
+            total += s * s * (g.c_out * g.c_in * g.kernel * g.kernel) as u64;
+            Ok::<(), ()>(())
+        })
+        .ok();
+        let (c, s) = self.trunk_output();
+        let k = self.keypoints as u64;
+        total + (s * s) as u64 * c as u64 * k + 2 * k * self.feature_dim as u64
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        for (field, v) in [
+            ("frame_size", self.frame_size),
+            ("crop_size", self.crop_size),
+            ("keypoints", self.keypoints),
+            ("feature_dim", self.feature_dim),
+        ] {
+            if v == 0 {
+                return Err(ConfigError::Zero { field });
+            }
+            if v > 4096 {
+                return Err(ConfigError::TooLarge {
+                    field,
+                    value: v as u64,
+                    max: 4096,
+                });
+            }
+        }
+        if self.crop_size > self.frame_size {
+            return Err(ConfigError::TooLarge {
+                field: "crop_size",
+                value: self.crop_size as u64,
+                max: self.frame_size as u64,
+            });
+        }
+        if let Trunk::Plain {
+            widths,
+            strides,
+            kernel_size,
+        } = &self.trunk
+        {
+            if widths.is_empty() {
+                return Err(ConfigError::Zero {
+                    field: "trunk.widths",
+                });
+            }
+            if widths.len() != strides.len() {
+                return Err(ConfigError::StageCount {
+                    widths: widths.len(),
+                    strides: strides.len(),
+                });
+            }
+            if *kernel_size == 0 || kernel_size % 2 == 0 || *kernel_size > 15 {
+                return Err(ConfigError::EvenKernel {
+                    kernel_size: *kernel_size,
+                });
+            }
+            for &w in widths {
+                if w == 0 || w % TRUNK_GROUP_CHANNELS != 0 || w > 4096 {
+                    return Err(ConfigError::ChannelsNotDivisible {
+                        channels: w,
+                        n_groups: TRUNK_GROUP_CHANNELS,
+                    });
+                }
+            }
+            for &s in strides {
+                if s == 0 || s > 4 {
+                    return Err(ConfigError::Zero {
+                        field: "trunk.strides (1..=4)",
+                    });
+                }
+            }
+        }
+        let mut size = self.crop_size as usize;
+        let mut ok = true;
+        crate::params::for_each_trunk_conv(self, &mut |_, g: Conv2dGeom, size_in| {
+            if size_in + 2 * g.padding < g.kernel {
+                ok = false;
+            }
+            size = g.out_size(size_in);
+            Ok::<(), ()>(())
+        })
+        .ok();
+        if !ok || size == 0 {
+            return Err(ConfigError::Zero {
+                field: "trunk output size (crop too small for the trunk)",
+            });
+        }
+        let m = self.max_activation_len() as u64;
+        if m > (u32::MAX / 16) as u64 {
+            return Err(ConfigError::TooLarge {
+                field: "trunk activations",
+                value: m,
+                max: (u32::MAX / 16) as u64,
+            });
+        }
+        Ok(())
+    }
+}
+
+impl EncoderConfig {
+    /// Features of one frame: `low_dim + feature_dim`.
+    pub fn frame_features(&self) -> usize {
+        self.low_dim as usize + self.image.as_ref().map_or(0, |i| i.feature_dim as usize)
+    }
+
+    /// Checks the encoder and that its output is the U-Net's condition for `n_obs` frames.
+    pub fn validate(&self, n_obs: u32, unet: &UnetConfig) -> Result<(), ConfigError> {
+        if self.low_dim > MAX_DIM {
+            return Err(ConfigError::TooLarge {
+                field: "low_dim",
+                value: self.low_dim as u64,
+                max: MAX_DIM as u64,
+            });
+        }
+        if let Some(img) = &self.image {
+            img.validate()?;
+        }
+        if self.frame_features() == 0 {
+            return Err(ConfigError::Zero {
+                field: "encoder features (low_dim + feature_dim)",
+            });
+        }
+        let expected = self.frame_features() as u64 * n_obs as u64;
+        if expected != unet.global_cond_dim as u64 {
+            return Err(ConfigError::CondMismatch {
+                encoder: expected,
+                unet: unet.global_cond_dim,
+            });
+        }
+        Ok(())
+    }
+
+    /// f32 elements of scratch for encoding one frame.
+    pub fn scratch_len(&self) -> usize {
+        self.image.as_ref().map_or(0, |img| {
+            crate::encoder::image_act_scratch_len(img) + 2 * img.keypoints as usize
+        })
     }
 }

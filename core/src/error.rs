@@ -19,6 +19,10 @@ pub enum ConfigError {
     EvenKernel { kernel_size: u32 },
     /// The sinusoidal step embedding needs an even width of at least 4 (`half - 1 > 0`).
     StepEmbedDim { dim: u32 },
+    /// A plain image trunk lists a different number of widths and strides.
+    StageCount { widths: usize, strides: usize },
+    /// The encoder's features for all observation frames differ from the U-Net's condition.
+    CondMismatch { encoder: u64, unet: u32 },
     /// A size exceeds what the format or the int32 accumulators support.
     TooLarge {
         field: &'static str,
@@ -143,6 +147,14 @@ impl fmt::Display for ConfigError {
             ConfigError::TooLarge { field, value, max } => {
                 write!(f, "{field} = {value} exceeds the maximum {max}")
             }
+            ConfigError::StageCount { widths, strides } => write!(
+                f,
+                "image trunk has {widths} widths but {strides} strides"
+            ),
+            ConfigError::CondMismatch { encoder, unet } => write!(
+                f,
+                "encoder gives {encoder} condition values for all frames, the U-Net's global_cond_dim is {unet}"
+            ),
         }
     }
 }

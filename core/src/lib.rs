@@ -2,6 +2,8 @@
 //! Crossway Diffusion policies on microcontrollers.
 //!
 //! - [`unet`]: the conditional 1-D U-Net of the reference, as one graph over a kernel set.
+//! - [`encoder`]: the observation encoder (plain conv trunk or ResNet-18, spatial softmax).
+//! - [`policy`]: observation to actions, the whole loop a controller runs.
 //! - [`nn`]: stateless f32 kernels (conv, transposed conv, GroupNorm + Mish, linear).
 //! - [`schedule`], [`sampler`]: `squaredcos_cap_v2`, DDPM and DDIM with diffusers semantics.
 //! - [`model_file`]: the model file, parsed and read in place (weights stay in flash).
@@ -55,11 +57,13 @@
 
 pub mod config;
 pub mod crc;
+pub mod encoder;
 pub mod error;
 pub mod model_file;
 pub mod nn;
 pub mod normalizer;
 pub mod params;
+pub mod policy;
 pub mod rng;
 pub mod sampler;
 pub mod schedule;

@@ -1,9 +1,10 @@
-//! The model file, format version 1, read in place from a byte slice.
+//! The model file, format version 2 (version 1, without an encoder, is still read), read in
+//! place from a byte slice.
 //!
 //! ```text
 //! offset  size  field
 //!      0     4  magic "CRWY"
-//!      4     2  format version (u16 LE) = 1
+//!      4     2  format version (u16 LE) = 2
 //!      6     2  flags, 0
 //!      8     4  header length H (u32 LE): postcard Header followed by H's tensor entries
 //!     12     4  data offset D (u32 LE), a multiple of 16
@@ -12,7 +13,7 @@
 //!     24     H  postcard `Header`, then `tensor_count` postcard `TensorEntry`s
 //!      D  L-D  tensor data, little-endian, in the order of the table
 //! ```
-//! The table must list exactly the tensors of [`crate::params::for_each_tensor`] for the
+//! The table must list exactly the tensors of [`crate::params::for_each_model_tensor`] for the
 //! header's configuration, in that order, contiguous from the start of the data section.
 //! Bytes after `L` are ignored (flash past the end of the image).
 
@@ -20,19 +21,20 @@ use core::fmt::Write as _;
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{PolicyConfig, ScheduleConfig, UnetConfig};
+use crate::config::{EncoderConfig, PolicyConfig, ScheduleConfig, UnetConfig};
+use crate::encoder::Encoder;
 use crate::crc::Crc32;
 use crate::error::{Error, ModelFileError};
 use crate::nn::F32Slice;
 use crate::normalizer::Normalizer;
-use crate::params::{for_each_tensor, Shape};
+use crate::params::{for_each_encoder_tensor, for_each_model_tensor, Shape};
 use crate::schedule::Schedule;
 use crate::unet::Unet;
 
 /// The first four bytes of every model file.
 pub const MAGIC: [u8; 4] = *b"CRWY";
-/// The format version this core reads and writes.
-pub const FORMAT_VERSION: u16 = 1;
+/// The format version this core writes; it also reads version 1.
+pub const FORMAT_VERSION: u16 = 2;
 /// Bytes of the fixed prelude before the postcard header.
 pub const PRELUDE_LEN: usize = 24;
 /// Alignment of the data section within the file.
@@ -46,7 +48,18 @@ pub struct Header {
     pub unet: UnetConfig,
     pub schedule: ScheduleConfig,
     pub policy: PolicyConfig,
+    /// The observation encoder; `None` when the condition is given as features (imported U-Nets).
+    pub encoder: Option<EncoderConfig>,
     pub tensor_count: u32,
+}
+
+/// The version 1 header: no encoder.
+#[derive(Deserialize)]
+struct HeaderV1 {
+    unet: UnetConfig,
+    schedule: ScheduleConfig,
+    policy: PolicyConfig,
+    tensor_count: u32,
 }
 
 /// Element type of a stored tensor.
@@ -104,7 +117,7 @@ impl<'a> Model<'a> {
             return Err(ModelFileError::BadMagic(magic));
         }
         let version = u16::from_le_bytes([bytes[4], bytes[5]]);
-        if version != FORMAT_VERSION {
+        if version != FORMAT_VERSION && version != 1 {
             return Err(ModelFileError::UnsupportedVersion {
                 found: version,
                 supported: FORMAT_VERSION,
@@ -137,10 +150,26 @@ impl<'a> Model<'a> {
         if stored != computed {
             return Err(ModelFileError::ChecksumMismatch { stored, computed });
         }
-        let (header, table) = postcard::take_from_bytes::<Header>(&bytes[PRELUDE_LEN..header_end])
-            .map_err(|_| ModelFileError::MalformedHeader)?;
+        let raw = &bytes[PRELUDE_LEN..header_end];
+        let (header, table) = if version == 1 {
+            let (h, t) = postcard::take_from_bytes::<HeaderV1>(raw)
+                .map_err(|_| ModelFileError::MalformedHeader)?;
+            let header = Header {
+                unet: h.unet,
+                schedule: h.schedule,
+                policy: h.policy,
+                encoder: None,
+                tensor_count: h.tensor_count,
+            };
+            (header, t)
+        } else {
+            postcard::take_from_bytes::<Header>(raw).map_err(|_| ModelFileError::MalformedHeader)?
+        };
         header.unet.validate()?;
         header.schedule.validate()?;
+        if let Some(enc) = &header.encoder {
+            enc.validate(header.policy.n_obs_steps, &header.unet)?;
+        }
         let data = &bytes[data_offset..file_len];
         let model = Model {
             header,
@@ -158,7 +187,8 @@ impl<'a> Model<'a> {
         let mut index = 0u32;
         let mut offset = 0usize;
         let mut expected_name = heapless::String::<MAX_NAME_LEN>::new();
-        for_each_tensor(&self.header.unet, &mut |name, shape: Shape| {
+        let h = &self.header;
+        for_each_model_tensor(&h.unet, h.encoder.as_ref(), &mut |name, shape: Shape| {
             let (entry, tail) = postcard::take_from_bytes::<TensorEntry<'_>>(rest)
                 .map_err(|_| ModelFileError::MalformedTensorEntry { index })?;
             rest = tail;
@@ -233,11 +263,33 @@ impl<'a> Model<'a> {
         Normalizer::from_parts(self.f32s(0, a), self.f32s(a, a))
     }
 
+    /// f32 values of the encoder's tensors (0 without an encoder).
+    fn encoder_len(&self) -> usize {
+        let mut n = 0u64;
+        if let Some(enc) = &self.header.encoder {
+            let _ = for_each_encoder_tensor(enc, &mut |_, s| {
+                n += s.numel();
+                Ok::<(), ()>(())
+            });
+        }
+        n as usize
+    }
+
+    /// The f32 observation encoder, if the model has one.
+    pub fn encoder(&self) -> Result<Option<Encoder<'a>>, Error> {
+        let Some(enc) = &self.header.encoder else {
+            return Ok(None);
+        };
+        let a = self.header.unet.action_dim as usize;
+        Encoder::new(enc.clone(), self.f32s(2 * a, self.encoder_len())).map(Some)
+    }
+
     /// The f32 U-Net over the parameters in the file.
     pub fn unet(&self) -> Result<Unet<'a>, Error> {
         let a = self.header.unet.action_dim as usize;
-        let n = self.data.len() / 4 - 2 * a;
-        Unet::new(self.header.unet.clone(), self.f32s(2 * a, n))
+        let start = 2 * a + self.encoder_len();
+        let n = self.data.len() / 4 - start;
+        Unet::new(self.header.unet.clone(), self.f32s(start, n))
     }
 
     /// The training noise schedule.
@@ -356,33 +408,49 @@ fn encode(
     Ok(file_len)
 }
 
-fn header_for(
-    unet: &UnetConfig,
-    schedule: &ScheduleConfig,
-    policy: &PolicyConfig,
-    n: usize,
-) -> Header {
-    Header {
-        unet: unet.clone(),
-        schedule: schedule.clone(),
-        policy: policy.clone(),
-        tensor_count: n as u32,
+/// The configurations a model file stores.
+#[derive(Clone, Copy, Debug)]
+pub struct Configs<'c> {
+    pub unet: &'c UnetConfig,
+    pub schedule: &'c ScheduleConfig,
+    pub policy: &'c PolicyConfig,
+    pub encoder: Option<&'c EncoderConfig>,
+}
+
+impl Configs<'_> {
+    fn header(&self, n: usize) -> Header {
+        Header {
+            unet: self.unet.clone(),
+            schedule: self.schedule.clone(),
+            policy: self.policy.clone(),
+            encoder: self.encoder.cloned(),
+            tensor_count: n as u32,
+        }
     }
 }
 
-/// Bytes [`write`] needs for these configurations and tensors.
+/// Bytes [`write`] needs for a model without an encoder.
 pub fn encoded_len(
     unet: &UnetConfig,
     schedule: &ScheduleConfig,
     policy: &PolicyConfig,
     tensors: &[TensorData<'_>],
 ) -> Result<usize, WriteError> {
-    let header = header_for(unet, schedule, policy, tensors.len());
-    encode(&header, tensors, &mut [], true)
+    let configs = Configs {
+        unet,
+        schedule,
+        policy,
+        encoder: None,
+    };
+    encoded_len_of(&configs, tensors)
 }
 
-/// Writes a model file into `out` and checks it by parsing it back. `tensors` must be those of
-/// [`crate::params::for_each_tensor`], in that order. Returns the file length.
+/// Bytes [`write_configs`] needs.
+pub fn encoded_len_of(configs: &Configs<'_>, tensors: &[TensorData<'_>]) -> Result<usize, WriteError> {
+    encode(&configs.header(tensors.len()), tensors, &mut [], true)
+}
+
+/// Writes a model file without an encoder; see [`write_configs`].
 pub fn write(
     unet: &UnetConfig,
     schedule: &ScheduleConfig,
@@ -390,7 +458,23 @@ pub fn write(
     tensors: &[TensorData<'_>],
     out: &mut [u8],
 ) -> Result<usize, WriteError> {
-    let header = header_for(unet, schedule, policy, tensors.len());
+    let configs = Configs {
+        unet,
+        schedule,
+        policy,
+        encoder: None,
+    };
+    write_configs(&configs, tensors, out)
+}
+
+/// Writes a model file into `out` and checks it by parsing it back. `tensors` must be those of
+/// [`crate::params::for_each_model_tensor`], in that order. Returns the file length.
+pub fn write_configs(
+    configs: &Configs<'_>,
+    tensors: &[TensorData<'_>],
+    out: &mut [u8],
+) -> Result<usize, WriteError> {
+    let header = configs.header(tensors.len());
     let needed = encode(&header, tensors, &mut [], true)?;
     if out.len() < needed {
         return Err(WriteError::BufferTooSmall {

@@ -6,7 +6,7 @@
 
 use core::fmt;
 
-use crate::config::UnetConfig;
+use crate::config::{Conv2dGeom, EncoderConfig, ImageEncoderConfig, Trunk, UnetConfig, RESNET18_STAGES};
 
 /// A tensor shape of rank 1 to 4.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -86,11 +86,32 @@ pub enum Param {
     Bias,
 }
 
+/// One convolution of the image trunk.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TrunkConv {
+    /// Stage `i` of a [`Trunk::Plain`] trunk.
+    Plain { stage: u8 },
+    /// ResNet-18's 7x7 stem (followed by max pooling).
+    Stem,
+    /// `conv1` or `conv2` (`conv` 0 or 1) of block `block` of ResNet stage `stage` (`layer{stage+1}`).
+    Block { stage: u8, block: u8, conv: u8 },
+    /// The 1x1 shortcut of the first block of a ResNet stage that changes size.
+    Downsample { stage: u8 },
+}
+
 /// One layer that owns parameters.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Layer {
     /// The action normalizer (`scale`, `offset`): stored first in the model file.
     ActionNormalizer,
+    /// The low-dim observation normalizer (`scale`, `offset`).
+    ObsNormalizer,
+    /// A trunk convolution (`norm = false`) or the GroupNorm after it (`norm = true`).
+    TrunkConv { conv: TrunkConv, norm: bool },
+    /// The spatial-softmax keypoint projection `Conv2d(C, K, 1)`.
+    Keypoints,
+    /// `Linear(2 K, feature_dim)` after the spatial softmax.
+    ImageFc,
     /// `diffusion_step_encoder.{1,3}`: the Linear layers of the step MLP.
     StepLinear { index: u8 },
     /// Conv (`norm = false`) or GroupNorm (`norm = true`) of `Conv1dBlock` `conv` (0 or 1).
@@ -152,6 +173,43 @@ impl fmt::Display for NameDisplay {
                 Param::Weight => write!(f, "normalizer.action.scale"),
                 Param::Bias => write!(f, "normalizer.action.offset"),
             },
+            Layer::ObsNormalizer => match name.param {
+                Param::Weight => write!(f, "normalizer.obs.scale"),
+                Param::Bias => write!(f, "normalizer.obs.offset"),
+            },
+            Layer::TrunkConv { conv, norm } => {
+                let (conv_name, norm_name) = match conv {
+                    TrunkConv::Plain { .. } => ("conv", "norm"),
+                    _ => ("conv", "bn"),
+                };
+                match conv {
+                    TrunkConv::Plain { stage } => {
+                        let part = if norm { norm_name } else { conv_name };
+                        write!(f, "obs_encoder.trunk.{stage}.{part}.{wb}")
+                    }
+                    TrunkConv::Stem => {
+                        let part = if norm { "bn1" } else { "conv1" };
+                        write!(f, "obs_encoder.backbone.{part}.{wb}")
+                    }
+                    TrunkConv::Block { stage, block, conv } => {
+                        let part = if norm { "bn" } else { "conv" };
+                        write!(
+                            f,
+                            "obs_encoder.backbone.layer{}.{block}.{part}{}.{wb}",
+                            stage + 1,
+                            conv + 1
+                        )
+                    }
+                    TrunkConv::Downsample { stage } => write!(
+                        f,
+                        "obs_encoder.backbone.layer{}.0.downsample.{}.{wb}",
+                        stage + 1,
+                        norm as u8
+                    ),
+                }
+            }
+            Layer::Keypoints => write!(f, "obs_encoder.keypoints.{wb}"),
+            Layer::ImageFc => write!(f, "obs_encoder.fc.{wb}"),
             Layer::StepLinear { index } => write!(f, "diffusion_step_encoder.{index}.{wb}"),
             Layer::BlockConv {
                 stage: s,
@@ -189,14 +247,176 @@ impl fmt::Display for NameDisplay {
     }
 }
 
-/// Calls `f` for every tensor of the model file in order: the action normalizer, then the
-/// U-Net parameters in the order the forward pass uses them. Stops at the first error of `f`.
+/// Calls `f` for every tensor of a model file without an observation encoder: the action
+/// normalizer, then the U-Net parameters in forward order. Stops at the first error of `f`.
 pub fn for_each_tensor<E>(
     cfg: &UnetConfig,
     f: &mut impl FnMut(TensorName, Shape) -> Result<(), E>,
 ) -> Result<(), E> {
+    for_each_model_tensor(cfg, None, f)
+}
+
+/// Calls `f(conv, geometry, input_side)` for each trunk convolution in forward order.
+pub fn for_each_trunk_conv<E>(
+    img: &ImageEncoderConfig,
+    f: &mut impl FnMut(TrunkConv, Conv2dGeom, usize) -> Result<(), E>,
+) -> Result<(), E> {
+    let mut size = img.crop_size as usize;
+    match &img.trunk {
+        Trunk::Plain {
+            widths,
+            strides,
+            kernel_size,
+        } => {
+            let mut c_in = 3;
+            for (i, (&w, &s)) in widths.iter().zip(strides).enumerate() {
+                let g = Conv2dGeom {
+                    c_in,
+                    c_out: w as usize,
+                    kernel: *kernel_size as usize,
+                    stride: s as usize,
+                    padding: *kernel_size as usize / 2,
+                };
+                f(TrunkConv::Plain { stage: i as u8 }, g, size)?;
+                size = g.out_size(size);
+                c_in = w as usize;
+            }
+        }
+        Trunk::ResNet18 => {
+            let stem = Conv2dGeom {
+                c_in: 3,
+                c_out: 64,
+                kernel: 7,
+                stride: 2,
+                padding: 3,
+            };
+            f(TrunkConv::Stem, stem, size)?;
+            // Stem, then MaxPool2d(3, stride 2, padding 1).
+            size = resnet_pool_out(stem.out_size(size));
+            let mut c_in = 64;
+            for (si, &(w, stride)) in RESNET18_STAGES.iter().enumerate() {
+                let w = w as usize;
+                for block in 0..2u8 {
+                    let s = if block == 0 { stride as usize } else { 1 };
+                    let conv = |conv: u8, c_in, stride| {
+                        (
+                            TrunkConv::Block {
+                                stage: si as u8,
+                                block,
+                                conv,
+                            },
+                            Conv2dGeom {
+                                c_in,
+                                c_out: w,
+                                kernel: 3,
+                                stride,
+                                padding: 1,
+                            },
+                        )
+                    };
+                    let (n1, g1) = conv(0, c_in, s);
+                    f(n1, g1, size)?;
+                    let mid = g1.out_size(size);
+                    let (n2, g2) = conv(1, w, 1);
+                    f(n2, g2, mid)?;
+                    if s != 1 || c_in != w {
+                        let g = Conv2dGeom {
+                            c_in,
+                            c_out: w,
+                            kernel: 1,
+                            stride: s,
+                            padding: 0,
+                        };
+                        f(TrunkConv::Downsample { stage: si as u8 }, g, size)?;
+                    }
+                    size = mid;
+                    c_in = w;
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Side after ResNet's `MaxPool2d(3, stride 2, padding 1)`.
+pub fn resnet_pool_out(size: usize) -> usize {
+    (size + 2 - 3) / 2 + 1
+}
+
+/// Calls `f` for every tensor of the observation encoder in forward order: the low-dim
+/// normalizer (if there is low-dim state), the trunk, the keypoint projection, the linear layer.
+pub fn for_each_encoder_tensor<E>(
+    enc: &EncoderConfig,
+    f: &mut impl FnMut(TensorName, Shape) -> Result<(), E>,
+) -> Result<(), E> {
+    let mut both = |layer, w: Shape, b: Option<Shape>| -> Result<(), E> {
+        f(
+            TensorName {
+                layer,
+                param: Param::Weight,
+            },
+            w,
+        )?;
+        match b {
+            Some(b) => f(
+                TensorName {
+                    layer,
+                    param: Param::Bias,
+                },
+                b,
+            ),
+            None => Ok(()),
+        }
+    };
+    if enc.low_dim > 0 {
+        let d = enc.low_dim as usize;
+        both(Layer::ObsNormalizer, Shape::of([d]), Some(Shape::of([d])))?;
+    }
+    let Some(img) = &enc.image else {
+        return Ok(());
+    };
+    let conv_bias = matches!(img.trunk, Trunk::Plain { .. });
+    for_each_trunk_conv(img, &mut |conv, g, _| {
+        let co = g.c_out;
+        both(
+            Layer::TrunkConv { conv, norm: false },
+            Shape::of([co, g.c_in, g.kernel, g.kernel]),
+            conv_bias.then(|| Shape::of([co])),
+        )?;
+        both(
+            Layer::TrunkConv { conv, norm: true },
+            Shape::of([co]),
+            Some(Shape::of([co])),
+        )
+    })?;
+    let (c, _) = img.trunk_output();
+    let k = img.keypoints as usize;
+    both(
+        Layer::Keypoints,
+        Shape::of([k, c, 1, 1]),
+        Some(Shape::of([k])),
+    )?;
+    let fd = img.feature_dim as usize;
+    both(
+        Layer::ImageFc,
+        Shape::of([fd, 2 * k]),
+        Some(Shape::of([fd])),
+    )
+}
+
+/// Calls `f` for every tensor of a model file in order: the action normalizer, the
+/// observation encoder (if any), then the U-Net parameters in forward order.
+pub fn for_each_model_tensor<E>(
+    cfg: &UnetConfig,
+    encoder: Option<&EncoderConfig>,
+    f: &mut impl FnMut(TensorName, Shape) -> Result<(), E>,
+) -> Result<(), E> {
     let a = cfg.action_dim as usize;
-    let mut emit = |layer: Layer, w: Shape, b: Shape| -> Result<(), E> {
+    let pair = |f: &mut dyn FnMut(TensorName, Shape) -> Result<(), E>,
+                layer: Layer,
+                w: Shape,
+                b: Shape|
+     -> Result<(), E> {
         f(
             TensorName {
                 layer,
@@ -212,8 +432,11 @@ pub fn for_each_tensor<E>(
             b,
         )
     };
-    emit(Layer::ActionNormalizer, Shape::of([a]), Shape::of([a]))?;
-    for_each_unet_layer(cfg, &mut emit)
+    pair(f, Layer::ActionNormalizer, Shape::of([a]), Shape::of([a]))?;
+    if let Some(enc) = encoder {
+        for_each_encoder_tensor(enc, f)?;
+    }
+    for_each_unet_layer(cfg, &mut |layer, w, b| pair(f, layer, w, b))
 }
 
 /// Calls `f(layer, weight_shape, bias_shape)` for each parameterised U-Net layer in forward order.

@@ -1,7 +1,13 @@
 //! `crossway-train`: host tools for Crossway policies: the `crossway` command line, the
-//! safetensors importer and model-file writing. Training with burn comes with the trainer.
+//! safetensors importer, model-file writing, and the burn trainer (model, data, training,
+//! export).
 
 pub mod cli;
 pub mod config_file;
+pub mod data;
+pub mod export;
 pub mod import;
+pub mod model;
 pub mod model_io;
+pub mod rng;
+pub mod train;

@@ -24,6 +24,19 @@ pub fn encode(
     policy: &PolicyConfig,
     tensors: &[NamedTensor],
 ) -> Result<Vec<u8>> {
+    encode_configs(
+        &model_file::Configs {
+            unet,
+            schedule,
+            policy,
+            encoder: None,
+        },
+        tensors,
+    )
+}
+
+/// Encodes a model file (with or without an encoder) from tensors in file order.
+pub fn encode_configs(configs: &model_file::Configs<'_>, tensors: &[NamedTensor]) -> Result<Vec<u8>> {
     let views: Vec<TensorData> = tensors
         .iter()
         .map(|t| TensorData {
@@ -32,10 +45,10 @@ pub fn encode(
             data: &t.data,
         })
         .collect();
-    let len = model_file::encoded_len(unet, schedule, policy, &views)
+    let len = model_file::encoded_len_of(configs, &views)
         .map_err(|e| anyhow::anyhow!("encoding model file: {e}"))?;
     let mut out = vec![0u8; len];
-    model_file::write(unet, schedule, policy, &views, &mut out)
+    model_file::write_configs(configs, &views, &mut out)
         .map_err(|e| anyhow::anyhow!("encoding model file: {e}"))?;
     Ok(out)
 }

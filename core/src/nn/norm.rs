@@ -1,14 +1,15 @@
 use super::{mish, F32Slice};
 
 /// GroupNorm (PyTorch semantics: biased variance, eps 1e-5, per-channel affine) followed by
-/// Mish, in place on `x` of shape `(channels, len)`.
-pub fn group_norm_mish(
+/// `act`, in place on `x` of shape `(channels, len)`.
+pub fn group_norm_act(
     x: &mut [f32],
     channels: usize,
     len: usize,
     groups: usize,
     gamma: F32Slice<'_>,
     beta: F32Slice<'_>,
+    act: impl Fn(f32) -> f32,
 ) {
     let per_group = channels / groups;
     let n = (per_group * len) as f32;
@@ -23,8 +24,26 @@ pub fn group_norm_mish(
             let a = gamma.get(c) * inv;
             let b = beta.get(c) - mean * a;
             for v in row {
-                *v = mish(*v * a + b);
+                *v = act(*v * a + b);
             }
         }
     }
+}
+
+/// GroupNorm followed by Mish (the U-Net's `Conv1dBlock` tail).
+pub fn group_norm_mish(
+    x: &mut [f32],
+    channels: usize,
+    len: usize,
+    groups: usize,
+    gamma: F32Slice<'_>,
+    beta: F32Slice<'_>,
+) {
+    group_norm_act(x, channels, len, groups, gamma, beta, mish)
+}
+
+/// ReLU.
+#[inline(always)]
+pub fn relu(v: f32) -> f32 {
+    v.max(0.0)
 }

@@ -73,6 +73,28 @@ enum Command {
         #[arg(long)]
         trace: Option<PathBuf>,
     },
+    /// Train a Crossway (or plain Diffusion Policy) model on a diffusion_policy zarr dataset.
+    Train {
+        /// TOML config; its `preset` (edge, lowdim, paper) supplies what it leaves out.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Run directory: config, metrics, checkpoints and figures.
+        #[arg(long)]
+        out: PathBuf,
+        /// Continue the run in --out from its latest checkpoint.
+        #[arg(long)]
+        resume: bool,
+        /// `key=value` overrides, e.g. `train.steps=200 data.path=x.zarr`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+    },
+    /// Export a run's EMA weights into a model file (f32; the decoder is dropped).
+    Export {
+        #[arg(long)]
+        run: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Benchmark one U-Net forward and one DDIM sample on this host.
     Bench {
         /// Configurations to run.
@@ -135,6 +157,37 @@ fn run(cli: Cli) -> Result<()> {
             seed,
             trace,
         } => sample::run(&model, &cond, steps, scheduler, seed, trace.as_deref()),
+        Command::Train {
+            config,
+            out,
+            resume,
+            overrides,
+        } => {
+            let cfg = crate::train::Config::load(config.as_deref(), &overrides)?;
+            let s = crate::train::train(
+                &cfg,
+                &crate::train::TrainOptions {
+                    out: out.clone(),
+                    resume,
+                    progress: true,
+                    stop_after: None,
+                },
+            )?;
+            emit(&format!(
+                "trained {} steps: loss {:.4} -> {:.4} (diffusion {:.4} -> {:.4}); run in {}\n",
+                s.steps,
+                s.first.loss,
+                s.last.loss,
+                s.first.diffusion,
+                s.last.diffusion,
+                out.display()
+            ))
+        }
+        Command::Export { run, out } => {
+            let bytes = crate::export::export_run(&run)?;
+            crate::model_io::write_atomic(&out, &bytes)?;
+            emit(&format!("exported {} -> {} ({} bytes)\n", run.display(), out.display(), bytes.len()))
+        }
         Command::Bench {
             preset,
             model,

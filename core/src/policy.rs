@@ -1,0 +1,155 @@
+//! The whole policy as a controller runs it: observation -> encoder -> condition -> denoising
+//! loop -> unnormalized actions, with all memory in one caller-provided scratch slice.
+
+use crate::encoder::Encoder;
+use crate::error::Error;
+use crate::model_file::Model;
+use crate::normalizer::Normalizer;
+use crate::rng::NoiseSource;
+use crate::sampler::{sample, sampler_scratch_len, Observer, SamplerConfig};
+use crate::schedule::Schedule;
+use crate::unet::Unet;
+
+/// `n_obs_steps` observation frames, oldest first.
+#[derive(Clone, Copy, Debug)]
+pub struct Observation<'o> {
+    /// `u8` HWC frames back to back (empty for a policy without an image encoder).
+    pub frames: &'o [u8],
+    /// Raw low-dim states back to back (`n_obs * low_dim` values).
+    pub low_dim: &'o [f32],
+}
+
+/// An f32 policy over a parsed model file with an encoder.
+#[derive(Clone, Debug)]
+pub struct Policy<'a> {
+    encoder: Encoder<'a>,
+    unet: Unet<'a>,
+    schedule: Schedule,
+    action_normalizer: Normalizer<'a>,
+    n_obs: usize,
+}
+
+impl<'a> Policy<'a> {
+    /// The policy of `model`; an error if the model has no observation encoder.
+    pub fn new(model: &Model<'a>) -> Result<Self, Error> {
+        let encoder = model.encoder()?.ok_or(Error::BufferLength {
+            what: "observation encoder (the model has none: pass condition features instead)",
+            expected: 1,
+            got: 0,
+        })?;
+        Ok(Policy {
+            encoder,
+            unet: model.unet()?,
+            schedule: model.schedule()?,
+            action_normalizer: model.action_normalizer(),
+            n_obs: model.header().policy.n_obs_steps as usize,
+        })
+    }
+
+    pub fn encoder(&self) -> &Encoder<'a> {
+        &self.encoder
+    }
+    pub fn unet(&self) -> &Unet<'a> {
+        &self.unet
+    }
+    pub fn schedule(&self) -> &Schedule {
+        &self.schedule
+    }
+
+    /// Bytes of one frame (0 without an image encoder).
+    pub fn frame_len(&self) -> usize {
+        self.encoder.config().image.as_ref().map_or(0, |i| {
+            let s = i.frame_size as usize;
+            3 * s * s
+        })
+    }
+
+    /// Number of observation frames.
+    pub fn n_obs(&self) -> usize {
+        self.n_obs
+    }
+
+    /// Length of the U-Net condition.
+    pub fn cond_len(&self) -> usize {
+        self.unet.config().global_cond_dim as usize
+    }
+
+    /// f32 elements of scratch for [`Policy::act`]: the condition, the sampler's buffers and
+    /// the larger of the encoder's and the U-Net's working memory (they never overlap in time).
+    pub fn scratch_len(&self) -> usize {
+        self.cond_len()
+            + sampler_scratch_len(self.unet.config().action_len())
+            + self.encoder.scratch_len().max(self.unet.scratch_len())
+    }
+
+    /// Encodes the observation into the U-Net condition `cond`, frame-major.
+    pub fn encode(
+        &self,
+        obs: &Observation<'_>,
+        cond: &mut [f32],
+        scratch: &mut [f32],
+    ) -> Result<(), Error> {
+        let (fl, dl) = (self.frame_len(), self.encoder.config().low_dim as usize);
+        let n = self.n_obs;
+        let check = |what, got, expected| {
+            if got == expected {
+                Ok(())
+            } else {
+                Err(Error::BufferLength {
+                    what,
+                    expected,
+                    got,
+                })
+            }
+        };
+        check("observation frames", obs.frames.len(), n * fl)?;
+        check("observation low-dim states", obs.low_dim.len(), n * dl)?;
+        check("condition", cond.len(), self.cond_len())?;
+        let ff = self.encoder.config().frame_features();
+        for i in 0..n {
+            self.encoder.encode_frame(
+                &obs.frames[i * fl..(i + 1) * fl],
+                &obs.low_dim[i * dl..(i + 1) * dl],
+                None,
+                &mut cond[i * ff..(i + 1) * ff],
+                scratch,
+            )?;
+        }
+        Ok(())
+    }
+
+    /// Predicts an action sequence `(horizon, action_dim)` in the dataset's units.
+    pub fn act<N: NoiseSource + ?Sized, O: Observer + ?Sized>(
+        &self,
+        obs: &Observation<'_>,
+        sampler: SamplerConfig,
+        noise: &mut N,
+        observer: &mut O,
+        actions: &mut [f32],
+        scratch: &mut [f32],
+    ) -> Result<(), Error> {
+        let needed = self.scratch_len();
+        if scratch.len() < needed {
+            return Err(Error::ScratchTooSmall {
+                needed,
+                got: scratch.len(),
+            });
+        }
+        let (cond, rest) = scratch.split_at_mut(self.cond_len());
+        let (samp, net) = rest.split_at_mut(sampler_scratch_len(self.unet.config().action_len()));
+        self.encode(obs, cond, net)?;
+        sample(
+            &self.unet,
+            &self.schedule,
+            sampler,
+            cond,
+            noise,
+            observer,
+            actions,
+            samp,
+            net,
+        )?;
+        self.action_normalizer.unnormalize(actions);
+        Ok(())
+    }
+}

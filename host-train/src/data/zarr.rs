@@ -1,0 +1,296 @@
+//! The diffusion_policy replay buffer: a zarr v2 group with `data/<key>` arrays of N rows and
+//! `meta/episode_ends`, read with zarrs and validated (every error names the file and key).
+
+use std::num::NonZeroU64;
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{bail, ensure, Context, Result};
+use zarrs::array::data_type::{Float32DataType, Float64DataType, Int64DataType};
+use zarrs::array::{Array, ArrayMetadata, ArrayMetadataOptions, ArrayMetadataV2, ArraySubset};
+use zarrs::filesystem::FilesystemStore;
+use zarrs::group::{Group, GroupMetadata};
+use zarrs::metadata::v2::{DataTypeMetadataV2, FillValueMetadataV2, GroupMetadataV2, MetadataV2};
+
+type Store = FilesystemStore;
+
+/// One array of the buffer held in memory: `rows x row_len` values.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Column<T> {
+    pub data: Vec<T>,
+    /// Shape of one row (`[96, 96, 3]` for images, `[2]` for actions).
+    pub row_shape: Vec<usize>,
+}
+
+impl<T: Copy> Column<T> {
+    pub fn row_len(&self) -> usize {
+        self.row_shape.iter().product()
+    }
+    pub fn rows(&self) -> usize {
+        self.data.len() / self.row_len().max(1)
+    }
+    pub fn row(&self, i: usize) -> &[T] {
+        let n = self.row_len();
+        &self.data[i * n..(i + 1) * n]
+    }
+}
+
+fn open_array(store: &Arc<Store>, file: &Path, key: &str) -> Result<Array<Store>> {
+    Array::open(store.clone(), key).with_context(|| {
+        format!("{}: cannot open zarr array {key}", file.display())
+    })
+}
+
+fn rows_subset(a: &Array<Store>, rows: Range<u64>) -> ArraySubset {
+    let mut r = vec![rows];
+    r.extend(a.shape()[1..].iter().map(|&n| 0..n));
+    ArraySubset::new_with_ranges(&r)
+}
+
+/// Reads a float array (float32 or float64) as f32, checking every value is finite.
+fn read_f32(store: &Arc<Store>, file: &Path, key: &str) -> Result<Column<f32>> {
+    let a = open_array(store, file, key)?;
+    let shape = a.shape().to_vec();
+    ensure!(!shape.is_empty(), "{}: {key} is a scalar, expected rows", file.display());
+    let dt = a.data_type();
+    let data: Vec<f32> = if dt.is::<Float32DataType>() {
+        a.retrieve_array_subset::<Vec<f32>>(&a.subset_all())
+            .with_context(|| format!("{}: reading {key}", file.display()))?
+    } else if dt.is::<Float64DataType>() {
+        a.retrieve_array_subset::<Vec<f64>>(&a.subset_all())
+            .with_context(|| format!("{}: reading {key}", file.display()))?
+            .into_iter()
+            .map(|v| v as f32)
+            .collect()
+    } else {
+        bail!("{}: {key} has dtype {dt}, expected float32 or float64", file.display());
+    };
+    let row_shape: Vec<usize> = shape[1..].iter().map(|&d| d as usize).collect();
+    let row_len: usize = row_shape.iter().product::<usize>().max(1);
+    if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+        bail!(
+            "{}: {key} has a non-finite value ({}) at row {}",
+            file.display(),
+            data[i],
+            i / row_len
+        );
+    }
+    Ok(Column { data, row_shape })
+}
+
+/// A replay buffer loaded into memory.
+#[derive(Clone, Debug)]
+pub struct ReplayBuffer {
+    pub path: PathBuf,
+    /// Exclusive end row of each episode.
+    pub episode_ends: Vec<usize>,
+    /// Low-dim arrays by key (`data/<key>`), in the order asked for.
+    pub low_dim: Vec<(String, Column<f32>)>,
+    pub action: Column<f32>,
+    /// Frames as `u8` HWC (the reference stores 0..255 floats; they are rounded).
+    pub images: Option<Column<u8>>,
+}
+
+impl ReplayBuffer {
+    /// Loads `data/<action_key>`, each of `low_dim_keys`, `data/<image_key>` if given, and
+    /// `meta/episode_ends`, and checks they agree.
+    pub fn load(
+        path: &Path,
+        action_key: &str,
+        low_dim_keys: &[String],
+        image_key: Option<&str>,
+    ) -> Result<Self> {
+        ensure!(path.is_dir(), "{}: no such zarr directory", path.display());
+        let store = Arc::new(
+            FilesystemStore::new(path).with_context(|| format!("{}: cannot open", path.display()))?,
+        );
+        let ends_arr = open_array(&store, path, "/meta/episode_ends")?;
+        ensure!(
+            ends_arr.data_type().is::<Int64DataType>(),
+            "{}: meta/episode_ends has dtype {}, expected int64",
+            path.display(),
+            ends_arr.data_type()
+        );
+        let ends: Vec<i64> = ends_arr
+            .retrieve_array_subset::<Vec<i64>>(&ends_arr.subset_all())
+            .with_context(|| format!("{}: reading meta/episode_ends", path.display()))?;
+        ensure!(!ends.is_empty(), "{}: meta/episode_ends is empty (no episodes)", path.display());
+        let mut prev = 0i64;
+        for (i, &e) in ends.iter().enumerate() {
+            ensure!(
+                e > prev,
+                "{}: episode {i} is empty or out of order (meta/episode_ends[{i}] = {e} after {prev})",
+                path.display()
+            );
+            prev = e;
+        }
+        let n = prev as usize;
+        let key = |k: &str| format!("/data/{k}");
+        let check_rows = |k: &str, rows: usize| -> Result<()> {
+            ensure!(
+                rows == n,
+                "{}: data/{k} has {rows} rows, meta/episode_ends says {n}",
+                path.display()
+            );
+            Ok(())
+        };
+        let action = read_f32(&store, path, &key(action_key))?;
+        check_rows(action_key, action.rows())?;
+        let mut low_dim = Vec::new();
+        for k in low_dim_keys {
+            let c = read_f32(&store, path, &key(k))?;
+            check_rows(k, c.rows())?;
+            low_dim.push((k.clone(), c));
+        }
+        let images = match image_key {
+            None => None,
+            Some(k) => {
+                let c = read_images(&store, path, &key(k))?;
+                check_rows(k, c.rows())?;
+                Some(c)
+            }
+        };
+        Ok(ReplayBuffer {
+            path: path.to_path_buf(),
+            episode_ends: ends.iter().map(|&e| e as usize).collect(),
+            low_dim,
+            action,
+            images,
+        })
+    }
+
+    pub fn episodes(&self) -> usize {
+        self.episode_ends.len()
+    }
+
+    /// Rows of episode `i`.
+    pub fn episode(&self, i: usize) -> Range<usize> {
+        let start = if i == 0 { 0 } else { self.episode_ends[i - 1] };
+        start..self.episode_ends[i]
+    }
+}
+
+/// Reads `(N, H, W, 3)` frames in blocks of rows, keeping them as `u8`.
+fn read_images(store: &Arc<Store>, file: &Path, key: &str) -> Result<Column<u8>> {
+    let a = open_array(store, file, key)?;
+    let shape = a.shape().to_vec();
+    ensure!(
+        shape.len() == 4 && shape[3] == 3,
+        "{}: {key} has shape {shape:?}, expected (N, H, W, 3)",
+        file.display()
+    );
+    let rows = shape[0];
+    let row_len = (shape[1] * shape[2] * 3) as usize;
+    let mut data = Vec::with_capacity(rows as usize * row_len);
+    let dt = a.data_type();
+    let block = 512u64;
+    let mut r = 0;
+    while r < rows {
+        let end = (r + block).min(rows);
+        let sub = rows_subset(&a, r..end);
+        let vals: Vec<f32> = if dt.is::<Float32DataType>() {
+            a.retrieve_array_subset::<Vec<f32>>(&sub)?
+        } else if dt.is::<zarrs::array::data_type::UInt8DataType>() {
+            a.retrieve_array_subset::<Vec<u8>>(&sub)?
+                .into_iter()
+                .map(f32::from)
+                .collect()
+        } else {
+            bail!("{}: {key} has dtype {dt}, expected float32 or uint8", file.display());
+        };
+        for (i, v) in vals.iter().enumerate() {
+            if !v.is_finite() || *v < -0.5 || *v > 255.5 {
+                bail!(
+                    "{}: {key} row {} has pixel value {v}, expected 0..255",
+                    file.display(),
+                    r as usize + i / row_len
+                );
+            }
+        }
+        data.extend(vals.iter().map(|v| v.round() as u8));
+        r = end;
+    }
+    Ok(Column {
+        data,
+        row_shape: vec![shape[1] as usize, shape[2] as usize, 3],
+    })
+}
+
+/// Writes a replay buffer in zarr v2 with Blosc (zstd, level 5, bit shuffle), the layout the
+/// reference's `ReplayBuffer` reads: arrays chunked along rows.
+pub struct ReplayWriter {
+    store: Arc<Store>,
+}
+
+fn blosc() -> MetadataV2 {
+    serde_json::from_value(serde_json::json!({
+        "id": "blosc", "cname": "zstd", "clevel": 5, "shuffle": 2, "blocksize": 0
+    }))
+    .expect("static Blosc metadata")
+}
+
+impl ReplayWriter {
+    /// Creates the groups in `dir` (which must not exist yet).
+    pub fn create(dir: &Path) -> Result<Self> {
+        ensure!(!dir.exists(), "{}: already exists", dir.display());
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let store = Arc::new(FilesystemStore::new(dir)?);
+        for g in ["/", "/data", "/meta"] {
+            Group::new_with_metadata(store.clone(), g, GroupMetadata::V2(GroupMetadataV2::new()))?
+                .store_metadata()?;
+        }
+        Ok(ReplayWriter { store })
+    }
+
+    /// Writes one whole float32 array `data/<key>` (or `meta/...` for `episode_ends`).
+    pub fn write_f32(&self, key: &str, row_shape: &[usize], data: &[f32], chunk_rows: usize) -> Result<()> {
+        let row: usize = row_shape.iter().product();
+        let rows = data.len() / row.max(1);
+        let mut shape = vec![rows as u64];
+        shape.extend(row_shape.iter().map(|&d| d as u64));
+        let mut chunks = vec![chunk_rows.max(1) as u64];
+        chunks.extend(row_shape.iter().map(|&d| d as u64));
+        let a = self.create_array(&format!("/data/{key}"), shape, chunks, "<f4", Some(blosc()))?;
+        a.store_array_subset(&a.subset_all(), data)?;
+        Ok(())
+    }
+
+    /// Writes `meta/episode_ends`.
+    pub fn write_episode_ends(&self, ends: &[i64]) -> Result<()> {
+        let n = ends.len() as u64;
+        let a = self.create_array("/meta/episode_ends", vec![n], vec![n.max(1)], "<i8", None)?;
+        a.store_array_subset(&a.subset_all(), ends)?;
+        Ok(())
+    }
+
+    fn create_array(
+        &self,
+        path: &str,
+        shape: Vec<u64>,
+        chunks: Vec<u64>,
+        dtype: &str,
+        compressor: Option<MetadataV2>,
+    ) -> Result<Array<Store>> {
+        let fill = if dtype == "<f4" {
+            FillValueMetadataV2::from(0.0f64)
+        } else {
+            FillValueMetadataV2::from(0i64)
+        };
+        let chunks: Vec<NonZeroU64> = chunks
+            .iter()
+            .map(|&c| NonZeroU64::new(c.max(1)).expect("positive chunk"))
+            .collect();
+        let meta = ArrayMetadataV2::new(
+            shape,
+            chunks,
+            DataTypeMetadataV2::Simple(dtype.into()),
+            fill,
+            compressor,
+            None,
+        );
+        let a = Array::new_with_metadata(self.store.clone(), path, ArrayMetadata::V2(meta))?;
+        a.store_metadata_opt(&ArrayMetadataOptions::default().with_include_zarrs_metadata(false))?;
+        Ok(a)
+    }
+}

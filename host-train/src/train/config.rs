@@ -1,0 +1,279 @@
+//! The training configuration: a preset (`edge`, `lowdim`, `paper`) overlaid by the TOML
+//! file's values, then by command-line `key=value` overrides.
+
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use crossway_core::config::{EncoderConfig, ImageEncoderConfig, Trunk, UnetConfig};
+use serde::{Deserialize, Serialize};
+
+use crate::data::{DataConfig, LowDimKey};
+use crate::model::decoder::{DecoderConfig, Design};
+
+/// The `[model]` table.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    pub horizon: u32,
+    pub n_obs_steps: u32,
+    pub n_action_steps: u32,
+    pub down_dims: Vec<u32>,
+    pub kernel_size: u32,
+    pub n_groups: u32,
+    pub step_embed_dim: u32,
+    pub film_scale: bool,
+    /// `plain` (conv stages), `resnet18`, or `none` (low-dim observations only).
+    pub trunk: String,
+    pub trunk_widths: Vec<u32>,
+    pub trunk_strides: Vec<u32>,
+    pub trunk_kernel_size: u32,
+    pub crop_size: u32,
+    pub keypoints: u32,
+    pub feature_dim: u32,
+}
+
+/// The `[train]` table.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    pub batch_size: usize,
+    pub lr: f64,
+    pub betas: [f32; 2],
+    pub eps: f32,
+    pub weight_decay: f32,
+    pub warmup_steps: usize,
+    /// Epochs to train (ignored when `steps` is set).
+    pub epochs: usize,
+    /// Optimizer steps to train; overrides `epochs` when non-zero.
+    pub steps: usize,
+    pub ema_power: f64,
+    pub ema_max: f64,
+    /// Global gradient-norm clip (LeRobot: 10); 0 disables.
+    pub grad_clip: f32,
+    pub seed: u64,
+    /// `flex` or `ndarray`.
+    pub backend: String,
+    pub checkpoint_every: usize,
+    /// Validation batches evaluated at the end of each epoch.
+    pub val_batches: usize,
+}
+
+/// A whole training configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub preset: String,
+    pub data: DataConfig,
+    pub model: ModelConfig,
+    pub decoder: DecoderConfig,
+    pub train: TrainConfig,
+}
+
+/// The named presets.
+pub fn preset(name: &str) -> Result<Config> {
+    let train = TrainConfig {
+        batch_size: 64,
+        lr: 1e-4,
+        betas: [0.95, 0.999],
+        eps: 1e-8,
+        weight_decay: 1e-6,
+        warmup_steps: 500,
+        epochs: 500,
+        steps: 0,
+        ema_power: 0.75,
+        ema_max: 0.9999,
+        grad_clip: 10.0,
+        seed: 0,
+        backend: "flex".into(),
+        checkpoint_every: 500,
+        val_batches: 4,
+    };
+    let edge_model = ModelConfig {
+        horizon: 16,
+        n_obs_steps: 2,
+        n_action_steps: 8,
+        down_dims: vec![32, 64, 128],
+        kernel_size: 5,
+        n_groups: 8,
+        step_embed_dim: 64,
+        film_scale: true,
+        trunk: "plain".into(),
+        trunk_widths: vec![16, 32, 32, 64],
+        trunk_strides: vec![2, 2, 1, 2],
+        trunk_kernel_size: 3,
+        crop_size: 84,
+        keypoints: 32,
+        feature_dim: 64,
+    };
+    Ok(match name {
+        "edge" => Config {
+            preset: name.into(),
+            data: DataConfig::default(),
+            model: edge_model,
+            decoder: DecoderConfig::default(),
+            train,
+        },
+        "lowdim" => Config {
+            preset: name.into(),
+            data: DataConfig {
+                low_dim: vec![
+                    LowDimKey {
+                        key: "keypoint".into(),
+                        take: None,
+                    },
+                    LowDimKey {
+                        key: "state".into(),
+                        take: Some(2),
+                    },
+                ],
+                image_key: None,
+                ..DataConfig::default()
+            },
+            model: ModelConfig {
+                trunk: "none".into(),
+                ..edge_model
+            },
+            decoder: DecoderConfig {
+                design: Design::Baseline,
+                ..DecoderConfig::default()
+            },
+            train,
+        },
+        "paper" => Config {
+            preset: name.into(),
+            data: DataConfig::default(),
+            model: ModelConfig {
+                down_dims: vec![512, 1024, 2048],
+                step_embed_dim: 128,
+                trunk: "resnet18".into(),
+                ..edge_model
+            },
+            // The reference Push-T decoder: one stage from 1/2, widths from the intersection.
+            decoder: DecoderConfig {
+                stages: 1,
+                channels: vec![128],
+                image_size: 96,
+                pos_emb: 64,
+                ..DecoderConfig::default()
+            },
+            train,
+        },
+        other => bail!("unknown preset {other:?} (edge, lowdim, paper)"),
+    })
+}
+
+fn merge(base: &mut toml::Value, over: toml::Value) {
+    match (base, over) {
+        (toml::Value::Table(b), toml::Value::Table(o)) => {
+            for (k, v) in o {
+                match b.get_mut(&k) {
+                    Some(slot) => merge(slot, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (slot, v) => *slot = v,
+    }
+}
+
+/// Parses `a.b=value` (the value as TOML, or a bare string).
+fn override_value(s: &str) -> Result<toml::Value> {
+    let (path, raw) = s
+        .split_once('=')
+        .with_context(|| format!("override {s:?} is not key=value"))?;
+    let value: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
+        Ok(mut t) => t.remove("v").unwrap_or(toml::Value::String(raw.into())),
+        Err(_) => toml::Value::String(raw.into()),
+    };
+    let mut v = value;
+    for part in path.trim().rsplit('.') {
+        let mut t = toml::Table::new();
+        t.insert(part.to_string(), v);
+        v = toml::Value::Table(t);
+    }
+    Ok(v)
+}
+
+impl Config {
+    /// Reads `path` (its `preset` key, default `edge`, supplies everything it leaves out),
+    /// then applies `overrides`.
+    pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<Config> {
+        let file: toml::Value = match path {
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("reading {}", p.display()))?;
+                toml::from_str(&text).with_context(|| format!("{}: invalid TOML", p.display()))?
+            }
+            None => toml::Value::Table(Default::default()),
+        };
+        let mut layers = vec![file];
+        for o in overrides {
+            layers.push(override_value(o)?);
+        }
+        let name = layers
+            .iter()
+            .rev()
+            .find_map(|l| l.get("preset").and_then(|v| v.as_str()).map(String::from))
+            .unwrap_or_else(|| "edge".into());
+        let mut merged = toml::Value::try_from(preset(&name)?)?;
+        for l in layers {
+            merge(&mut merged, l);
+        }
+        let where_ = path.map_or("configuration".to_string(), |p| p.display().to_string());
+        let cfg: Config = merged
+            .try_into()
+            .with_context(|| format!("{where_}: invalid training configuration"))?;
+        Ok(cfg)
+    }
+
+    /// The encoder and U-Net of this config for a dataset's dimensions.
+    pub fn core_configs(&self, action_dim: usize, low_dim: usize, frame_size: usize) -> Result<(UnetConfig, EncoderConfig)> {
+        let m = &self.model;
+        let image = match m.trunk.as_str() {
+            "none" => None,
+            t => {
+                let trunk = match t {
+                    "plain" => Trunk::Plain {
+                        widths: heapless::Vec::from_slice(&m.trunk_widths)
+                            .map_err(|_| anyhow::anyhow!("model.trunk_widths: too many stages"))?,
+                        strides: heapless::Vec::from_slice(&m.trunk_strides)
+                            .map_err(|_| anyhow::anyhow!("model.trunk_strides: too many stages"))?,
+                        kernel_size: m.trunk_kernel_size,
+                    },
+                    "resnet18" => Trunk::ResNet18,
+                    other => bail!("model.trunk = {other:?}: expected plain, resnet18 or none"),
+                };
+                anyhow::ensure!(frame_size > 0, "model.trunk = {t:?} but the dataset has no image key");
+                Some(ImageEncoderConfig {
+                    frame_size: frame_size as u32,
+                    crop_size: m.crop_size,
+                    trunk,
+                    keypoints: m.keypoints,
+                    feature_dim: m.feature_dim,
+                })
+            }
+        };
+        let encoder = EncoderConfig {
+            low_dim: low_dim as u32,
+            image,
+        };
+        let unet = UnetConfig {
+            action_dim: action_dim as u32,
+            horizon: m.horizon,
+            down_dims: heapless::Vec::from_slice(&m.down_dims)
+                .map_err(|_| anyhow::anyhow!("model.down_dims: too many levels"))?,
+            kernel_size: m.kernel_size,
+            n_groups: m.n_groups,
+            step_embed_dim: m.step_embed_dim,
+            global_cond_dim: (encoder.frame_features() * m.n_obs_steps as usize) as u32,
+            film_scale: m.film_scale,
+        };
+        unet.validate().map_err(|e| anyhow::anyhow!("model: {e}"))?;
+        encoder
+            .validate(m.n_obs_steps, &unet)
+            .map_err(|e| anyhow::anyhow!("model encoder: {e}"))?;
+        Ok((unet, encoder))
+    }
+}

@@ -1,0 +1,539 @@
+//! `crossway train`: AdamW with warmup and cosine decay, EMA, global gradient clipping,
+//! atomic checkpoints and exact resume, metrics in JSONL, figures in PNG.
+
+pub mod checkpoint;
+pub mod config;
+pub mod figures;
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use burn::module::{Module, ModuleVisitor, Param, ParamId};
+use burn::optim::{AdamWConfig, GradientsParams};
+use burn::tensor::{Device, Tensor, TensorData};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::{Deserialize, Serialize};
+
+use crate::data::{Dataset, HostBatch, Window};
+use crate::model::{Crossway, Inputs, ModelShape};
+use crate::rng::SplitRng;
+pub use config::Config;
+
+/// The device of a backend name.
+pub fn device_of(backend: &str) -> Result<Device> {
+    match backend {
+        "flex" => Ok(Device::flex()),
+        #[allow(deprecated)]
+        "ndarray" => Ok(Device::ndarray()),
+        other => anyhow::bail!("unknown backend {other:?} (flex or ndarray)"),
+    }
+}
+
+/// `alphas_cumprod` of `squaredcos_cap_v2` as diffusers computes it (f64, then f32).
+pub fn alphas_cumprod(n: usize) -> Vec<f32> {
+    let ab = |t: f64| ((t + 0.008) / 1.008 * std::f64::consts::FRAC_PI_2).cos().powi(2);
+    let mut acp = Vec::with_capacity(n);
+    let mut prod = 1.0f32;
+    for i in 0..n {
+        let beta = (1.0 - ab((i + 1) as f64 / n as f64) / ab(i as f64 / n as f64)).min(0.999) as f32;
+        prod *= 1.0 - beta;
+        acp.push(prod);
+    }
+    acp
+}
+
+/// Learning rate at `step`: linear warmup, then cosine decay to 0 (diffusers' cosine schedule).
+pub fn learning_rate(base: f64, step: usize, warmup: usize, total: usize) -> f64 {
+    if step < warmup {
+        return base * step as f64 / warmup.max(1) as f64;
+    }
+    let progress = (step - warmup) as f64 / (total.saturating_sub(warmup)).max(1) as f64;
+    base * 0.5 * (1.0 + (std::f64::consts::PI * progress.min(1.0)).cos())
+}
+
+/// EMA decay at `step` (model.md §5).
+pub fn ema_decay(step: usize, power: f64, max: f64) -> f64 {
+    (1.0 - (1.0 + step as f64).powf(-power)).clamp(0.0, max)
+}
+
+/// Host batch to model inputs and targets on `device`.
+pub struct DeviceBatch {
+    pub inputs: Inputs,
+    pub actions: Tensor<3>,
+    pub target_images: Option<Tensor<4>>,
+    pub target_low_dim: Option<Tensor<2>>,
+}
+
+pub fn to_device(
+    hb: &HostBatch,
+    shape: &ModelShape,
+    frame: usize,
+    recon_size: usize,
+    device: &Device,
+) -> DeviceBatch {
+    let b = hb.batch;
+    let n = b * shape.n_obs;
+    let t = shape.unet.horizon as usize;
+    let a = shape.unet.action_dim as usize;
+    let d = shape.encoder.low_dim as usize;
+    let crop = shape.encoder.image.as_ref().map_or(0, |i| i.crop_size as usize);
+    let f = |v: &[f32], dims: Vec<usize>| TensorData::new(v.to_vec(), dims);
+    let images = (!hb.images.is_empty())
+        .then(|| Tensor::<4>::from_data(f(&hb.images, vec![n, 3, crop, crop]), device));
+    let low_dim = (d > 0).then(|| Tensor::<2>::from_data(f(&hb.low_dim, vec![n, d]), device));
+    let target_images = (!hb.target_images.is_empty()).then(|| {
+        let full = Tensor::<4>::from_data(f(&hb.target_images, vec![n, 3, frame, frame]), device);
+        if recon_size == frame {
+            full
+        } else {
+            use burn::tensor::module::interpolate;
+            use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
+            interpolate(
+                full,
+                InterpolateOptions::new(InterpolateMode::Bilinear)
+                    .with_align_corners(false)
+                    .with_output_size([recon_size, recon_size]),
+            )
+        }
+    });
+    let target_low_dim =
+        (d > 0).then(|| Tensor::<2>::from_data(f(&hb.target_low_dim, vec![n, d]), device));
+    DeviceBatch {
+        inputs: Inputs { images, low_dim },
+        actions: Tensor::from_data(f(&hb.actions, vec![b, t, a]), device),
+        target_images,
+        target_low_dim,
+    }
+}
+
+/// Gaussian noise and timesteps for a batch, drawn from the trainer's generator.
+pub fn draw_noise(rng: &mut SplitRng, b: usize, t: usize, a: usize, train_steps: usize) -> (Vec<f32>, Vec<usize>) {
+    let noise = (0..b * t * a).map(|_| rng.gaussian()).collect();
+    let steps = (0..b).map(|_| rng.below(train_steps)).collect();
+    (noise, steps)
+}
+
+/// Forward noising `sqrt(acp) x0 + sqrt(1 - acp) eps` for each sample's timestep.
+pub fn noisy_actions(actions: &[f32], noise: &[f32], steps: &[usize], acp: &[f32]) -> Vec<f32> {
+    let per = actions.len() / steps.len().max(1);
+    actions
+        .iter()
+        .zip(noise)
+        .enumerate()
+        .map(|(i, (&x, &e))| {
+            let a = acp[steps[i / per]];
+            a.sqrt() * x + (1.0 - a).sqrt() * e
+        })
+        .collect()
+}
+
+/// Scales all gradients so that their global L2 norm is at most `max` (PyTorch's
+/// `clip_grad_norm_`; burn's own clipping is per parameter). Returns the norm before clipping.
+fn clip_global(model: &Crossway, grads: GradientsParams, max: f32) -> (GradientsParams, f32) {
+    struct Visit<'a> {
+        grads: &'a mut GradientsParams,
+        sq: f64,
+        scale: Option<f32>,
+    }
+    impl ModuleVisitor for Visit<'_> {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            let id: ParamId = p.id;
+            match self.scale {
+                None => {
+                    if let Some(g) = self.grads.get::<D>(id) {
+                        self.sq += g.square().sum().into_scalar::<f32>() as f64;
+                    }
+                }
+                Some(s) => {
+                    if let Some(g) = self.grads.remove::<D>(id) {
+                        self.grads.register(id, g * s);
+                    }
+                }
+            }
+        }
+    }
+    let mut grads = grads;
+    let mut v = Visit {
+        grads: &mut grads,
+        sq: 0.0,
+        scale: None,
+    };
+    model.visit(&mut v);
+    let norm = v.sq.sqrt() as f32;
+    if max > 0.0 && norm > max {
+        let mut v = Visit {
+            grads: &mut grads,
+            sq: 0.0,
+            scale: Some(max / (norm + 1e-6)),
+        };
+        model.visit(&mut v);
+    }
+    (grads, norm)
+}
+
+/// One line of `metrics.jsonl`.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct Metric {
+    pub step: usize,
+    pub epoch: usize,
+    pub kind: String,
+    pub loss: f32,
+    pub diffusion: f32,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recon_image: Option<f32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recon_low_dim: Option<f32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lr: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub grad_norm: Option<f32>,
+}
+
+/// Training state saved with each checkpoint.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct TrainState {
+    /// Optimizer steps done.
+    pub step: usize,
+    pub rng: SplitRng,
+}
+
+/// The order of training windows in `epoch` (a function of the seed, so a resumed run
+/// continues the same order without storing it).
+pub fn epoch_order(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..n).collect();
+    SplitRng::new(seed ^ (epoch as u64).wrapping_mul(0xA24B_AED4_963E_E407)).shuffle(&mut order);
+    order
+}
+
+/// Paths inside a run directory.
+pub struct RunDir(pub PathBuf);
+
+impl RunDir {
+    pub fn config(&self) -> PathBuf {
+        self.0.join("config.toml")
+    }
+    pub fn normalizers(&self) -> PathBuf {
+        self.0.join("normalizers.json")
+    }
+    pub fn metrics(&self) -> PathBuf {
+        self.0.join("metrics.jsonl")
+    }
+    pub fn core(&self) -> PathBuf {
+        self.0.join("core.json")
+    }
+    pub fn checkpoints(&self) -> PathBuf {
+        self.0.join("checkpoints")
+    }
+}
+
+/// The core configurations a run resolved from its config and dataset.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct CoreConfigs {
+    pub unet: crossway_core::config::UnetConfig,
+    pub encoder: crossway_core::config::EncoderConfig,
+}
+
+/// Options of one `crossway train` invocation.
+pub struct TrainOptions {
+    pub out: PathBuf,
+    pub resume: bool,
+    /// Show a progress bar.
+    pub progress: bool,
+    /// Stop (after checkpointing) once this many steps are done, as if killed there.
+    pub stop_after: Option<usize>,
+}
+
+/// Summary of a finished run.
+#[derive(Debug, Clone)]
+pub struct TrainSummary {
+    pub steps: usize,
+    pub first: Metric,
+    pub last: Metric,
+    pub val: Vec<Metric>,
+}
+
+/// Runs (or resumes) training.
+pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
+    let run = RunDir(opts.out.clone());
+    let tc = &cfg.train;
+    let ds = Dataset::load(
+        &cfg.data,
+        cfg.model.horizon as usize,
+        cfg.model.n_obs_steps as usize,
+        cfg.model.n_action_steps as usize,
+    )?;
+    let (unet, encoder) = cfg.core_configs(ds.action_dim(), ds.low_dim_width, ds.frame_size())?;
+    let shape = ModelShape {
+        unet: unet.clone(),
+        encoder: encoder.clone(),
+        n_obs: cfg.model.n_obs_steps as usize,
+        decoder: cfg.decoder.clone(),
+    };
+    let levels = unet.levels();
+    cfg.decoder
+        .validate(unet.dim(levels - 1), shape.n_obs)
+        .context("decoder")?;
+    let device = device_of(&tc.backend)?.autodiff();
+    device.seed(tc.seed);
+
+    let existing = checkpoint::latest(&run)?;
+    if opts.resume {
+        if let Some(prev) = std::fs::read_to_string(run.config()).ok() {
+            let prev: Config = toml::from_str(&prev)
+                .with_context(|| format!("{}: invalid", run.config().display()))?;
+            anyhow::ensure!(
+                prev.model == cfg.model && prev.decoder == cfg.decoder,
+                "{}: --resume with a different model or decoder than the run was started with",
+                run.0.display()
+            );
+        }
+    } else if existing.is_some() {
+        anyhow::bail!(
+            "{} already holds a run (checkpoints exist): pass --resume to continue it or choose another --out",
+            run.0.display()
+        );
+    }
+    std::fs::create_dir_all(&run.0).with_context(|| format!("creating {}", run.0.display()))?;
+    crate::model_io::write_atomic(&run.config(), toml::to_string(cfg)?.as_bytes())?;
+    let core = CoreConfigs {
+        unet: unet.clone(),
+        encoder: encoder.clone(),
+    };
+    crate::model_io::write_atomic(&run.core(), serde_json::to_string_pretty(&core)?.as_bytes())?;
+    crate::model_io::write_atomic(
+        &run.normalizers(),
+        serde_json::to_string_pretty(&ds.normalizers)?.as_bytes(),
+    )?;
+
+    let mut model = Crossway::new(shape.clone(), &device);
+    let mut opt = AdamWConfig::new()
+        .with_beta_1(tc.betas[0])
+        .with_beta_2(tc.betas[1])
+        .with_epsilon(tc.eps)
+        .with_weight_decay(tc.weight_decay)
+        .init();
+    let mut ema: Vec<Tensor<1>> = model.core.tensors.iter().map(|p| p.val().inner()).collect();
+    let mut state = TrainState {
+        step: 0,
+        rng: SplitRng::new(tc.seed.wrapping_add(1)),
+    };
+    if let (true, Some(dir)) = (opts.resume, existing) {
+        let ck = checkpoint::load(&dir, model, opt, &device)?;
+        model = ck.model;
+        opt = ck.optimizer;
+        ema = ck.ema;
+        state = ck.state;
+        checkpoint::truncate_metrics(&run.metrics(), state.step)?;
+    } else {
+        let _ = std::fs::remove_file(run.metrics());
+    }
+
+    let batch = tc.batch_size.min(ds.train.len()).max(1);
+    let per_epoch = ds.train.len() / batch;
+    let total = if tc.steps > 0 { tc.steps } else { tc.epochs * per_epoch };
+    let acp = alphas_cumprod(100);
+    let crop = encoder.image.as_ref().map_or(0, |i| i.crop_size as usize);
+    let frame = ds.frame_size();
+    let (t, a) = (unet.horizon as usize, unet.action_dim as usize);
+    let mut metrics = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(run.metrics())
+        .with_context(|| format!("opening {}", run.metrics().display()))?;
+    let bar = if opts.progress {
+        ProgressBar::new(total as u64)
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed} < {eta}]")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar.set_position(state.step as u64);
+    let mut order = epoch_order(ds.train.len(), tc.seed, state.step / per_epoch.max(1));
+    let mut first = None;
+    let mut last = Metric::default();
+    let mut vals = Vec::new();
+    let started = Instant::now();
+    while state.step < total {
+        let epoch = state.step / per_epoch;
+        let i = state.step % per_epoch;
+        if i == 0 {
+            order = epoch_order(ds.train.len(), tc.seed, epoch);
+        }
+        let windows: Vec<Window> = order[i * batch..(i + 1) * batch]
+            .iter()
+            .map(|&k| ds.train[k])
+            .collect();
+        let hb = ds.batch(&windows, crop, Some(&mut state.rng), cfg.decoder.future);
+        let db = to_device(&hb, &shape, frame, cfg.decoder.image_size, &device);
+        let (noise, steps) = draw_noise(&mut state.rng, batch, t, a, acp.len());
+        let noisy = noisy_actions(&hb.actions, &noise, &steps, &acp);
+        let dims = vec![batch, t, a];
+        let losses = model.losses(
+            &db.inputs,
+            Tensor::from_data(TensorData::new(noisy, dims.clone()), &device),
+            Tensor::from_data(
+                TensorData::new(steps.iter().map(|&s| s as f32).collect::<Vec<_>>(), [batch]),
+                &device,
+            ),
+            Tensor::from_data(TensorData::new(noise, dims), &device),
+            db.target_images,
+            db.target_low_dim,
+        );
+        let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>();
+        let m_loss = scalar(&losses.total);
+        anyhow::ensure!(
+            m_loss.is_finite(),
+            "loss became {m_loss} at step {}: lower train.lr or check the data",
+            state.step
+        );
+        let mut m = Metric {
+            step: state.step,
+            epoch,
+            kind: "train".into(),
+            loss: m_loss,
+            diffusion: scalar(&losses.diffusion),
+            recon_image: losses.recon_image.as_ref().map(scalar),
+            recon_low_dim: losses.recon_low_dim.as_ref().map(scalar),
+            lr: None,
+            grad_norm: None,
+        };
+        let grads = GradientsParams::from_grads(losses.total.backward(), &model);
+        let (grads, norm) = clip_global(&model, grads, tc.grad_clip);
+        let lr = learning_rate(tc.lr, state.step, tc.warmup_steps, total);
+        model = opt.step(lr, model, grads);
+        let decay = ema_decay(state.step, tc.ema_power, tc.ema_max);
+        for (e, p) in ema.iter_mut().zip(&model.core.tensors) {
+            *e = e.clone() * decay + p.val().inner() * (1.0 - decay);
+        }
+        state.step += 1;
+        m.lr = Some(lr);
+        m.grad_norm = Some(norm);
+        writeln!(metrics, "{}", serde_json::to_string(&m)?)?;
+        bar.set_position(state.step as u64);
+        bar.set_message(format!(
+            "ep {epoch} loss {:.4} (eps {:.4}{}) lr {lr:.2e}",
+            m.loss,
+            m.diffusion,
+            m.recon_image.map_or(String::new(), |r| format!(", img {r:.4}"))
+        ));
+        if first.is_none() {
+            first = Some(m.clone());
+        }
+        last = m;
+        let epoch_end = state.step % per_epoch == 0;
+        if epoch_end && !ds.val.is_empty() && tc.val_batches > 0 {
+            let v = validate(&model, &ds, &shape, cfg, &acp, &device, epoch, state.step, &run)?;
+            writeln!(metrics, "{}", serde_json::to_string(&v)?)?;
+            vals.push(v);
+        }
+        let stop = opts.stop_after == Some(state.step);
+        if state.step % tc.checkpoint_every.max(1) == 0 || state.step == total || stop {
+            metrics.flush()?;
+            checkpoint::save(&run, &model, &opt, &ema, &state)?;
+            figures::loss_curves(&run.metrics(), &run.0.join("loss.png"))?;
+        }
+        if stop {
+            break;
+        }
+    }
+    bar.finish_and_clear();
+    let _ = started;
+    Ok(TrainSummary {
+        steps: state.step,
+        first: first.unwrap_or_else(|| last.clone()),
+        last,
+        val: vals,
+    })
+}
+
+/// Validation losses on the held-out episodes (centre crops, fixed noise), and the
+/// reconstruction grid of the first batch.
+#[allow(clippy::too_many_arguments)]
+fn validate(
+    model: &Crossway,
+    ds: &Dataset,
+    shape: &ModelShape,
+    cfg: &Config,
+    acp: &[f32],
+    device: &Device,
+    epoch: usize,
+    step: usize,
+    run: &RunDir,
+) -> Result<Metric> {
+    let eval = model.valid();
+    let dev = device.clone().inner();
+    let batch = cfg.train.batch_size.min(ds.val.len()).max(1);
+    let crop = shape.encoder.image.as_ref().map_or(0, |i| i.crop_size as usize);
+    let (t, a) = (shape.unet.horizon as usize, shape.unet.action_dim as usize);
+    let mut rng = SplitRng::new(0xE7A1);
+    let mut sums = [0f64; 4];
+    let mut n = 0;
+    for (bi, chunk) in ds.val.chunks(batch).take(cfg.train.val_batches).enumerate() {
+        let hb = ds.batch(chunk, crop, None, cfg.decoder.future);
+        let db = to_device(&hb, shape, ds.frame_size(), cfg.decoder.image_size, &dev);
+        let b = chunk.len();
+        let (noise, steps) = draw_noise(&mut rng, b, t, a, acp.len());
+        let noisy = noisy_actions(&hb.actions, &noise, &steps, acp);
+        let noisy = Tensor::<3>::from_data(TensorData::new(noisy, [b, t, a]), &dev);
+        let ts = Tensor::<1>::from_data(
+            TensorData::new(steps.iter().map(|&s| s as f32).collect::<Vec<_>>(), [b]),
+            &dev,
+        );
+        let l = eval.losses(
+            &db.inputs,
+            noisy.clone(),
+            ts.clone(),
+            Tensor::from_data(TensorData::new(noise, [b, t, a]), &dev),
+            db.target_images.clone(),
+            db.target_low_dim.clone(),
+        );
+        let s = |t: Option<Tensor<1>>| t.map_or(0.0, |t| t.into_scalar::<f32>() as f64);
+        sums[0] += s(Some(l.total));
+        sums[1] += s(Some(l.diffusion));
+        sums[2] += s(l.recon_image);
+        sums[3] += s(l.recon_low_dim);
+        n += 1;
+        if bi == 0 {
+            if let (Some(rec), Some(target)) = (eval.reconstruct(&db.inputs, noisy, ts), db.target_images) {
+                if let Some(img) = rec.image {
+                    figures::reconstruction_grid(
+                        &target,
+                        &img,
+                        8,
+                        &run.0.join("reconstruction.png"),
+                    )?;
+                }
+            }
+        }
+    }
+    let n = n.max(1) as f64;
+    let has_dec = model.decoder.is_some();
+    Ok(Metric {
+        step,
+        epoch,
+        kind: "val".into(),
+        loss: (sums[0] / n) as f32,
+        diffusion: (sums[1] / n) as f32,
+        recon_image: (has_dec && shape.encoder.image.is_some()).then_some((sums[2] / n) as f32),
+        recon_low_dim: (has_dec && !cfg.decoder.visual_only && shape.encoder.low_dim > 0)
+            .then_some((sums[3] / n) as f32),
+        lr: None,
+        grad_norm: None,
+    })
+}
+
+/// Reads `metrics.jsonl`.
+pub fn read_metrics(path: &Path) -> Result<Vec<Metric>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            serde_json::from_str(l).with_context(|| format!("{}:{}: invalid metric line", path.display(), i + 1))
+        })
+        .collect()
+}

@@ -1,0 +1,194 @@
+//! The trainer on a small synthetic Push-T-like dataset written in the reference layout:
+//! losses fall, the reconstruction improves, gradients from the reconstruction reach the
+//! U-Net, a killed run resumes to the same result, and bad data is refused by name.
+
+use std::path::{Path, PathBuf};
+
+use burn::optim::GradientsParams;
+use burn::tensor::{Device, Tensor, TensorData};
+use crossway_core::model_file::Model;
+use crossway_core::params::{Layer, Stage};
+use crossway_train::data::{Dataset, ReplayWriter};
+use crossway_train::model::{Crossway, ModelShape};
+use crossway_train::rng::SplitRng;
+use crossway_train::train::{
+    self, alphas_cumprod, draw_noise, noisy_actions, read_metrics, to_device, Config, TrainOptions,
+};
+
+const FRAME: usize = 32;
+
+/// Episodes of a coloured square moving towards a goal: the action is the next position, the
+/// state the current one, the frame shows the square.
+fn write_dataset(dir: &Path, episodes: usize, len: usize, seed: u64) {
+    let mut rng = SplitRng::new(seed);
+    let (mut img, mut state, mut action, mut ends) = (vec![], vec![], vec![], vec![]);
+    for e in 0..episodes {
+        let (mut x, mut y) = (rng.below(400) as f32 + 50.0, rng.below(400) as f32 + 50.0);
+        let (gx, gy) = (256.0f32, 256.0f32);
+        for _ in 0..len {
+            let (nx, ny) = (x + (gx - x) * 0.15, y + (gy - y) * 0.15);
+            let (px, py) = ((x / 512.0 * FRAME as f32) as usize, (y / 512.0 * FRAME as f32) as usize);
+            for r in 0..FRAME {
+                for c in 0..FRAME {
+                    let inside = r.abs_diff(py) <= 3 && c.abs_diff(px) <= 3;
+                    let rgb = if inside { [230.0, 60.0, 40.0] } else { [240.0, 240.0, 240.0] };
+                    img.extend_from_slice(&rgb);
+                }
+            }
+            state.extend_from_slice(&[x, y, 0.0, 0.0, 0.0]);
+            action.extend_from_slice(&[nx, ny]);
+            x = nx;
+            y = ny;
+        }
+        ends.push(((e + 1) * len) as i64);
+    }
+    let w = ReplayWriter::create(dir).unwrap();
+    w.write_f32("img", &[FRAME, FRAME, 3], &img, 64).unwrap();
+    w.write_f32("state", &[5], &state, 256).unwrap();
+    w.write_f32("action", &[2], &action, 256).unwrap();
+    w.write_episode_ends(&ends).unwrap();
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("crossway-train-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn small_config(data: &Path, steps: usize, extra: &[&str]) -> Config {
+    let mut o: Vec<String> = [
+        format!("data.path={:?}", data.display().to_string()),
+        "data.val_ratio=0.2".into(),
+        "model.down_dims=[16, 32]".into(),
+        "model.step_embed_dim=16".into(),
+        "model.trunk_widths=[16, 16]".into(),
+        "model.trunk_strides=[2, 2]".into(),
+        "model.crop_size=28".into(),
+        "model.keypoints=8".into(),
+        "model.feature_dim=16".into(),
+        "decoder.channels=[16, 8]".into(),
+        "decoder.image_size=16".into(),
+        "decoder.pos_emb=8".into(),
+        "train.batch_size=16".into(),
+        "train.lr=1e-3".into(),
+        "train.warmup_steps=5".into(),
+        format!("train.steps={steps}"),
+        "train.checkpoint_every=10".into(),
+        "train.val_batches=1".into(),
+    ]
+    .into();
+    o.extend(extra.iter().map(|s| s.to_string()));
+    Config::load(None, &o).unwrap()
+}
+
+fn mean(v: &[f32]) -> f32 {
+    v.iter().sum::<f32>() / v.len() as f32
+}
+
+#[test]
+fn losses_fall_and_the_export_runs_in_the_core() {
+    let data = tmp("learn.zarr");
+    write_dataset(&data, 6, 30, 1);
+    let run = tmp("learn-run");
+    let cfg = small_config(&data, 80, &[]);
+    let s = train::train(&cfg, &TrainOptions { out: run.clone(), resume: false, progress: false, stop_after: None }).unwrap();
+    assert_eq!(s.steps, 80);
+    let ms: Vec<_> = read_metrics(&run.join("metrics.jsonl")).unwrap().into_iter().filter(|m| m.kind == "train").collect();
+    let diff: Vec<f32> = ms.iter().map(|m| m.diffusion).collect();
+    let rec: Vec<f32> = ms.iter().map(|m| m.recon_image.unwrap()).collect();
+    let (d0, d1) = (mean(&diff[..10]), mean(&diff[diff.len() - 10..]));
+    let (r0, r1) = (mean(&rec[..10]), mean(&rec[rec.len() - 10..]));
+    println!("diffusion loss {d0:.4} -> {d1:.4}, image reconstruction {r0:.4} -> {r1:.4}");
+    assert!(d1 < 0.6 * d0, "diffusion loss did not fall: {d0} -> {d1}");
+    assert!(r1 < 0.6 * r0, "reconstruction loss did not fall: {r0} -> {r1}");
+    assert!(run.join("loss.png").is_file() && run.join("reconstruction.png").is_file());
+
+    let bytes = crossway_train::export::export_run(&run).unwrap();
+    let model = Model::parse(&bytes).unwrap();
+    let policy = crossway_core::policy::Policy::new(&model).unwrap();
+    assert_eq!(policy.frame_len(), FRAME * FRAME * 3);
+}
+
+#[test]
+fn reconstruction_gradients_reach_the_unet() {
+    let data = tmp("grad.zarr");
+    write_dataset(&data, 3, 24, 2);
+    let cfg = small_config(&data, 1, &[]);
+    let ds = Dataset::load(&cfg.data, 16, 2, 8).unwrap();
+    let (unet, encoder) = cfg.core_configs(ds.action_dim(), ds.low_dim_width, ds.frame_size()).unwrap();
+    let shape = ModelShape { unet: unet.clone(), encoder, n_obs: 2, decoder: cfg.decoder.clone() };
+    let device = Device::flex().autodiff();
+    let model = Crossway::new(shape.clone(), &device);
+    let hb = ds.batch(&ds.train[..4], 28, None, 0);
+    let db = to_device(&hb, &shape, FRAME, 16, &device);
+    let acp = alphas_cumprod(100);
+    let (noise, steps) = draw_noise(&mut SplitRng::new(3), 4, 16, 2, 100);
+    let noisy = noisy_actions(&hb.actions, &noise, &steps, &acp);
+    let l = model.losses(
+        &db.inputs,
+        Tensor::from_data(TensorData::new(noisy, [4, 16, 2]), &device),
+        Tensor::from_data(TensorData::new(steps.iter().map(|&s| s as f32).collect::<Vec<_>>(), [4]), &device),
+        Tensor::from_data(TensorData::new(noise, [4, 16, 2]), &device),
+        db.target_images,
+        db.target_low_dim,
+    );
+    // Only the reconstruction loss: its gradient must reach the U-Net's first down block.
+    let grads = GradientsParams::from_grads(l.recon_image.unwrap().backward(), &model);
+    let i = model.core.specs.iter().position(|s| matches!(s.name.layer, Layer::BlockConv { stage: Stage::Down(0), block: 0, conv: 0, norm: false })).unwrap();
+    let g: Tensor<1> = grads.get(model.core.tensors[i].id).expect("no gradient from the reconstruction loss reaches the U-Net");
+    let norm = g.square().sum().into_scalar::<f32>().sqrt();
+    println!("|d recon / d down_modules.0.0.blocks.0.block.0.weight| = {norm:.3e}");
+    assert!(norm > 1e-8, "the decoder is not connected to the intersection");
+}
+
+#[test]
+fn a_killed_run_resumes_to_the_same_result() {
+    let data = tmp("resume.zarr");
+    write_dataset(&data, 4, 24, 4);
+    let cfg = small_config(&data, 20, &[]);
+    let whole = tmp("resume-whole");
+    train::train(&cfg, &TrainOptions { out: whole.clone(), resume: false, progress: false, stop_after: None }).unwrap();
+    let parts = tmp("resume-parts");
+    train::train(&cfg, &TrainOptions { out: parts.clone(), resume: false, progress: false, stop_after: Some(13) }).unwrap();
+    // A second start without --resume refuses to overwrite the run.
+    let err = train::train(&cfg, &TrainOptions { out: parts.clone(), resume: false, progress: false, stop_after: None }).unwrap_err();
+    assert!(format!("{err:#}").contains("--resume"), "{err:#}");
+    train::train(&cfg, &TrainOptions { out: parts.clone(), resume: true, progress: false, stop_after: None }).unwrap();
+    let a = read_metrics(&whole.join("metrics.jsonl")).unwrap();
+    let b = read_metrics(&parts.join("metrics.jsonl")).unwrap();
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!((x.step, &x.kind), (y.step, &y.kind));
+        assert!((x.loss - y.loss).abs() <= 1e-5 * x.loss.abs().max(1.0), "step {}: {} vs {}", x.step, x.loss, y.loss);
+    }
+}
+
+#[test]
+fn bad_datasets_are_refused_by_name() {
+    let data = tmp("bad.zarr");
+    write_dataset(&data, 2, 20, 5);
+    let cfg = small_config(&data, 1, &["data.action_key=\"nope\""]);
+    let err = format!("{:#}", Dataset::load(&cfg.data, 16, 2, 8).err().unwrap());
+    assert!(err.contains("bad.zarr") && err.contains("/data/nope"), "{err}");
+
+    // A NaN in the actions and an empty episode.
+    let nan = tmp("nan.zarr");
+    let w = ReplayWriter::create(&nan).unwrap();
+    w.write_f32("img", &[FRAME, FRAME, 3], &vec![0.0; 4 * FRAME * FRAME * 3], 4).unwrap();
+    w.write_f32("state", &[5], &[0.0; 20], 4).unwrap();
+    w.write_f32("action", &[2], &[0.0, 1.0, f32::NAN, 0.0, 0.0, 0.0, 1.0, 1.0], 4).unwrap();
+    w.write_episode_ends(&[4]).unwrap();
+    let cfg = small_config(&nan, 1, &[]);
+    let err = format!("{:#}", Dataset::load(&cfg.data, 16, 2, 8).err().unwrap());
+    assert!(err.contains("/data/action") && err.contains("non-finite") && err.contains("row 1"), "{err}");
+
+    let empty = tmp("empty.zarr");
+    let w = ReplayWriter::create(&empty).unwrap();
+    w.write_f32("img", &[FRAME, FRAME, 3], &vec![0.0; 4 * FRAME * FRAME * 3], 4).unwrap();
+    w.write_f32("state", &[5], &[0.0; 20], 4).unwrap();
+    w.write_f32("action", &[2], &[0.0; 8], 4).unwrap();
+    w.write_episode_ends(&[2, 2, 4]).unwrap();
+    let cfg = small_config(&empty, 1, &[]);
+    let err = format!("{:#}", Dataset::load(&cfg.data, 16, 2, 8).err().unwrap());
+    assert!(err.contains("episode 1 is empty"), "{err}");
+}
