@@ -76,6 +76,25 @@ impl Crossway {
         }
     }
 
+    /// A model initialised from `seed` alone: burn's generator is process-wide and its
+    /// initialisers are lazy, so seeding, building and drawing every value happen under one
+    /// lock (two trainings in one process then still start from the same weights).
+    pub fn seeded(shape: ModelShape, device: &Device, seed: u64) -> Self {
+        use burn::module::{ModuleVisitor, Param};
+        struct Touch;
+        impl ModuleVisitor for Touch {
+            fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+                let _ = p.val();
+            }
+        }
+        static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+        let _guard = INIT.lock().unwrap_or_else(|e| e.into_inner());
+        device.seed(seed);
+        let model = Crossway::new(shape, device);
+        model.visit(&mut Touch);
+        model
+    }
+
     /// The U-Net condition `(B, n_obs * frame_features)`.
     pub fn encode(&self, inputs: &Inputs, batch: usize) -> Tensor<2> {
         let mut parts = Vec::new();

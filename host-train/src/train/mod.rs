@@ -276,7 +276,6 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
         .validate(unet.dim(levels - 1), shape.n_obs)
         .context("decoder")?;
     let device = device_of(&tc.backend)?.autodiff();
-    device.seed(tc.seed);
 
     let existing = checkpoint::latest(&run)?;
     if opts.resume {
@@ -307,7 +306,7 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
         serde_json::to_string_pretty(&ds.normalizers)?.as_bytes(),
     )?;
 
-    let mut model = Crossway::new(shape.clone(), &device);
+    let mut model = Crossway::seeded(shape.clone(), &device, tc.seed);
     let mut opt = AdamWConfig::new()
         .with_beta_1(tc.betas[0])
         .with_beta_2(tc.betas[1])
