@@ -2,7 +2,8 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use anyhow::Result;
-use crossway_core::params::unet_param_count;
+use crossway_core::params::{for_each_encoder_tensor, unet_param_count};
+use crossway_core::policy::Policy;
 use crossway_core::sampler::sampler_scratch_len;
 
 use crate::model_io::{parse_model, read_model};
@@ -35,14 +36,41 @@ pub fn run(path: &Path) -> Result<()> {
         h.policy.n_obs_steps, h.policy.n_action_steps
     )?;
     writeln!(out, "parameters   {} (U-Net, f32)", unet_param_count(u))?;
-    let scratch = u.scratch_len() + sampler_scratch_len(u.action_len());
-    writeln!(
-        out,
-        "scratch      {} bytes ({} for the U-Net, {} for the sampler)",
-        4 * scratch,
-        4 * u.scratch_len(),
-        4 * sampler_scratch_len(u.action_len())
-    )?;
+    if let Some(enc) = &h.encoder {
+        let mut n = 0u64;
+        let _ = for_each_encoder_tensor(enc, &mut |_, s| {
+            n += s.numel();
+            Ok::<(), ()>(())
+        });
+        match &enc.image {
+            Some(img) => writeln!(
+                out,
+                "encoder      low_dim {}, image {}x{} crop {}, trunk {:?}, {} keypoints, {} features; {n} values, {} MACs/frame",
+                enc.low_dim, img.frame_size, img.frame_size, img.crop_size, img.trunk,
+                img.keypoints, img.feature_dim, img.macs()
+            )?,
+            None => writeln!(out, "encoder      low_dim {} (no image), {n} values", enc.low_dim)?,
+        }
+        let policy = Policy::new(&model)?;
+        writeln!(
+            out,
+            "scratch      {} bytes for Policy::act (condition {}, sampler {}, max(encoder {}, U-Net {}))",
+            4 * policy.scratch_len(),
+            4 * policy.cond_len(),
+            4 * sampler_scratch_len(u.action_len()),
+            4 * enc.scratch_len(),
+            4 * u.scratch_len()
+        )?;
+    } else {
+        let scratch = u.scratch_len() + sampler_scratch_len(u.action_len());
+        writeln!(
+            out,
+            "scratch      {} bytes ({} for the U-Net, {} for the sampler)",
+            4 * scratch,
+            4 * u.scratch_len(),
+            4 * sampler_scratch_len(u.action_len())
+        )?;
+    }
     writeln!(out, "MACs/step    {} per U-Net evaluation", u.macs())?;
     writeln!(out, "tensors      {}", h.tensor_count)?;
     let n = model.action_normalizer();

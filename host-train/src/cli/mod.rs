@@ -56,13 +56,30 @@ enum Command {
         #[arg(long)]
         prefix: Option<String>,
     },
-    /// Sample an action sequence with the core for one observation-feature vector.
+    /// Sample an action sequence with the core for one observation (or condition vector).
     Sample {
         #[arg(long)]
         model: PathBuf,
         /// JSON `{"cond": [f32, ...]}`: the U-Net's global condition without the step embedding.
-        #[arg(long)]
-        cond: PathBuf,
+        #[arg(long, group = "input")]
+        cond: Option<PathBuf>,
+        /// JSON `{"low_dim": [[..] per frame], "images": ["f0.png", "f1.png"]}` (raw units;
+        /// image paths relative to the JSON file).
+        #[arg(long, group = "input")]
+        obs: Option<PathBuf>,
+        /// A zarr replay buffer to take the observation from (with --episode, --step).
+        #[arg(long, group = "input")]
+        dataset: Option<PathBuf>,
+        #[arg(long, default_value_t = 0)]
+        episode: usize,
+        /// The latest observation frame; earlier frames are taken before it.
+        #[arg(long, default_value_t = 0)]
+        step: usize,
+        #[arg(long, default_value = "img")]
+        image_key: String,
+        /// Low-dim keys concatenated per row, cut to the model's low-dim width.
+        #[arg(long = "low-dim-key", default_value = "state")]
+        low_dim_keys: Vec<String>,
         #[arg(long, default_value_t = 10)]
         steps: u32,
         #[arg(long, value_enum, default_value = "ddim")]
@@ -152,11 +169,31 @@ fn run(cli: Cli) -> Result<()> {
         Command::Sample {
             model,
             cond,
+            obs,
+            dataset,
+            episode,
+            step,
+            image_key,
+            low_dim_keys,
             steps,
             scheduler,
             seed,
             trace,
-        } => sample::run(&model, &cond, steps, scheduler, seed, trace.as_deref()),
+        } => {
+            let input = match (&cond, &obs, &dataset) {
+                (Some(c), _, _) => sample::Input::Cond(c),
+                (_, Some(o), _) => sample::Input::Obs(o),
+                (_, _, Some(d)) => sample::Input::Dataset {
+                    path: d,
+                    episode,
+                    step,
+                    image_key: &image_key,
+                    low_dim_keys: &low_dim_keys,
+                },
+                _ => anyhow::bail!("give the policy input: --cond, --obs or --dataset"),
+            };
+            sample::run(&model, input, steps, scheduler, seed, trace.as_deref())
+        }
         Command::Train {
             config,
             out,

@@ -3,11 +3,14 @@ use std::path::Path;
 
 use anyhow::{bail, Context, Result};
 use crossway_core::rng::GaussianRng;
+use crossway_core::model_file::Model;
+use crossway_core::policy::{Observation, Policy};
 use crossway_core::sampler::{sample, sampler_scratch_len, Observer, SamplerConfig, Step};
 use crossway_core::schedule::SchedulerKind;
 use serde::{Deserialize, Serialize};
 
 use super::SchedulerArg;
+use crate::data::ReplayBuffer;
 use crate::model_io::{parse_model, read_model, write_atomic};
 
 #[derive(Deserialize)]
@@ -30,9 +33,110 @@ struct Trace {
     steps: Vec<TraceStep>,
 }
 
+/// Where the policy input comes from.
+pub enum Input<'a> {
+    /// `{"cond": [...]}`: U-Net condition features (models without an encoder, or to bypass it).
+    Cond(&'a Path),
+    /// `{"low_dim": [[...], ...], "images": ["frame0.png", ...]}`, one entry per frame.
+    Obs(&'a Path),
+    /// The `n_obs` frames of a zarr replay buffer ending at `step` of `episode`.
+    Dataset {
+        path: &'a Path,
+        episode: usize,
+        step: usize,
+        image_key: &'a str,
+        low_dim_keys: &'a [String],
+    },
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ObsFile {
+    low_dim: Vec<Vec<f32>>,
+    #[serde(default)]
+    images: Vec<std::path::PathBuf>,
+}
+
+/// Reads an observation (frames as u8 HWC, raw low-dim) for `policy`.
+fn observation(input: &Input<'_>, policy: &Policy<'_>) -> Result<(Vec<u8>, Vec<f32>)> {
+    let n = policy.n_obs();
+    let enc = policy.encoder().config();
+    let d = enc.low_dim as usize;
+    let side = enc.image.as_ref().map_or(0, |i| i.frame_size as usize);
+    match *input {
+        Input::Cond(_) => unreachable!("conditions bypass the encoder"),
+        Input::Obs(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            let obs: ObsFile = serde_json::from_str(&text).with_context(|| {
+                format!("parsing {} (expected {{\"low_dim\": [[..] per frame], \"images\": [png per frame]}})", path.display())
+            })?;
+            if obs.low_dim.len() != n || obs.low_dim.iter().any(|r| r.len() != d) {
+                bail!("{}: \"low_dim\" must hold {n} frames of {d} values", path.display());
+            }
+            let mut frames = Vec::new();
+            if side > 0 {
+                if obs.images.len() != n {
+                    bail!("{}: \"images\" must list {n} frames", path.display());
+                }
+                let base = path.parent().unwrap_or(Path::new("."));
+                for p in &obs.images {
+                    let p = base.join(p);
+                    let img = image::open(&p)
+                        .with_context(|| format!("reading image {}", p.display()))?
+                        .to_rgb8();
+                    if img.width() as usize != side || img.height() as usize != side {
+                        bail!(
+                            "{}: {}x{} pixels, the model's frames are {side}x{side}",
+                            p.display(),
+                            img.width(),
+                            img.height()
+                        );
+                    }
+                    frames.extend_from_slice(img.as_raw());
+                }
+            }
+            Ok((frames, obs.low_dim.concat()))
+        }
+        Input::Dataset {
+            path,
+            episode,
+            step,
+            image_key,
+            low_dim_keys,
+        } => {
+            let buf = ReplayBuffer::load(path, "action", low_dim_keys, (side > 0).then_some(image_key))?;
+            if episode >= buf.episodes() {
+                bail!("{}: episode {episode} of {}", path.display(), buf.episodes());
+            }
+            let rows = buf.episode(episode);
+            if step >= rows.len() {
+                bail!("{}: episode {episode} has {} steps, asked for step {step}", path.display(), rows.len());
+            }
+            let (mut frames, mut low) = (Vec::new(), Vec::new());
+            for j in 0..n {
+                // Frames step-n+1 ..= step, the first repeated at the episode start.
+                let r = rows.start + (step + j + 1).saturating_sub(n);
+                let mut row = Vec::new();
+                for (_, c) in &buf.low_dim {
+                    row.extend_from_slice(c.row(r));
+                }
+                if row.len() < d {
+                    bail!("{}: the low-dim keys give {} values, the model needs {d}", path.display(), row.len());
+                }
+                low.extend_from_slice(&row[..d]);
+                if let Some(img) = &buf.images {
+                    frames.extend_from_slice(img.row(r));
+                }
+            }
+            Ok((frames, low))
+        }
+    }
+}
+
 pub fn run(
     model_path: &Path,
-    cond_path: &Path,
+    input: Input<'_>,
     steps: u32,
     scheduler: SchedulerArg,
     seed: u64,
@@ -40,6 +144,16 @@ pub fn run(
 ) -> Result<()> {
     let bytes = read_model(model_path)?;
     let model = parse_model(model_path, &bytes)?;
+    let cond_path = match input {
+        Input::Cond(p) => p,
+        _ => {
+            let policy = Policy::new(&model).with_context(|| {
+                format!("{}: observations need a model with an encoder (use --cond)", model_path.display())
+            })?;
+            let (frames, low) = observation(&input, &policy)?;
+            return sample_policy(&model, &policy, &frames, &low, steps, scheduler, seed, trace_path);
+        }
+    };
     let text = std::fs::read_to_string(cond_path)
         .with_context(|| format!("reading {}", cond_path.display()))?;
     let cond: CondFile = serde_json::from_str(&text).with_context(|| {
@@ -62,10 +176,7 @@ pub fn run(
     }
     let unet = model.unet()?;
     let schedule = model.schedule()?;
-    let (kind, name) = match scheduler {
-        SchedulerArg::Ddim => (SchedulerKind::Ddim, "ddim"),
-        SchedulerArg::Ddpm => (SchedulerKind::Ddpm, "ddpm"),
-    };
+    let (kind, name) = kind_of(scheduler);
     let n = u.action_len();
     let mut actions = vec![0.0; n];
     let mut scratch = vec![0.0; sampler_scratch_len(n)];
@@ -74,35 +185,101 @@ pub fn run(
         scheduler: name,
         steps: Vec::new(),
     };
-    let mut record = |s: Step<'_>| {
-        trace.steps.push(TraceStep {
-            t: s.t,
-            sample: s.sample.to_vec(),
-            eps: s.eps.to_vec(),
-            prev: s.prev.to_vec(),
-        })
-    };
     let cfg = SamplerConfig { kind, steps };
     let mut rng = GaussianRng::new(seed);
-    let mut ignore = ();
-    let observer: &mut dyn Observer = if trace_path.is_some() {
-        &mut record
-    } else {
-        &mut ignore
-    };
+    let mut recorder = Recorder(trace_path.is_some().then_some(&mut trace));
     sample(
         &unet,
         &schedule,
         cfg,
         &cond.cond,
         &mut rng,
-        observer,
+        &mut recorder,
         &mut actions,
         &mut scratch,
         &mut net[..],
     )?;
     let mut unnorm = actions.clone();
     model.action_normalizer().unnormalize(&mut unnorm);
+    report(&model, name, steps, seed, &actions, &unnorm, trace_path, &trace)
+}
+
+fn kind_of(s: SchedulerArg) -> (SchedulerKind, &'static str) {
+    match s {
+        SchedulerArg::Ddim => (SchedulerKind::Ddim, "ddim"),
+        SchedulerArg::Ddpm => (SchedulerKind::Ddpm, "ddpm"),
+    }
+}
+
+/// Records denoising steps when tracing.
+struct Recorder<'t>(Option<&'t mut Trace>);
+
+impl Observer for Recorder<'_> {
+    fn on_step(&mut self, s: Step<'_>) {
+        if let Some(t) = self.0.as_deref_mut() {
+            t.steps.push(TraceStep {
+                t: s.t,
+                sample: s.sample.to_vec(),
+                eps: s.eps.to_vec(),
+                prev: s.prev.to_vec(),
+            });
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn sample_policy(
+    model: &Model<'_>,
+    policy: &Policy<'_>,
+    frames: &[u8],
+    low: &[f32],
+    steps: u32,
+    scheduler: SchedulerArg,
+    seed: u64,
+    trace_path: Option<&Path>,
+) -> Result<()> {
+    if let Some(i) = low.iter().position(|v| !v.is_finite()) {
+        bail!("low-dim observation value {i} is not finite");
+    }
+    let (kind, name) = kind_of(scheduler);
+    let n = model.header().unet.action_len();
+    let mut unnorm = vec![0.0; n];
+    let mut scratch = vec![0.0; policy.scratch_len()];
+    let mut trace = Trace {
+        scheduler: name,
+        steps: Vec::new(),
+    };
+    let mut recorder = Recorder(trace_path.is_some().then_some(&mut trace));
+    let obs = Observation {
+        frames,
+        low_dim: low,
+    };
+    policy.act(
+        &obs,
+        SamplerConfig { kind, steps },
+        &mut GaussianRng::new(seed),
+        &mut recorder,
+        &mut unnorm,
+        &mut scratch,
+    )?;
+    let mut actions = unnorm.clone();
+    let norm = model.action_normalizer();
+    norm.normalize(&mut actions);
+    report(model, name, steps, seed, &actions, &unnorm, trace_path, &trace)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn report(
+    model: &Model<'_>,
+    name: &str,
+    steps: u32,
+    seed: u64,
+    actions: &[f32],
+    unnorm: &[f32],
+    trace_path: Option<&Path>,
+    trace: &Trace,
+) -> Result<()> {
+    let u = &model.header().unet;
     let a = u.action_dim as usize;
     let mut out = String::new();
     writeln!(
@@ -121,7 +298,7 @@ pub fn run(
         writeln!(out, "{i:>4}  {:<32}  {}", f(r), f(q))?;
     }
     if let Some(p) = trace_path {
-        let json = serde_json::to_vec(&trace)?;
+        let json = serde_json::to_vec(trace)?;
         write_atomic(p, &json)?;
         writeln!(
             out,
