@@ -192,3 +192,42 @@ fn bad_datasets_are_refused_by_name() {
     let err = format!("{:#}", Dataset::load(&cfg.data, 16, 2, 8).err().unwrap());
     assert!(err.contains("episode 1 is empty"), "{err}");
 }
+
+#[test]
+fn every_decoder_design_and_backend_trains() {
+    let data = tmp("designs.zarr");
+    write_dataset(&data, 3, 24, 6);
+    let cases: &[&[&str]] = &[
+        &["decoder.design=\"baseline\""],
+        &["decoder.design=\"b\""],
+        &["decoder.design=\"c\""],
+        &["decoder.design=\"d\""],
+        &["decoder.visual_only=true"],
+        &["decoder.future=3"],
+        &["decoder.stages=1", "decoder.channels=[16]", "decoder.image_size=8"],
+        &["train.backend=\"ndarray\""],
+        &["preset=\"lowdim\"", "model.trunk=\"none\"", "data.image_key=\"none\""],
+    ];
+    for (i, extra) in cases.iter().enumerate() {
+        let mut extra = extra.to_vec();
+        // The lowdim preset has no image key: drop it from the data table.
+        let lowdim = extra.iter().any(|e| e.contains("lowdim"));
+        if lowdim {
+            extra.retain(|e| !e.starts_with("data.image_key"));
+        }
+        let mut cfg = small_config(&data, 3, &extra);
+        if lowdim {
+            cfg.data.image_key = None;
+            cfg.data.low_dim = vec![crossway_train::data::LowDimKey { key: "state".into(), take: None }];
+        }
+        let run = tmp(&format!("design-{i}"));
+        let s = train::train(&cfg, &TrainOptions { out: run.clone(), resume: false, progress: false, stop_after: None })
+            .unwrap_or_else(|e| panic!("{extra:?}: {e:#}"));
+        assert_eq!(s.steps, 3, "{extra:?}");
+        assert!(s.last.loss.is_finite(), "{extra:?}");
+        let baseline = extra.iter().any(|e| e.contains("baseline")) || lowdim;
+        assert_eq!(s.last.recon_image.is_some(), !baseline && !lowdim, "{extra:?}");
+        let bytes = crossway_train::export::export_run(&run).unwrap();
+        Model::parse(&bytes).unwrap();
+    }
+}

@@ -139,3 +139,62 @@ pub fn run(preset: Preset, model: Option<&Path>, seconds: f64, steps: u32) -> Re
     }
     Ok(())
 }
+
+/// Seconds per optimizer step (forward, backward, AdamW) of a training preset on `backend`,
+/// on synthetic batches of the preset's shapes (96x96 frames, 2-D actions, agent_pos).
+pub fn train_throughput(preset: &str, backend: &str, batch: usize, seconds: f64) -> Result<()> {
+    use burn::optim::{AdamWConfig, GradientsParams};
+    use burn::tensor::{Distribution, Tensor};
+
+    use crate::model::{Crossway, Inputs, ModelShape};
+
+    let mut cfg = crate::train::config::preset(preset)?;
+    cfg.train.backend = backend.into();
+    let frame = if cfg.model.trunk == "none" { 0 } else { 96 };
+    let low = if cfg.data.image_key.is_none() { 20 } else { 2 };
+    let (unet, encoder) = cfg.core_configs(2, low, frame)?;
+    let shape = ModelShape {
+        unet: unet.clone(),
+        encoder: encoder.clone(),
+        n_obs: cfg.model.n_obs_steps as usize,
+        decoder: cfg.decoder.clone(),
+    };
+    let device = crate::train::device_of(backend)?.autodiff();
+    let mut model = Crossway::seeded(shape.clone(), &device, 0);
+    let mut opt = AdamWConfig::new().init();
+    let n = batch * shape.n_obs;
+    let crop = encoder.image.as_ref().map_or(0, |i| i.crop_size as usize);
+    let (t, a) = (unet.horizon as usize, unet.action_dim as usize);
+    let r = cfg.decoder.image_size;
+    let d = Distribution::Normal(0.0, 0.5);
+    let inputs = Inputs {
+        images: (crop > 0).then(|| Tensor::<4>::random([n, 3, crop, crop], d, &device)),
+        low_dim: (low > 0).then(|| Tensor::<2>::random([n, low], d, &device)),
+    };
+    let targets = (crop > 0).then(|| Tensor::<4>::random([n, 3, r, r], d, &device));
+    let target_low = Tensor::<2>::random([n, low], d, &device);
+    let noisy = Tensor::<3>::random([batch, t, a], d, &device);
+    let noise = Tensor::<3>::random([batch, t, a], d, &device);
+    let steps = Tensor::<1>::random([batch], Distribution::Uniform(0.0, 99.0), &device);
+    let mut step = || -> Result<()> {
+        let l = model.losses(
+            &inputs,
+            noisy.clone(),
+            steps.clone(),
+            noise.clone(),
+            targets.clone(),
+            Some(target_low.clone()),
+        );
+        let grads = GradientsParams::from_grads(l.total.backward(), &model);
+        model = opt.step(1e-4, model.clone(), grads);
+        Ok(())
+    };
+    let (dt, runs) = measure(Duration::from_secs_f64(seconds), &mut step)?;
+    println!(
+        "train {preset:<6} {backend:<8} batch {batch:>3}: {:>8.3} s/step  {:>7.1} samples/s  ({runs} steps; {} trainable values)",
+        dt.as_secs_f64(),
+        batch as f64 / dt.as_secs_f64(),
+        model.core.specs.iter().map(|s| s.shape.iter().product::<usize>()).sum::<usize>()
+    );
+    Ok(())
+}

@@ -126,6 +126,15 @@ enum Command {
         /// DDIM steps of the sampling benchmark.
         #[arg(long, default_value_t = 10)]
         steps: u32,
+        /// Benchmark training steps of a preset (edge, lowdim, paper) instead of inference.
+        #[arg(long)]
+        train: Option<String>,
+        /// Backends for --train: flex, ndarray, or both.
+        #[arg(long, default_value = "both")]
+        backend: String,
+        /// Batch size for --train.
+        #[arg(long, default_value_t = 64)]
+        batch: usize,
     },
 }
 
@@ -230,7 +239,22 @@ fn run(cli: Cli) -> Result<()> {
             model,
             seconds,
             steps,
-        } => bench::run(preset, model.as_deref(), seconds, steps),
+            train,
+            backend,
+            batch,
+        } => match train {
+            Some(p) => {
+                let backends: Vec<&str> = match backend.as_str() {
+                    "both" => vec!["flex", "ndarray"],
+                    b => vec![b],
+                };
+                for b in backends {
+                    bench::train_throughput(&p, b, batch, seconds)?;
+                }
+                Ok(())
+            }
+            None => bench::run(preset, model.as_deref(), seconds, steps),
+        },
     }
 }
 
