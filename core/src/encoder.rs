@@ -2,7 +2,9 @@
 //! ([`EncoderKernels`]) like the U-Net: per frame, the low-dim state is normalized and placed
 //! first, then the image features `ReLU(Linear(SpatialSoftmax(Conv1x1(trunk(crop)))))`.
 
-use crate::config::{Conv2dGeom, EncoderConfig, ImageEncoderConfig, Trunk, RESNET18_STAGES, TRUNK_GROUP_CHANNELS};
+use crate::config::{
+    Conv2dGeom, EncoderConfig, ImageEncoderConfig, Trunk, RESNET18_STAGES, TRUNK_GROUP_CHANNELS,
+};
 use crate::error::Error;
 use crate::nn::{self, F32Slice};
 use crate::normalizer::Normalizer;
@@ -78,7 +80,11 @@ pub fn encode_image<K: EncoderKernels>(
     let crop = img.crop_size as usize;
     check("frame", frame.len(), 3 * fs * fs)?;
     check("image features", out.len(), img.feature_dim as usize)?;
-    check("keypoint coordinates", coords.len(), 2 * img.keypoints as usize)?;
+    check(
+        "keypoint coordinates",
+        coords.len(),
+        2 * img.keypoints as usize,
+    )?;
     if top + crop > fs || left + crop > fs {
         return Err(Error::BufferLength {
             what: "crop offset",
@@ -148,7 +154,11 @@ pub fn encode_image<K: EncoderKernels>(
                     };
                     let out_side = g1.out_size(side);
                     k.conv_norm(x, g1, side, h, false, true)?;
-                    let g2 = Conv2dGeom { c_in: w, stride: 1, ..g1 };
+                    let g2 = Conv2dGeom {
+                        c_in: w,
+                        stride: 1,
+                        ..g1
+                    };
                     k.conv_norm(h, g2, out_side, y, false, false)?;
                     let n = w * out_side * out_side;
                     if s != 1 || ch != w {

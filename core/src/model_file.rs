@@ -22,8 +22,8 @@ use core::fmt::Write as _;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{EncoderConfig, PolicyConfig, ScheduleConfig, UnetConfig};
-use crate::encoder::Encoder;
 use crate::crc::Crc32;
+use crate::encoder::Encoder;
 use crate::error::{Error, ModelFileError};
 use crate::nn::F32Slice;
 use crate::normalizer::Normalizer;
@@ -446,7 +446,10 @@ pub fn encoded_len(
 }
 
 /// Bytes [`write_configs`] needs.
-pub fn encoded_len_of(configs: &Configs<'_>, tensors: &[TensorData<'_>]) -> Result<usize, WriteError> {
+pub fn encoded_len_of(
+    configs: &Configs<'_>,
+    tensors: &[TensorData<'_>],
+) -> Result<usize, WriteError> {
     encode(&configs.header(tensors.len()), tensors, &mut [], true)
 }
 

@@ -6,7 +6,9 @@
 
 use core::fmt;
 
-use crate::config::{Conv2dGeom, EncoderConfig, ImageEncoderConfig, Trunk, UnetConfig, RESNET18_STAGES};
+use crate::config::{
+    Conv2dGeom, EncoderConfig, ImageEncoderConfig, Trunk, UnetConfig, RESNET18_STAGES,
+};
 
 /// A tensor shape of rank 1 to 4.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

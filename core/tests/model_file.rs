@@ -51,12 +51,12 @@ fn typed_errors() {
     f[0] = b'X';
     assert!(matches!(Model::parse(&f), Err(ModelFileError::BadMagic(_))));
     let mut f = good.clone();
-    f[4] = 2;
+    f[4] = 3;
     assert_eq!(
         Model::parse(&f).unwrap_err(),
         ModelFileError::UnsupportedVersion {
-            found: 2,
-            supported: 1
+            found: 3,
+            supported: 2
         }
     );
     assert!(matches!(

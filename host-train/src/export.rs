@@ -21,7 +21,8 @@ pub fn export_run(run_dir: &Path) -> Result<Vec<u8>> {
     let cfg: Config =
         toml::from_str(&text).with_context(|| format!("{}: invalid", run.config().display()))?;
     let norms: Normalizers = serde_json::from_slice(
-        &std::fs::read(run.normalizers()).with_context(|| format!("reading {}", run.normalizers().display()))?,
+        &std::fs::read(run.normalizers())
+            .with_context(|| format!("reading {}", run.normalizers().display()))?,
     )
     .with_context(|| format!("{}: invalid", run.normalizers().display()))?;
     let ck = checkpoint::latest(&run)?
@@ -57,7 +58,9 @@ pub fn export_model(
             (Layer::ActionNormalizer, Param::Bias) => norms.action.offset.clone(),
             (Layer::ObsNormalizer, Param::Weight) => norms.low_dim.scale.clone(),
             (Layer::ObsNormalizer, Param::Bias) => norms.low_dim.offset.clone(),
-            _ => trained.next().context("fewer trained tensors than the model needs")?,
+            _ => trained
+                .next()
+                .context("fewer trained tensors than the model needs")?,
         };
         tensors.push(NamedTensor {
             name: name.to_string(),
@@ -76,4 +79,3 @@ pub fn export_model(
         &tensors,
     )
 }
-

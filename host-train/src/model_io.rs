@@ -36,7 +36,10 @@ pub fn encode(
 }
 
 /// Encodes a model file (with or without an encoder) from tensors in file order.
-pub fn encode_configs(configs: &model_file::Configs<'_>, tensors: &[NamedTensor]) -> Result<Vec<u8>> {
+pub fn encode_configs(
+    configs: &model_file::Configs<'_>,
+    tensors: &[NamedTensor],
+) -> Result<Vec<u8>> {
     let views: Vec<TensorData> = tensors
         .iter()
         .map(|t| TensorData {

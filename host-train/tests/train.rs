@@ -27,11 +27,18 @@ fn write_dataset(dir: &Path, episodes: usize, len: usize, seed: u64) {
         let (gx, gy) = (256.0f32, 256.0f32);
         for _ in 0..len {
             let (nx, ny) = (x + (gx - x) * 0.15, y + (gy - y) * 0.15);
-            let (px, py) = ((x / 512.0 * FRAME as f32) as usize, (y / 512.0 * FRAME as f32) as usize);
+            let (px, py) = (
+                (x / 512.0 * FRAME as f32) as usize,
+                (y / 512.0 * FRAME as f32) as usize,
+            );
             for r in 0..FRAME {
                 for c in 0..FRAME {
                     let inside = r.abs_diff(py) <= 3 && c.abs_diff(px) <= 3;
-                    let rgb = if inside { [230.0, 60.0, 40.0] } else { [240.0, 240.0, 240.0] };
+                    let rgb = if inside {
+                        [230.0, 60.0, 40.0]
+                    } else {
+                        [240.0, 240.0, 240.0]
+                    };
                     img.extend_from_slice(&rgb);
                 }
             }
@@ -91,16 +98,32 @@ fn losses_fall_and_the_export_runs_in_the_core() {
     write_dataset(&data, 6, 30, 1);
     let run = tmp("learn-run");
     let cfg = small_config(&data, 80, &[]);
-    let s = train::train(&cfg, &TrainOptions { out: run.clone(), resume: false, progress: false, stop_after: None }).unwrap();
+    let s = train::train(
+        &cfg,
+        &TrainOptions {
+            out: run.clone(),
+            resume: false,
+            progress: false,
+            stop_after: None,
+        },
+    )
+    .unwrap();
     assert_eq!(s.steps, 80);
-    let ms: Vec<_> = read_metrics(&run.join("metrics.jsonl")).unwrap().into_iter().filter(|m| m.kind == "train").collect();
+    let ms: Vec<_> = read_metrics(&run.join("metrics.jsonl"))
+        .unwrap()
+        .into_iter()
+        .filter(|m| m.kind == "train")
+        .collect();
     let diff: Vec<f32> = ms.iter().map(|m| m.diffusion).collect();
     let rec: Vec<f32> = ms.iter().map(|m| m.recon_image.unwrap()).collect();
     let (d0, d1) = (mean(&diff[..10]), mean(&diff[diff.len() - 10..]));
     let (r0, r1) = (mean(&rec[..10]), mean(&rec[rec.len() - 10..]));
     println!("diffusion loss {d0:.4} -> {d1:.4}, image reconstruction {r0:.4} -> {r1:.4}");
     assert!(d1 < 0.6 * d0, "diffusion loss did not fall: {d0} -> {d1}");
-    assert!(r1 < 0.8 * r0, "reconstruction loss did not fall: {r0} -> {r1}");
+    assert!(
+        r1 < 0.8 * r0,
+        "reconstruction loss did not fall: {r0} -> {r1}"
+    );
     assert!(run.join("loss.png").is_file() && run.join("reconstruction.png").is_file());
 
     let bytes = crossway_train::export::export_run(&run).unwrap();
@@ -115,8 +138,15 @@ fn reconstruction_gradients_reach_the_unet() {
     write_dataset(&data, 3, 24, 2);
     let cfg = small_config(&data, 1, &[]);
     let ds = Dataset::load(&cfg.data, 16, 2, 8).unwrap();
-    let (unet, encoder) = cfg.core_configs(ds.action_dim(), ds.low_dim_width, ds.frame_size()).unwrap();
-    let shape = ModelShape { unet: unet.clone(), encoder, n_obs: 2, decoder: cfg.decoder.clone() };
+    let (unet, encoder) = cfg
+        .core_configs(ds.action_dim(), ds.low_dim_width, ds.frame_size())
+        .unwrap();
+    let shape = ModelShape {
+        unet: unet.clone(),
+        encoder,
+        n_obs: 2,
+        decoder: cfg.decoder.clone(),
+    };
     let device = Device::flex().autodiff();
     let model = Crossway::seeded(shape.clone(), &device, 0);
     let hb = ds.batch(&ds.train[..4], 28, None, 0);
@@ -127,18 +157,41 @@ fn reconstruction_gradients_reach_the_unet() {
     let l = model.losses(
         &db.inputs,
         Tensor::from_data(TensorData::new(noisy, [4, 16, 2]), &device),
-        Tensor::from_data(TensorData::new(steps.iter().map(|&s| s as f32).collect::<Vec<_>>(), [4]), &device),
+        Tensor::from_data(
+            TensorData::new(steps.iter().map(|&s| s as f32).collect::<Vec<_>>(), [4]),
+            &device,
+        ),
         Tensor::from_data(TensorData::new(noise, [4, 16, 2]), &device),
         db.target_images,
         db.target_low_dim,
     );
     // Only the reconstruction loss: its gradient must reach the U-Net's first down block.
     let grads = GradientsParams::from_grads(l.recon_image.unwrap().backward(), &model);
-    let i = model.core.specs.iter().position(|s| matches!(s.name.layer, Layer::BlockConv { stage: Stage::Down(0), block: 0, conv: 0, norm: false })).unwrap();
-    let g: Tensor<1> = grads.get(model.core.tensors[i].id).expect("no gradient from the reconstruction loss reaches the U-Net");
+    let i = model
+        .core
+        .specs
+        .iter()
+        .position(|s| {
+            matches!(
+                s.name.layer,
+                Layer::BlockConv {
+                    stage: Stage::Down(0),
+                    block: 0,
+                    conv: 0,
+                    norm: false
+                }
+            )
+        })
+        .unwrap();
+    let g: Tensor<1> = grads
+        .get(model.core.tensors[i].id)
+        .expect("no gradient from the reconstruction loss reaches the U-Net");
     let norm = g.square().sum().into_scalar::<f32>().sqrt();
     println!("|d recon / d down_modules.0.0.blocks.0.block.0.weight| = {norm:.3e}");
-    assert!(norm > 1e-8, "the decoder is not connected to the intersection");
+    assert!(
+        norm > 1e-8,
+        "the decoder is not connected to the intersection"
+    );
 }
 
 #[test]
@@ -147,19 +200,61 @@ fn a_killed_run_resumes_to_the_same_result() {
     write_dataset(&data, 4, 24, 4);
     let cfg = small_config(&data, 20, &[]);
     let whole = tmp("resume-whole");
-    train::train(&cfg, &TrainOptions { out: whole.clone(), resume: false, progress: false, stop_after: None }).unwrap();
+    train::train(
+        &cfg,
+        &TrainOptions {
+            out: whole.clone(),
+            resume: false,
+            progress: false,
+            stop_after: None,
+        },
+    )
+    .unwrap();
     let parts = tmp("resume-parts");
-    train::train(&cfg, &TrainOptions { out: parts.clone(), resume: false, progress: false, stop_after: Some(13) }).unwrap();
+    train::train(
+        &cfg,
+        &TrainOptions {
+            out: parts.clone(),
+            resume: false,
+            progress: false,
+            stop_after: Some(13),
+        },
+    )
+    .unwrap();
     // A second start without --resume refuses to overwrite the run.
-    let err = train::train(&cfg, &TrainOptions { out: parts.clone(), resume: false, progress: false, stop_after: None }).unwrap_err();
+    let err = train::train(
+        &cfg,
+        &TrainOptions {
+            out: parts.clone(),
+            resume: false,
+            progress: false,
+            stop_after: None,
+        },
+    )
+    .unwrap_err();
     assert!(format!("{err:#}").contains("--resume"), "{err:#}");
-    train::train(&cfg, &TrainOptions { out: parts.clone(), resume: true, progress: false, stop_after: None }).unwrap();
+    train::train(
+        &cfg,
+        &TrainOptions {
+            out: parts.clone(),
+            resume: true,
+            progress: false,
+            stop_after: None,
+        },
+    )
+    .unwrap();
     let a = read_metrics(&whole.join("metrics.jsonl")).unwrap();
     let b = read_metrics(&parts.join("metrics.jsonl")).unwrap();
     assert_eq!(a.len(), b.len());
     for (x, y) in a.iter().zip(&b) {
         assert_eq!((x.step, &x.kind), (y.step, &y.kind));
-        assert!((x.loss - y.loss).abs() <= 1e-5 * x.loss.abs().max(1.0), "step {}: {} vs {}", x.step, x.loss, y.loss);
+        assert!(
+            (x.loss - y.loss).abs() <= 1e-5 * x.loss.abs().max(1.0),
+            "step {}: {} vs {}",
+            x.step,
+            x.loss,
+            y.loss
+        );
     }
 }
 
@@ -169,22 +264,46 @@ fn bad_datasets_are_refused_by_name() {
     write_dataset(&data, 2, 20, 5);
     let cfg = small_config(&data, 1, &["data.action_key=\"nope\""]);
     let err = format!("{:#}", Dataset::load(&cfg.data, 16, 2, 8).err().unwrap());
-    assert!(err.contains("bad.zarr") && err.contains("/data/nope"), "{err}");
+    assert!(
+        err.contains("bad.zarr") && err.contains("/data/nope"),
+        "{err}"
+    );
 
     // A NaN in the actions and an empty episode.
     let nan = tmp("nan.zarr");
     let w = ReplayWriter::create(&nan).unwrap();
-    w.write_f32("img", &[FRAME, FRAME, 3], &vec![0.0; 4 * FRAME * FRAME * 3], 4).unwrap();
+    w.write_f32(
+        "img",
+        &[FRAME, FRAME, 3],
+        &vec![0.0; 4 * FRAME * FRAME * 3],
+        4,
+    )
+    .unwrap();
     w.write_f32("state", &[5], &[0.0; 20], 4).unwrap();
-    w.write_f32("action", &[2], &[0.0, 1.0, f32::NAN, 0.0, 0.0, 0.0, 1.0, 1.0], 4).unwrap();
+    w.write_f32(
+        "action",
+        &[2],
+        &[0.0, 1.0, f32::NAN, 0.0, 0.0, 0.0, 1.0, 1.0],
+        4,
+    )
+    .unwrap();
     w.write_episode_ends(&[4]).unwrap();
     let cfg = small_config(&nan, 1, &[]);
     let err = format!("{:#}", Dataset::load(&cfg.data, 16, 2, 8).err().unwrap());
-    assert!(err.contains("/data/action") && err.contains("non-finite") && err.contains("row 1"), "{err}");
+    assert!(
+        err.contains("/data/action") && err.contains("non-finite") && err.contains("row 1"),
+        "{err}"
+    );
 
     let empty = tmp("empty.zarr");
     let w = ReplayWriter::create(&empty).unwrap();
-    w.write_f32("img", &[FRAME, FRAME, 3], &vec![0.0; 4 * FRAME * FRAME * 3], 4).unwrap();
+    w.write_f32(
+        "img",
+        &[FRAME, FRAME, 3],
+        &vec![0.0; 4 * FRAME * FRAME * 3],
+        4,
+    )
+    .unwrap();
     w.write_f32("state", &[5], &[0.0; 20], 4).unwrap();
     w.write_f32("action", &[2], &[0.0; 8], 4).unwrap();
     w.write_episode_ends(&[2, 2, 4]).unwrap();
@@ -204,9 +323,17 @@ fn every_decoder_design_and_backend_trains() {
         &["decoder.design=\"d\""],
         &["decoder.visual_only=true"],
         &["decoder.future=3"],
-        &["decoder.stages=1", "decoder.channels=[16]", "decoder.image_size=8"],
+        &[
+            "decoder.stages=1",
+            "decoder.channels=[16]",
+            "decoder.image_size=8",
+        ],
         &["train.backend=\"ndarray\""],
-        &["preset=\"lowdim\"", "model.trunk=\"none\"", "data.image_key=\"none\""],
+        &[
+            "preset=\"lowdim\"",
+            "model.trunk=\"none\"",
+            "data.image_key=\"none\"",
+        ],
     ];
     for (i, extra) in cases.iter().enumerate() {
         let mut extra = extra.to_vec();
@@ -218,15 +345,30 @@ fn every_decoder_design_and_backend_trains() {
         let mut cfg = small_config(&data, 3, &extra);
         if lowdim {
             cfg.data.image_key = None;
-            cfg.data.low_dim = vec![crossway_train::data::LowDimKey { key: "state".into(), take: None }];
+            cfg.data.low_dim = vec![crossway_train::data::LowDimKey {
+                key: "state".into(),
+                take: None,
+            }];
         }
         let run = tmp(&format!("design-{i}"));
-        let s = train::train(&cfg, &TrainOptions { out: run.clone(), resume: false, progress: false, stop_after: None })
-            .unwrap_or_else(|e| panic!("{extra:?}: {e:#}"));
+        let s = train::train(
+            &cfg,
+            &TrainOptions {
+                out: run.clone(),
+                resume: false,
+                progress: false,
+                stop_after: None,
+            },
+        )
+        .unwrap_or_else(|e| panic!("{extra:?}: {e:#}"));
         assert_eq!(s.steps, 3, "{extra:?}");
         assert!(s.last.loss.is_finite(), "{extra:?}");
         let baseline = extra.iter().any(|e| e.contains("baseline")) || lowdim;
-        assert_eq!(s.last.recon_image.is_some(), !baseline && !lowdim, "{extra:?}");
+        assert_eq!(
+            s.last.recon_image.is_some(),
+            !baseline && !lowdim,
+            "{extra:?}"
+        );
         let bytes = crossway_train::export::export_run(&run).unwrap();
         Model::parse(&bytes).unwrap();
     }

@@ -28,18 +28,27 @@ struct Expect {
 }
 
 fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("golden/fixtures/replay").join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("golden/fixtures/replay")
+        .join(name)
 }
 
 #[test]
 fn reference_replay_buffer_loads_and_windows_match_the_reference_sampler() {
     let expect: Expect =
-        serde_json::from_str(&std::fs::read_to_string(fixture("pusht_like.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(fixture("pusht_like.json")).unwrap())
+            .unwrap();
     let cfg = DataConfig {
         path: fixture("pusht_like.zarr"),
         low_dim: vec![
-            LowDimKey { key: "state".into(), take: Some(2) },
-            LowDimKey { key: "keypoint".into(), take: None },
+            LowDimKey {
+                key: "state".into(),
+                take: Some(2),
+            },
+            LowDimKey {
+                key: "keypoint".into(),
+                take: None,
+            },
         ],
         val_ratio: 0.0,
         ..DataConfig::default()
@@ -57,13 +66,21 @@ fn reference_replay_buffer_loads_and_windows_match_the_reference_sampler() {
         assert_eq!(sum, s, "frame {i}");
     }
     let px = &img.row(5)[(40 * 96 + 60) * 3..(40 * 96 + 60) * 3 + 3];
-    assert_eq!(px.iter().map(|&p| p as f32).collect::<Vec<_>>(), expect.pixel_5_40_60);
+    assert_eq!(
+        px.iter().map(|&p| p as f32).collect::<Vec<_>>(),
+        expect.pixel_5_40_60
+    );
 
     assert_eq!(ds.train.len(), expect.num_windows);
     for w in &expect.windows {
         let win = ds.train[w.index];
         for (k, a) in w.action.iter().enumerate() {
-            assert_eq!(b.action.row(ds.row(win, k as i32)), a.as_slice(), "window {} step {k}", w.index);
+            assert_eq!(
+                b.action.row(ds.row(win, k as i32)),
+                a.as_slice(),
+                "window {} step {k}",
+                w.index
+            );
         }
         for (j, (pos, &sum)) in w.agent_pos.iter().zip(&w.image_sums).enumerate() {
             let r = ds.row(win, j as i32);
@@ -71,5 +88,9 @@ fn reference_replay_buffer_loads_and_windows_match_the_reference_sampler() {
             assert_eq!(img.row(r).iter().map(|&p| p as f64).sum::<f64>(), sum);
         }
     }
-    println!("{} episodes, {} windows, all values equal", b.episodes(), ds.train.len());
+    println!(
+        "{} episodes, {} windows, all values equal",
+        b.episodes(),
+        ds.train.len()
+    );
 }

@@ -52,7 +52,10 @@ impl NoiseSource for Replay {
 
 fn max_abs(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
 }
 
 /// Builds a random model, exports it, and compares encoder + U-Net and a DDIM-10 trajectory.
@@ -106,13 +109,23 @@ fn parity(trunk: Trunk, crop: u32, frame: u32, seed: u64) -> (f32, f32, f32) {
     let off = (fs - crop as usize) / 2;
     let mut img = Vec::new();
     for f in 0..2 {
-        push_chw(&mut img, &frames[f * fs * fs * 3..(f + 1) * fs * fs * 3], fs, off, off, crop as usize);
+        push_chw(
+            &mut img,
+            &frames[f * fs * fs * 3..(f + 1) * fs * fs * 3],
+            fs,
+            off,
+            off,
+            crop as usize,
+        );
     }
     let mut low_n = low.to_vec();
     norms.low_dim.apply(&mut low_n);
     let c = crop as usize;
     let inputs = Inputs {
-        images: Some(Tensor::from_data(TensorData::new(img, [2, 3, c, c]), &device)),
+        images: Some(Tensor::from_data(
+            TensorData::new(img, [2, 3, c, c]),
+            &device,
+        )),
         low_dim: Some(Tensor::from_data(TensorData::new(low_n, [2, 2]), &device)),
     };
     let host_cond = model.encode(&inputs, 1);
@@ -130,7 +143,10 @@ fn parity(trunk: Trunk, crop: u32, frame: u32, seed: u64) -> (f32, f32, f32) {
     let n = unet.action_len();
     let sample: Vec<f32> = (0..n).map(|_| rng.gaussian()).collect();
     let x = Tensor::<3>::from_data(TensorData::new(sample.clone(), [1, 16, 2]), &device);
-    let cond_t = Tensor::<2>::from_data(TensorData::new(core_cond.clone(), [1, core_cond.len()]), &device);
+    let cond_t = Tensor::<2>::from_data(
+        TensorData::new(core_cond.clone(), [1, core_cond.len()]),
+        &device,
+    );
     let t = Tensor::<1>::from_data(TensorData::new(vec![37.0f32], [1]), &device);
     let host_eps = tensor_vec(model.denoise(x, t, cond_t.clone()).eps);
     let mut core_eps = vec![0.0; n];
@@ -182,7 +198,10 @@ fn parity(trunk: Trunk, crop: u32, frame: u32, seed: u64) -> (f32, f32, f32) {
             *v = (*v - norms.action.offset[i]) / norms.action.scale[i];
         }
     }
-    assert!(max_abs(&last, &actions) < 0.1, "unnormalized actions differ");
+    assert!(
+        max_abs(&last, &actions) < 0.1,
+        "unnormalized actions differ"
+    );
     (cond_err, eps_err, traj_err)
 }
 

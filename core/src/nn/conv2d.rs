@@ -12,7 +12,10 @@ pub(crate) fn valid_range(
     len_out: usize,
 ) -> (usize, usize) {
     let lo = padding.saturating_sub(k).div_ceil(stride);
-    let hi = (len_in + padding).saturating_sub(k).div_ceil(stride).min(len_out);
+    let hi = (len_in + padding)
+        .saturating_sub(k)
+        .div_ceil(stride)
+        .min(len_out);
     (lo, hi.max(lo))
 }
 

@@ -11,8 +11,8 @@ mod norm;
 
 pub use activation::{mish, mish_in_place};
 pub use conv::{conv1d, conv_transpose1d, Conv1dSpec};
-pub use linear::linear;
 pub use conv2d::{conv2d, max_pool_3s2, spatial_softmax};
+pub use linear::linear;
 pub use norm::{group_norm_act, group_norm_mish, relu};
 
 /// A view of little-endian f32 values in a byte slice of any alignment (weights in flash).

@@ -232,7 +232,12 @@ fn run(cli: Cli) -> Result<()> {
         Command::Export { run, out } => {
             let bytes = crate::export::export_run(&run)?;
             crate::model_io::write_atomic(&out, &bytes)?;
-            emit(&format!("exported {} -> {} ({} bytes)\n", run.display(), out.display(), bytes.len()))
+            emit(&format!(
+                "exported {} -> {} ({} bytes)\n",
+                run.display(),
+                out.display(),
+                bytes.len()
+            ))
         }
         Command::Bench {
             preset,

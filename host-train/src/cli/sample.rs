@@ -2,9 +2,9 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
-use crossway_core::rng::GaussianRng;
 use crossway_core::model_file::Model;
 use crossway_core::policy::{Observation, Policy};
+use crossway_core::rng::GaussianRng;
 use crossway_core::sampler::{sample, sampler_scratch_len, Observer, SamplerConfig, Step};
 use crossway_core::schedule::SchedulerKind;
 use serde::{Deserialize, Serialize};
@@ -72,7 +72,10 @@ fn observation(input: &Input<'_>, policy: &Policy<'_>) -> Result<(Vec<u8>, Vec<f
                 format!("parsing {} (expected {{\"low_dim\": [[..] per frame], \"images\": [png per frame]}})", path.display())
             })?;
             if obs.low_dim.len() != n || obs.low_dim.iter().any(|r| r.len() != d) {
-                bail!("{}: \"low_dim\" must hold {n} frames of {d} values", path.display());
+                bail!(
+                    "{}: \"low_dim\" must hold {n} frames of {d} values",
+                    path.display()
+                );
             }
             let mut frames = Vec::new();
             if side > 0 {
@@ -105,13 +108,26 @@ fn observation(input: &Input<'_>, policy: &Policy<'_>) -> Result<(Vec<u8>, Vec<f
             image_key,
             low_dim_keys,
         } => {
-            let buf = ReplayBuffer::load(path, "action", low_dim_keys, (side > 0).then_some(image_key))?;
+            let buf = ReplayBuffer::load(
+                path,
+                "action",
+                low_dim_keys,
+                (side > 0).then_some(image_key),
+            )?;
             if episode >= buf.episodes() {
-                bail!("{}: episode {episode} of {}", path.display(), buf.episodes());
+                bail!(
+                    "{}: episode {episode} of {}",
+                    path.display(),
+                    buf.episodes()
+                );
             }
             let rows = buf.episode(episode);
             if step >= rows.len() {
-                bail!("{}: episode {episode} has {} steps, asked for step {step}", path.display(), rows.len());
+                bail!(
+                    "{}: episode {episode} has {} steps, asked for step {step}",
+                    path.display(),
+                    rows.len()
+                );
             }
             let (mut frames, mut low) = (Vec::new(), Vec::new());
             for j in 0..n {
@@ -122,7 +138,11 @@ fn observation(input: &Input<'_>, policy: &Policy<'_>) -> Result<(Vec<u8>, Vec<f
                     row.extend_from_slice(c.row(r));
                 }
                 if row.len() < d {
-                    bail!("{}: the low-dim keys give {} values, the model needs {d}", path.display(), row.len());
+                    bail!(
+                        "{}: the low-dim keys give {} values, the model needs {d}",
+                        path.display(),
+                        row.len()
+                    );
                 }
                 low.extend_from_slice(&row[..d]);
                 if let Some(img) = &buf.images {
@@ -148,10 +168,15 @@ pub fn run(
         Input::Cond(p) => p,
         _ => {
             let policy = Policy::new(&model).with_context(|| {
-                format!("{}: observations need a model with an encoder (use --cond)", model_path.display())
+                format!(
+                    "{}: observations need a model with an encoder (use --cond)",
+                    model_path.display()
+                )
             })?;
             let (frames, low) = observation(&input, &policy)?;
-            return sample_policy(&model, &policy, &frames, &low, steps, scheduler, seed, trace_path);
+            return sample_policy(
+                &model, &policy, &frames, &low, steps, scheduler, seed, trace_path,
+            );
         }
     };
     let text = std::fs::read_to_string(cond_path)
@@ -201,7 +226,9 @@ pub fn run(
     )?;
     let mut unnorm = actions.clone();
     model.action_normalizer().unnormalize(&mut unnorm);
-    report(&model, name, steps, seed, &actions, &unnorm, trace_path, &trace)
+    report(
+        &model, name, steps, seed, &actions, &unnorm, trace_path, &trace,
+    )
 }
 
 fn kind_of(s: SchedulerArg) -> (SchedulerKind, &'static str) {
@@ -265,7 +292,9 @@ fn sample_policy(
     let mut actions = unnorm.clone();
     let norm = model.action_normalizer();
     norm.normalize(&mut actions);
-    report(model, name, steps, seed, &actions, &unnorm, trace_path, &trace)
+    report(
+        model, name, steps, seed, &actions, &unnorm, trace_path, &trace,
+    )
 }
 
 #[allow(clippy::too_many_arguments)]

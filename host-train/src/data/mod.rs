@@ -134,9 +134,15 @@ pub struct HostBatch {
 impl Dataset {
     /// Loads and windows a dataset: sequences of `horizon` steps, padded `n_obs - 1` before
     /// and `n_action_steps - 1` after each episode (the reference's sampler).
-    pub fn load(cfg: &DataConfig, horizon: usize, n_obs: usize, n_action_steps: usize) -> Result<Self> {
+    pub fn load(
+        cfg: &DataConfig,
+        horizon: usize,
+        n_obs: usize,
+        n_action_steps: usize,
+    ) -> Result<Self> {
         let keys: Vec<String> = cfg.low_dim.iter().map(|k| k.key.clone()).collect();
-        let buffer = ReplayBuffer::load(&cfg.path, &cfg.action_key, &keys, cfg.image_key.as_deref())?;
+        let buffer =
+            ReplayBuffer::load(&cfg.path, &cfg.action_key, &keys, cfg.image_key.as_deref())?;
         let rows = buffer.action.rows();
         let mut width = 0;
         for (k, (_, col)) in cfg.low_dim.iter().zip(&buffer.low_dim) {
@@ -270,7 +276,14 @@ impl Dataset {
 
 /// Appends the `crop` window at `(top, left)` of an HWC `u8` frame as CHW values `2 p/255 - 1`
 /// (the same f32 arithmetic as the core's `load_crop`).
-pub fn push_chw(out: &mut Vec<f32>, frame: &[u8], side: usize, top: usize, left: usize, crop: usize) {
+pub fn push_chw(
+    out: &mut Vec<f32>,
+    frame: &[u8],
+    side: usize,
+    top: usize,
+    left: usize,
+    crop: usize,
+) {
     for c in 0..3 {
         for y in 0..crop {
             for x in 0..crop {

@@ -37,9 +37,8 @@ impl<T: Copy> Column<T> {
 }
 
 fn open_array(store: &Arc<Store>, file: &Path, key: &str) -> Result<Array<Store>> {
-    Array::open(store.clone(), key).with_context(|| {
-        format!("{}: cannot open zarr array {key}", file.display())
-    })
+    Array::open(store.clone(), key)
+        .with_context(|| format!("{}: cannot open zarr array {key}", file.display()))
 }
 
 fn rows_subset(a: &Array<Store>, rows: Range<u64>) -> ArraySubset {
@@ -52,7 +51,11 @@ fn rows_subset(a: &Array<Store>, rows: Range<u64>) -> ArraySubset {
 fn read_f32(store: &Arc<Store>, file: &Path, key: &str) -> Result<Column<f32>> {
     let a = open_array(store, file, key)?;
     let shape = a.shape().to_vec();
-    ensure!(!shape.is_empty(), "{}: {key} is a scalar, expected rows", file.display());
+    ensure!(
+        !shape.is_empty(),
+        "{}: {key} is a scalar, expected rows",
+        file.display()
+    );
     let dt = a.data_type();
     let data: Vec<f32> = if dt.is::<Float32DataType>() {
         a.retrieve_array_subset::<Vec<f32>>(&a.subset_all())
@@ -64,7 +67,10 @@ fn read_f32(store: &Arc<Store>, file: &Path, key: &str) -> Result<Column<f32>> {
             .map(|v| v as f32)
             .collect()
     } else {
-        bail!("{}: {key} has dtype {dt}, expected float32 or float64", file.display());
+        bail!(
+            "{}: {key} has dtype {dt}, expected float32 or float64",
+            file.display()
+        );
     };
     let row_shape: Vec<usize> = shape[1..].iter().map(|&d| d as usize).collect();
     let row_len: usize = row_shape.iter().product::<usize>().max(1);
@@ -103,7 +109,8 @@ impl ReplayBuffer {
     ) -> Result<Self> {
         ensure!(path.is_dir(), "{}: no such zarr directory", path.display());
         let store = Arc::new(
-            FilesystemStore::new(path).with_context(|| format!("{}: cannot open", path.display()))?,
+            FilesystemStore::new(path)
+                .with_context(|| format!("{}: cannot open", path.display()))?,
         );
         let ends_arr = open_array(&store, path, "/meta/episode_ends")?;
         ensure!(
@@ -115,7 +122,11 @@ impl ReplayBuffer {
         let ends: Vec<i64> = ends_arr
             .retrieve_array_subset::<Vec<i64>>(&ends_arr.subset_all())
             .with_context(|| format!("{}: reading meta/episode_ends", path.display()))?;
-        ensure!(!ends.is_empty(), "{}: meta/episode_ends is empty (no episodes)", path.display());
+        ensure!(
+            !ends.is_empty(),
+            "{}: meta/episode_ends is empty (no episodes)",
+            path.display()
+        );
         let mut prev = 0i64;
         for (i, &e) in ends.iter().enumerate() {
             ensure!(
@@ -197,7 +208,10 @@ fn read_images(store: &Arc<Store>, file: &Path, key: &str) -> Result<Column<u8>>
                 .map(f32::from)
                 .collect()
         } else {
-            bail!("{}: {key} has dtype {dt}, expected float32 or uint8", file.display());
+            bail!(
+                "{}: {key} has dtype {dt}, expected float32 or uint8",
+                file.display()
+            );
         };
         for (i, v) in vals.iter().enumerate() {
             if !v.is_finite() || *v < -0.5 || *v > 255.5 {
@@ -244,7 +258,13 @@ impl ReplayWriter {
     }
 
     /// Writes one whole float32 array `data/<key>` (or `meta/...` for `episode_ends`).
-    pub fn write_f32(&self, key: &str, row_shape: &[usize], data: &[f32], chunk_rows: usize) -> Result<()> {
+    pub fn write_f32(
+        &self,
+        key: &str,
+        row_shape: &[usize],
+        data: &[f32],
+        chunk_rows: usize,
+    ) -> Result<()> {
         let row: usize = row_shape.iter().product();
         let rows = data.len() / row.max(1);
         let mut shape = vec![rows as u64];

@@ -89,8 +89,15 @@ impl DecoderConfig {
             self.image_size,
             2 << self.stages
         );
-        anyhow::ensure!(self.pos_emb % 4 == 0, "decoder: pos_emb {} is not a multiple of 4", self.pos_emb);
-        anyhow::ensure!(self.kernel_size % 2 == 1, "decoder: kernel_size must be odd");
+        anyhow::ensure!(
+            self.pos_emb % 4 == 0,
+            "decoder: pos_emb {} is not a multiple of 4",
+            self.pos_emb
+        );
+        anyhow::ensure!(
+            self.kernel_size % 2 == 1,
+            "decoder: kernel_size must be odd"
+        );
         for &c in &self.channels {
             anyhow::ensure!(
                 c % self.groups == 0,
@@ -142,7 +149,8 @@ impl ResBlock2d {
         ResBlock2d {
             a: ConvBlock2d::new(c_in, c_out, k, groups, device),
             b: ConvBlock2d::new(c_out, c_out, k, groups, device),
-            shortcut: (c_in != c_out).then(|| Conv2dConfig::new([c_in, c_out], [1, 1]).init(device)),
+            shortcut: (c_in != c_out)
+                .then(|| Conv2dConfig::new([c_in, c_out], [1, 1]).init(device)),
         }
     }
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
@@ -299,12 +307,14 @@ impl StateDecoder {
         let groups = v.reshape([b * n, per]);
         let low_dim = self.low_dim.as_ref().map(|d| d.forward(groups.clone()));
         let s0 = self.cfg.start_size();
-        let mut h = groups.reshape([b * n, per / 4, 2, 2]).repeat(&[1, 1, s0 / 2, s0 / 2]);
+        let mut h = groups
+            .reshape([b * n, per / 4, 2, 2])
+            .repeat(&[1, 1, s0 / 2, s0 / 2]);
         let device = h.device();
         let mut side = s0;
         for st in &self.stages {
-            let pe = positional_embedding(self.cfg.pos_emb, side, side, &device)
-                .repeat_dim(0, b * n);
+            let pe =
+                positional_embedding(self.cfg.pos_emb, side, side, &device).repeat_dim(0, b * n);
             h = Tensor::cat(vec![h, pe], 1);
             for blk in &st.blocks {
                 h = blk.forward(h);

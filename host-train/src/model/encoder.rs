@@ -11,11 +11,17 @@ use crossway_core::params::Layer;
 use super::ops::{conv2d_at, group_norm_2d, linear};
 use super::params::{CoreParams, Cursor};
 
-fn conv_norm(x: Tensor<4>, c: &mut Cursor<'_>, stride: usize, padding: usize, bias: bool) -> Tensor<4> {
+fn conv_norm(
+    x: Tensor<4>,
+    c: &mut Cursor<'_>,
+    stride: usize,
+    padding: usize,
+    bias: bool,
+) -> Tensor<4> {
     let y = conv2d_at(x, c, stride, padding, bias);
     let ch = y.dims()[1];
-    let gamma = c.next();
-    let beta = c.next();
+    let gamma = c.take();
+    let beta = c.take();
     group_norm_2d(y, ch / TRUNK_GROUP_CHANNELS as usize, gamma, beta)
 }
 
@@ -39,7 +45,13 @@ pub fn encode_images(img: &ImageEncoderConfig, params: &CoreParams, x: Tensor<4>
             ..
         } => {
             for &s in strides {
-                x = relu(conv_norm(x, &mut c, s as usize, *kernel_size as usize / 2, true));
+                x = relu(conv_norm(
+                    x,
+                    &mut c,
+                    s as usize,
+                    *kernel_size as usize / 2,
+                    true,
+                ));
             }
         }
         Trunk::ResNet18 => {
@@ -72,8 +84,14 @@ pub fn encode_images(img: &ImageEncoderConfig, params: &CoreParams, x: Tensor<4>
     let [n, k, h, w] = maps.dims();
     let att = softmax(maps.reshape([n, k, h * w]), 2);
     let device = att.device();
-    let xs = linspace(w, &device).unsqueeze_dim::<2>(0).repeat_dim(0, h).reshape([1, 1, h * w]);
-    let ys = linspace(h, &device).unsqueeze_dim::<2>(1).repeat_dim(1, w).reshape([1, 1, h * w]);
+    let xs = linspace(w, &device)
+        .unsqueeze_dim::<2>(0)
+        .repeat_dim(0, h)
+        .reshape([1, 1, h * w]);
+    let ys = linspace(h, &device)
+        .unsqueeze_dim::<2>(1)
+        .repeat_dim(1, w)
+        .reshape([1, 1, h * w]);
     let ex = (att.clone() * xs).sum_dim(2);
     let ey = (att * ys).sum_dim(2);
     let coords = Tensor::cat(vec![ex, ey], 2).reshape([n, 2 * k]);

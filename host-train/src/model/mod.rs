@@ -155,10 +155,17 @@ impl Crossway {
     }
 
     /// Reconstructed frames for a batch (validation figures).
-    pub fn reconstruct(&self, inputs: &Inputs, noisy: Tensor<3>, t: Tensor<1>) -> Option<Reconstruction> {
+    pub fn reconstruct(
+        &self,
+        inputs: &Inputs,
+        noisy: Tensor<3>,
+        t: Tensor<1>,
+    ) -> Option<Reconstruction> {
         let b = noisy.dims()[0];
         let cond = self.encode(inputs, b);
         let out = self.denoise(noisy, t, cond.clone());
-        self.decoder.as_ref().map(|d| d.forward(out.intersection, cond))
+        self.decoder
+            .as_ref()
+            .map(|d| d.forward(out.intersection, cond))
     }
 }

@@ -9,8 +9,8 @@ use super::params::Cursor;
 
 /// `y = x W^T + b` with a PyTorch `(out, in)` weight, for `x` of shape `(B, in)`.
 pub fn linear(x: Tensor<2>, c: &mut Cursor<'_>) -> Tensor<2> {
-    let w: Tensor<2> = c.next();
-    let b: Tensor<1> = c.next();
+    let w: Tensor<2> = c.take();
+    let b: Tensor<1> = c.take();
     x.matmul(w.transpose()) + b.unsqueeze_dim(0)
 }
 
@@ -33,12 +33,12 @@ pub fn group_norm_2d(x: Tensor<4>, groups: usize, gamma: Tensor<1>, beta: Tensor
 
 /// `Conv1dBlock`: Conv1d(k, padding k/2) -> GroupNorm -> Mish.
 pub fn conv1d_block(x: Tensor<3>, c: &mut Cursor<'_>, groups: usize) -> Tensor<3> {
-    let w: Tensor<3> = c.next();
-    let b: Tensor<1> = c.next();
+    let w: Tensor<3> = c.take();
+    let b: Tensor<1> = c.take();
     let k = w.dims()[2];
     let h = conv1d(x, w, Some(b), ConvOptions::new([1], [k / 2], [1], 1));
-    let gamma = c.next();
-    let beta = c.next();
+    let gamma = c.take();
+    let beta = c.take();
     mish(group_norm(h, groups, gamma, beta))
 }
 
@@ -50,8 +50,8 @@ pub fn conv2d_at(
     padding: usize,
     bias: bool,
 ) -> Tensor<4> {
-    let w: Tensor<4> = c.next();
-    let b = bias.then(|| c.next::<1>());
+    let w: Tensor<4> = c.take();
+    let b = bias.then(|| c.take::<1>());
     conv2d(
         x,
         w,

@@ -87,7 +87,10 @@ impl CoreParams {
         let tensors = values
             .iter()
             .map(|v| {
-                Param::from_tensor(Tensor::from_data(TensorData::new(v.clone(), [v.len()]), device))
+                Param::from_tensor(Tensor::from_data(
+                    TensorData::new(v.clone(), [v.len()]),
+                    device,
+                ))
             })
             .collect();
         CoreParams { tensors, specs }
@@ -121,7 +124,7 @@ pub struct Cursor<'a> {
 impl Cursor<'_> {
     /// The next tensor as rank `D`. The graphs and the specs come from one definition; a
     /// mismatch is a bug, reported with the tensor's name.
-    pub fn next<const D: usize>(&mut self) -> Tensor<D> {
+    pub fn take<const D: usize>(&mut self) -> Tensor<D> {
         let spec = &self.p.specs[self.i];
         assert_eq!(
             spec.shape.len(),

@@ -60,8 +60,8 @@ pub fn forward(
         };
         let h = conv1d_block(h, c, groups);
         if c_in != c_out {
-            let w: Tensor<3> = c.next();
-            let b: Tensor<1> = c.next();
+            let w: Tensor<3> = c.take();
+            let b: Tensor<1> = c.take();
             h + conv1d(x, w, Some(b), ConvOptions::new([1], [0], [1], 1))
         } else {
             h + x
@@ -78,8 +78,8 @@ pub fn forward(
         ch = di;
         skips.push(x.clone());
         if i + 1 < levels {
-            let w: Tensor<3> = c.next();
-            let b: Tensor<1> = c.next();
+            let w: Tensor<3> = c.take();
+            let b: Tensor<1> = c.take();
             x = conv1d(x, w, Some(b), ConvOptions::new([2], [1], [1], 1));
         }
     }
@@ -95,8 +95,8 @@ pub fn forward(
         x = res_block(x, &mut c, 2 * ch, di);
         x = res_block(x, &mut c, di, di);
         ch = di;
-        let w: Tensor<3> = c.next();
-        let b: Tensor<1> = c.next();
+        let w: Tensor<3> = c.take();
+        let b: Tensor<1> = c.take();
         x = conv_transpose1d(
             x,
             w,
@@ -105,8 +105,8 @@ pub fn forward(
         );
     }
     x = conv1d_block(x, &mut c, groups);
-    let w: Tensor<3> = c.next();
-    let b: Tensor<1> = c.next();
+    let w: Tensor<3> = c.take();
+    let b: Tensor<1> = c.take();
     let out = conv1d(x, w, Some(b), ConvOptions::new([1], [0], [1], 1));
     debug_assert!(c.peek().is_none(), "U-Net parameters left unread");
     UnetOutput {

@@ -45,11 +45,19 @@ pub fn ema_bytes(model: &Crossway, ema: &[Tensor<1>]) -> Result<Vec<u8>> {
     let values: Vec<Vec<u8>> = ema
         .iter()
         .map(|t| {
-            let v = t.clone().try_into_vec_as::<f32>().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            let v = t
+                .clone()
+                .try_into_vec_as::<f32>()
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
             Ok(v.iter().flat_map(|x| x.to_le_bytes()).collect())
         })
         .collect::<Result<_>>()?;
-    let names: Vec<String> = model.core.specs.iter().map(|s| s.name.to_string()).collect();
+    let names: Vec<String> = model
+        .core
+        .specs
+        .iter()
+        .map(|s| s.name.to_string())
+        .collect();
     let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = model
         .core
         .specs
@@ -57,8 +65,9 @@ pub fn ema_bytes(model: &Crossway, ema: &[Tensor<1>]) -> Result<Vec<u8>> {
         .zip(&values)
         .zip(&names)
         .map(|((s, b), n)| {
-            let view = safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.shape.clone(), b)
-                .map_err(|e| anyhow::anyhow!("EMA tensor {n}: {e}"))?;
+            let view =
+                safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.shape.clone(), b)
+                    .map_err(|e| anyhow::anyhow!("EMA tensor {n}: {e}"))?;
             Ok((n.clone(), view))
         })
         .collect::<Result<_>>()?;
@@ -123,12 +132,18 @@ pub fn save(
     }
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::rename(&tmp, &dir).with_context(|| format!("renaming into {}", dir.display()))?;
-    let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     write_atomic(&root.join("latest"), name.as_bytes())?;
     // Older checkpoints beyond the newest KEEP.
     let mut dirs: Vec<PathBuf> = std::fs::read_dir(&root)?
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("step_")))
+        .filter(|p| {
+            p.file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with("step_"))
+        })
         .collect();
     dirs.sort();
     if dirs.len() > KEEP {
@@ -155,9 +170,12 @@ pub fn load(dir: &Path, model: Crossway, opt: ModuleOptimizer, device: &Device) 
     };
     let rec = ModuleRecord::from_bytes(Bytes::from_bytes_vec(read("model.bpk")?))
         .map_err(|e| anyhow::anyhow!("{}: invalid model record: {e:?}", dir.display()))?;
-    let model = model
-        .try_load_record(rec)
-        .map_err(|e| anyhow::anyhow!("{}: model record does not fit the model: {e:?}", dir.display()))?;
+    let model = model.try_load_record(rec).map_err(|e| {
+        anyhow::anyhow!(
+            "{}: model record does not fit the model: {e:?}",
+            dir.display()
+        )
+    })?;
     let optimizer = opt
         .from_bytes(Bytes::from_bytes_vec(read("optimizer.bpk")?))
         .map_err(|e| anyhow::anyhow!("{}: invalid optimizer state: {e:?}", dir.display()))?;
@@ -189,7 +207,11 @@ pub fn truncate_metrics(path: &Path, step: usize) -> Result<()> {
         let Ok(m) = serde_json::from_str::<super::Metric>(line) else {
             continue;
         };
-        let done = if m.kind == "train" { m.step < step } else { m.step <= step };
+        let done = if m.kind == "train" {
+            m.step < step
+        } else {
+            m.step <= step
+        };
         if done {
             keep.push_str(line);
             keep.push('\n');

@@ -229,7 +229,12 @@ impl Config {
     }
 
     /// The encoder and U-Net of this config for a dataset's dimensions.
-    pub fn core_configs(&self, action_dim: usize, low_dim: usize, frame_size: usize) -> Result<(UnetConfig, EncoderConfig)> {
+    pub fn core_configs(
+        &self,
+        action_dim: usize,
+        low_dim: usize,
+        frame_size: usize,
+    ) -> Result<(UnetConfig, EncoderConfig)> {
         let m = &self.model;
         let image = match m.trunk.as_str() {
             "none" => None,
@@ -245,7 +250,10 @@ impl Config {
                     "resnet18" => Trunk::ResNet18,
                     other => bail!("model.trunk = {other:?}: expected plain, resnet18 or none"),
                 };
-                anyhow::ensure!(frame_size > 0, "model.trunk = {t:?} but the dataset has no image key");
+                anyhow::ensure!(
+                    frame_size > 0,
+                    "model.trunk = {t:?} but the dataset has no image key"
+                );
                 Some(ImageEncoderConfig {
                     frame_size: frame_size as u32,
                     crop_size: m.crop_size,

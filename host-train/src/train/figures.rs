@@ -47,12 +47,23 @@ pub fn loss_curves(metrics: &Path, out: &Path) -> Result<()> {
     let max_step = ms.iter().map(|m| m.step).max().unwrap_or(1).max(1) as f64;
     let vals: Vec<f32> = ms
         .iter()
-        .flat_map(|m| [Some(m.loss), Some(m.diffusion), m.recon_image, m.recon_low_dim])
+        .flat_map(|m| {
+            [
+                Some(m.loss),
+                Some(m.diffusion),
+                m.recon_image,
+                m.recon_low_dim,
+            ]
+        })
         .flatten()
         .filter(|v| *v > 0.0 && v.is_finite())
         .collect();
     let lo = vals.iter().copied().fold(f32::INFINITY, f32::min).max(1e-6) as f64;
-    let hi = vals.iter().copied().fold(0.0, f32::max).max(lo as f32 * 1.01) as f64;
+    let hi = vals
+        .iter()
+        .copied()
+        .fold(0.0, f32::max)
+        .max(lo as f32 * 1.01) as f64;
     let tmp = out.with_extension("png.partial.png");
     {
         let root = BitMapBackend::new(&tmp, (900, 520)).into_drawing_area();
@@ -66,7 +77,8 @@ pub fn loss_curves(metrics: &Path, out: &Path) -> Result<()> {
                 .x_label_area_size(36)
                 .y_label_area_size(60);
         }
-        let mut chart = chart.build_cartesian_2d(0f64..max_step, (lo * 0.8..hi * 1.2).log_scale())?;
+        let mut chart =
+            chart.build_cartesian_2d(0f64..max_step, (lo * 0.8..hi * 1.2).log_scale())?;
         if text {
             chart
                 .configure_mesh()
@@ -105,7 +117,12 @@ pub fn loss_curves(metrics: &Path, out: &Path) -> Result<()> {
 
 /// Writes up to `n` frames as two rows (originals on top, reconstructions below), each frame
 /// scaled up to 96 pixels, from `(N, 3, S, S)` tensors in `[-1, 1]`.
-pub fn reconstruction_grid(target: &Tensor<4>, recon: &Tensor<4>, n: usize, out: &Path) -> Result<()> {
+pub fn reconstruction_grid(
+    target: &Tensor<4>,
+    recon: &Tensor<4>,
+    n: usize,
+    out: &Path,
+) -> Result<()> {
     let [count, _, s, _] = target.dims();
     let n = n.min(count);
     let get = |t: &Tensor<4>| -> Result<Vec<f32>> {
@@ -127,13 +144,18 @@ pub fn reconstruction_grid(target: &Tensor<4>, recon: &Tensor<4>, n: usize, out:
                         let val = v[((i * 3 + c) * s + sy.min(s - 1)) * s + sx.min(s - 1)];
                         (((val + 1.0) * 0.5).clamp(0.0, 1.0) * 255.0).round() as u8
                     };
-                    img.put_pixel((i * cell + x) as u32, (row * cell + y) as u32, image::Rgb([px(0), px(1), px(2)]));
+                    img.put_pixel(
+                        (i * cell + x) as u32,
+                        (row * cell + y) as u32,
+                        image::Rgb([px(0), px(1), px(2)]),
+                    );
                 }
             }
         }
     }
     let tmp = out.with_extension("partial.png");
-    img.save(&tmp).with_context(|| format!("writing {}", tmp.display()))?;
+    img.save(&tmp)
+        .with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, out)?;
     Ok(())
 }

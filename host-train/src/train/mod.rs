@@ -33,11 +33,16 @@ pub fn device_of(backend: &str) -> Result<Device> {
 
 /// `alphas_cumprod` of `squaredcos_cap_v2` as diffusers computes it (f64, then f32).
 pub fn alphas_cumprod(n: usize) -> Vec<f32> {
-    let ab = |t: f64| ((t + 0.008) / 1.008 * std::f64::consts::FRAC_PI_2).cos().powi(2);
+    let ab = |t: f64| {
+        ((t + 0.008) / 1.008 * std::f64::consts::FRAC_PI_2)
+            .cos()
+            .powi(2)
+    };
     let mut acp = Vec::with_capacity(n);
     let mut prod = 1.0f32;
     for i in 0..n {
-        let beta = (1.0 - ab((i + 1) as f64 / n as f64) / ab(i as f64 / n as f64)).min(0.999) as f32;
+        let beta =
+            (1.0 - ab((i + 1) as f64 / n as f64) / ab(i as f64 / n as f64)).min(0.999) as f32;
         prod *= 1.0 - beta;
         acp.push(prod);
     }
@@ -78,7 +83,11 @@ pub fn to_device(
     let t = shape.unet.horizon as usize;
     let a = shape.unet.action_dim as usize;
     let d = shape.encoder.low_dim as usize;
-    let crop = shape.encoder.image.as_ref().map_or(0, |i| i.crop_size as usize);
+    let crop = shape
+        .encoder
+        .image
+        .as_ref()
+        .map_or(0, |i| i.crop_size as usize);
     let f = |v: &[f32], dims: Vec<usize>| TensorData::new(v.to_vec(), dims);
     let images = (!hb.images.is_empty())
         .then(|| Tensor::<4>::from_data(f(&hb.images, vec![n, 3, crop, crop]), device));
@@ -109,7 +118,13 @@ pub fn to_device(
 }
 
 /// Gaussian noise and timesteps for a batch, drawn from the trainer's generator.
-pub fn draw_noise(rng: &mut SplitRng, b: usize, t: usize, a: usize, train_steps: usize) -> (Vec<f32>, Vec<usize>) {
+pub fn draw_noise(
+    rng: &mut SplitRng,
+    b: usize,
+    t: usize,
+    a: usize,
+    train_steps: usize,
+) -> (Vec<f32>, Vec<usize>) {
     let noise = (0..b * t * a).map(|_| rng.gaussian()).collect();
     let steps = (0..b).map(|_| rng.below(train_steps)).collect();
     (noise, steps)
@@ -279,7 +294,7 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
 
     let existing = checkpoint::latest(&run)?;
     if opts.resume {
-        if let Some(prev) = std::fs::read_to_string(run.config()).ok() {
+        if let Ok(prev) = std::fs::read_to_string(run.config()) {
             let prev: Config = toml::from_str(&prev)
                 .with_context(|| format!("{}: invalid", run.config().display()))?;
             anyhow::ensure!(
@@ -331,7 +346,11 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
 
     let batch = tc.batch_size.min(ds.train.len()).max(1);
     let per_epoch = ds.train.len() / batch;
-    let total = if tc.steps > 0 { tc.steps } else { tc.epochs * per_epoch };
+    let total = if tc.steps > 0 {
+        tc.steps
+    } else {
+        tc.epochs * per_epoch
+    };
     let acp = alphas_cumprod(100);
     let crop = encoder.image.as_ref().map_or(0, |i| i.crop_size as usize);
     let frame = ds.frame_size();
@@ -417,7 +436,8 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
             "ep {epoch} loss {:.4} (eps {:.4}{}) lr {lr:.2e}",
             m.loss,
             m.diffusion,
-            m.recon_image.map_or(String::new(), |r| format!(", img {r:.4}"))
+            m.recon_image
+                .map_or(String::new(), |r| format!(", img {r:.4}"))
         ));
         if first.is_none() {
             first = Some(m.clone());
@@ -425,7 +445,9 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
         last = m;
         let epoch_end = state.step % per_epoch == 0;
         if epoch_end && !ds.val.is_empty() && tc.val_batches > 0 {
-            let v = validate(&model, &ds, &shape, cfg, &acp, &device, epoch, state.step, &run)?;
+            let v = validate(
+                &model, &ds, &shape, cfg, &acp, &device, epoch, state.step, &run,
+            )?;
             writeln!(metrics, "{}", serde_json::to_string(&v)?)?;
             vals.push(v);
         }
@@ -466,7 +488,11 @@ fn validate(
     let eval = model.valid();
     let dev = device.clone().inner();
     let batch = cfg.train.batch_size.min(ds.val.len()).max(1);
-    let crop = shape.encoder.image.as_ref().map_or(0, |i| i.crop_size as usize);
+    let crop = shape
+        .encoder
+        .image
+        .as_ref()
+        .map_or(0, |i| i.crop_size as usize);
     let (t, a) = (shape.unet.horizon as usize, shape.unet.action_dim as usize);
     let mut rng = SplitRng::new(0xE7A1);
     let mut sums = [0f64; 4];
@@ -497,7 +523,9 @@ fn validate(
         sums[3] += s(l.recon_low_dim);
         n += 1;
         if bi == 0 {
-            if let (Some(rec), Some(target)) = (eval.reconstruct(&db.inputs, noisy, ts), db.target_images) {
+            if let (Some(rec), Some(target)) =
+                (eval.reconstruct(&db.inputs, noisy, ts), db.target_images)
+            {
                 if let Some(img) = rec.image {
                     figures::reconstruction_grid(
                         &target,
@@ -527,12 +555,14 @@ fn validate(
 
 /// Reads `metrics.jsonl`.
 pub fn read_metrics(path: &Path) -> Result<Vec<Metric>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     text.lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
         .map(|(i, l)| {
-            serde_json::from_str(l).with_context(|| format!("{}:{}: invalid metric line", path.display(), i + 1))
+            serde_json::from_str(l)
+                .with_context(|| format!("{}:{}: invalid metric line", path.display(), i + 1))
         })
         .collect()
 }
