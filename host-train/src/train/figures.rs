@@ -84,6 +84,8 @@ pub fn loss_curves(metrics: &Path, out: &Path) -> Result<()> {
                 .configure_mesh()
                 .x_desc("optimizer step")
                 .y_desc("loss (MSE)")
+                .x_label_formatter(&|v| format!("{v:.0}"))
+                .y_label_formatter(&|v| format!("{v:.3}"))
                 .draw()?;
         }
         for (kind, label, pick, color) in series {
