@@ -373,3 +373,26 @@ fn every_decoder_design_and_backend_trains() {
         Model::parse(&bytes).unwrap();
     }
 }
+
+#[test]
+fn the_paper_preset_has_the_reference_sizes() {
+    let cfg = Config::load(None, &["preset=\"paper\"".to_string()]).unwrap();
+    let (unet, encoder) = cfg.core_configs(2, 2, 96).unwrap();
+    assert_eq!(unet.global_cond_dim, 132);
+    assert_eq!(unet.cond_dim(), 260);
+    let u = crossway_core::params::unet_param_count(&unet);
+    let mut e = 0u64;
+    crossway_core::params::for_each_encoder_tensor(&encoder, &mut |_, s| {
+        e += s.numel();
+        Ok::<(), ()>(())
+    })
+    .unwrap();
+    // torchvision's ResNet-18 has 11,689,512 parameters, 513,000 of them in the classifier;
+    // GroupNorm has as many as BatchNorm. Then keypoints (512 -> 32), fc (64 -> 64), normalizer.
+    assert_eq!(
+        e,
+        11_689_512 - 513_000 + (512 * 32 + 32) + (64 * 64 + 64) + 4
+    );
+    println!("paper preset: U-Net {u} values, encoder {e}");
+    assert!((251_000_000..252_500_000).contains(&u), "{u}");
+}

@@ -206,6 +206,44 @@ pub struct Metric {
     pub grad_norm: Option<f32>,
 }
 
+/// Running sums of one epoch's training metrics.
+#[derive(Default)]
+struct EpochSums {
+    n: usize,
+    loss: f64,
+    diffusion: f64,
+    image: Option<f64>,
+    low_dim: Option<f64>,
+}
+
+impl EpochSums {
+    fn add(&mut self, m: &Metric) {
+        self.n += 1;
+        self.loss += m.loss as f64;
+        self.diffusion += m.diffusion as f64;
+        if let Some(v) = m.recon_image {
+            *self.image.get_or_insert(0.0) += v as f64;
+        }
+        if let Some(v) = m.recon_low_dim {
+            *self.low_dim.get_or_insert(0.0) += v as f64;
+        }
+    }
+    fn mean(self, step: usize, epoch: usize) -> Metric {
+        let n = self.n.max(1) as f64;
+        Metric {
+            step,
+            epoch,
+            kind: "epoch".into(),
+            loss: (self.loss / n) as f32,
+            diffusion: (self.diffusion / n) as f32,
+            recon_image: self.image.map(|v| (v / n) as f32),
+            recon_low_dim: self.low_dim.map(|v| (v / n) as f32),
+            lr: None,
+            grad_norm: None,
+        }
+    }
+}
+
 /// Training state saved with each checkpoint.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct TrainState {
@@ -371,6 +409,16 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
     );
     bar.set_position(state.step as u64);
     let mut order = epoch_order(ds.train.len(), tc.seed, state.step / per_epoch.max(1));
+    // A resumed run picks up the sums of the epoch it was stopped in.
+    let mut epoch_sums = EpochSums::default();
+    if state.step > 0 && per_epoch > 0 {
+        let current = state.step / per_epoch;
+        for m in read_metrics(&run.metrics())? {
+            if m.kind == "train" && m.epoch == current {
+                epoch_sums.add(&m);
+            }
+        }
+    }
     let mut first = None;
     let mut last = Metric::default();
     let mut vals = Vec::new();
@@ -431,6 +479,7 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
         m.lr = Some(lr);
         m.grad_norm = Some(norm);
         writeln!(metrics, "{}", serde_json::to_string(&m)?)?;
+        epoch_sums.add(&m);
         bar.set_position(state.step as u64);
         bar.set_message(format!(
             "ep {epoch} loss {:.4} (eps {:.4}{}) lr {lr:.2e}",
@@ -444,6 +493,11 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
         }
         last = m;
         let epoch_end = state.step % per_epoch == 0;
+        if epoch_end {
+            // The epoch's mean training losses.
+            let e = std::mem::take(&mut epoch_sums).mean(state.step, epoch);
+            writeln!(metrics, "{}", serde_json::to_string(&e)?)?;
+        }
         if epoch_end && !ds.val.is_empty() && tc.val_batches > 0 {
             let v = validate(
                 &model, &ds, &shape, cfg, &acp, &device, epoch, state.step, &run,
