@@ -5,7 +5,7 @@
 use crate::config::{
     Conv2dGeom, EncoderConfig, ImageEncoderConfig, Trunk, RESNET18_STAGES, TRUNK_GROUP_CHANNELS,
 };
-use crate::error::Error;
+use crate::error::{check_len as check, check_scratch, Error};
 use crate::nn::{self, F32Slice};
 use crate::normalizer::Normalizer;
 use crate::params::resnet_pool_out;
@@ -92,13 +92,7 @@ pub fn encode_image<K: EncoderKernels>(
             got: top.max(left),
         });
     }
-    let needed = image_act_scratch_len(img);
-    if act.len() < needed {
-        return Err(Error::ScratchTooSmall {
-            needed,
-            got: act.len(),
-        });
-    }
+    check_scratch(act.len(), image_act_scratch_len(img))?;
     k.rewind();
     let m = img.max_activation_len();
     let (mut x, rest) = act.split_at_mut(m);
@@ -191,18 +185,6 @@ pub fn image_act_scratch_len(img: &ImageEncoderConfig) -> usize {
         Trunk::ResNet18 => 3,
     };
     bufs * img.max_activation_len() + img.keypoints as usize * s * s
-}
-
-fn check(what: &'static str, got: usize, expected: usize) -> Result<(), Error> {
-    if got == expected {
-        Ok(())
-    } else {
-        Err(Error::BufferLength {
-            what,
-            expected,
-            got,
-        })
-    }
 }
 
 /// The f32 encoder kernel set over weights read in place.
@@ -396,13 +378,7 @@ impl<'a> Encoder<'a> {
         let Some(img) = &self.cfg.image else {
             return Ok(());
         };
-        let needed = self.scratch_len();
-        if scratch.len() < needed {
-            return Err(Error::ScratchTooSmall {
-                needed,
-                got: scratch.len(),
-            });
-        }
+        check_scratch(scratch.len(), self.scratch_len())?;
         let (act, coords) = scratch.split_at_mut(image_act_scratch_len(img));
         let coords = &mut coords[..2 * img.keypoints as usize];
         let c = centre_crop_offset(img.frame_size as usize, img.crop_size as usize);

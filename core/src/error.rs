@@ -91,11 +91,35 @@ pub enum Error {
         t: u32,
         train_steps: u32,
     },
+    /// A policy over observations was asked of a model without an observation encoder.
+    NoEncoder,
     /// The parameter stream ran out or did not match the layer asking for it.
     Params {
         expected: usize,
         got: usize,
     },
+}
+
+/// `Ok` when a caller's buffer has the length the operation needs.
+pub(crate) fn check_len(what: &'static str, got: usize, expected: usize) -> Result<(), Error> {
+    if got == expected {
+        Ok(())
+    } else {
+        Err(Error::BufferLength {
+            what,
+            expected,
+            got,
+        })
+    }
+}
+
+/// `Ok` when caller-provided scratch holds at least `needed` elements.
+pub(crate) fn check_scratch(got: usize, needed: usize) -> Result<(), Error> {
+    if got >= needed {
+        Ok(())
+    } else {
+        Err(Error::ScratchTooSmall { needed, got })
+    }
 }
 
 impl From<ConfigError> for Error {
@@ -229,6 +253,10 @@ impl fmt::Display for Error {
             Error::Timestep { t, train_steps } => {
                 write!(f, "timestep {t} outside 0..{train_steps}")
             }
+            Error::NoEncoder => write!(
+                f,
+                "the model has no observation encoder: give it condition features instead"
+            ),
             Error::Params { expected, got } => write!(
                 f,
                 "parameter stream mismatch: layer needs {expected} values, {got} left"

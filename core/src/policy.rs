@@ -2,7 +2,7 @@
 //! loop -> unnormalized actions, with all memory in one caller-provided scratch slice.
 
 use crate::encoder::Encoder;
-use crate::error::Error;
+use crate::error::{check_len as check, check_scratch, Error};
 use crate::model_file::Model;
 use crate::normalizer::Normalizer;
 use crate::rng::NoiseSource;
@@ -32,11 +32,7 @@ pub struct Policy<'a> {
 impl<'a> Policy<'a> {
     /// The policy of `model`; an error if the model has no observation encoder.
     pub fn new(model: &Model<'a>) -> Result<Self, Error> {
-        let encoder = model.encoder()?.ok_or(Error::BufferLength {
-            what: "observation encoder (the model has none: pass condition features instead)",
-            expected: 1,
-            got: 0,
-        })?;
+        let encoder = model.encoder()?.ok_or(Error::NoEncoder)?;
         Ok(Policy {
             encoder,
             unet: model.unet()?,
@@ -91,17 +87,6 @@ impl<'a> Policy<'a> {
     ) -> Result<(), Error> {
         let (fl, dl) = (self.frame_len(), self.encoder.config().low_dim as usize);
         let n = self.n_obs;
-        let check = |what, got, expected| {
-            if got == expected {
-                Ok(())
-            } else {
-                Err(Error::BufferLength {
-                    what,
-                    expected,
-                    got,
-                })
-            }
-        };
         check("observation frames", obs.frames.len(), n * fl)?;
         check("observation low-dim states", obs.low_dim.len(), n * dl)?;
         check("condition", cond.len(), self.cond_len())?;
@@ -128,13 +113,7 @@ impl<'a> Policy<'a> {
         actions: &mut [f32],
         scratch: &mut [f32],
     ) -> Result<(), Error> {
-        let needed = self.scratch_len();
-        if scratch.len() < needed {
-            return Err(Error::ScratchTooSmall {
-                needed,
-                got: scratch.len(),
-            });
-        }
+        check_scratch(scratch.len(), self.scratch_len())?;
         let (cond, rest) = scratch.split_at_mut(self.cond_len());
         let (samp, net) = rest.split_at_mut(sampler_scratch_len(self.unet.config().action_len()));
         self.encode(obs, cond, net)?;

@@ -2,7 +2,7 @@
 //! kernel set ([`UnetKernels`]). The f32 kernel set is here; the int8 one reuses [`forward`].
 
 use crate::config::UnetConfig;
-use crate::error::Error;
+use crate::error::{check_len, check_scratch, Error};
 use crate::nn::{self, Conv1dSpec, F32Slice};
 
 /// The operations the U-Net graph needs, one implementation per number format.
@@ -92,18 +92,6 @@ pub fn step_embedding(t: f32, out: &mut [f32]) {
     }
 }
 
-fn check_len(what: &'static str, got: usize, expected: usize) -> Result<(), Error> {
-    if got == expected {
-        Ok(())
-    } else {
-        Err(Error::BufferLength {
-            what,
-            expected,
-            got,
-        })
-    }
-}
-
 fn split<T>(buf: &mut [T], n: usize) -> (&mut [T], &mut [T]) {
     buf.split_at_mut(n)
 }
@@ -131,14 +119,8 @@ pub fn forward<K: UnetKernels>(
         global_cond.len(),
         cfg.global_cond_dim as usize,
     )?;
-    for (got, needed) in [
-        (act.len(), cfg.activation_scratch_len()),
-        (cond.len(), cfg.cond_scratch_len()),
-    ] {
-        if got < needed {
-            return Err(Error::ScratchTooSmall { needed, got });
-        }
-    }
+    check_scratch(act.len(), cfg.activation_scratch_len())?;
+    check_scratch(cond.len(), cfg.cond_scratch_len())?;
     k.rewind();
     let levels = cfg.levels();
     let t = cfg.horizon as usize;
@@ -503,13 +485,7 @@ impl<'a> Unet<'a> {
         eps: &mut [f32],
         scratch: &mut [f32],
     ) -> Result<(), Error> {
-        let needed = self.scratch_len();
-        if scratch.len() < needed {
-            return Err(Error::ScratchTooSmall {
-                needed,
-                got: scratch.len(),
-            });
-        }
+        check_scratch(scratch.len(), self.scratch_len())?;
         let (act, cond) = scratch.split_at_mut(self.cfg.activation_scratch_len());
         let mut k = F32Kernels::new(self.params);
         forward(

@@ -291,7 +291,10 @@ fn a_model_with_an_encoder_runs_and_rejects_wrong_inputs() {
     assert!(matches!(err, crossway_core::Error::ScratchTooSmall { .. }));
     // A model without an encoder has no policy over observations.
     let plain = common::small_model();
-    assert!(crossway_core::policy::Policy::new(&Model::parse(&plain).unwrap()).is_err());
+    assert_eq!(
+        crossway_core::policy::Policy::new(&Model::parse(&plain).unwrap()).unwrap_err(),
+        crossway_core::Error::NoEncoder
+    );
 }
 
 #[derive(Serialize)]

@@ -56,6 +56,16 @@ fn write_dataset(dir: &Path, episodes: usize, len: usize, seed: u64) {
     w.write_episode_ends(&ends).unwrap();
 }
 
+/// A four-row buffer with the given actions and episode ends (blank frames and states).
+fn write_rows(dir: &Path, actions: &[f32], ends: &[i64]) {
+    let w = ReplayWriter::create(dir).unwrap();
+    let frames = vec![0.0; 4 * FRAME * FRAME * 3];
+    w.write_f32("img", &[FRAME, FRAME, 3], &frames, 4).unwrap();
+    w.write_f32("state", &[5], &[0.0; 20], 4).unwrap();
+    w.write_f32("action", &[2], actions, 4).unwrap();
+    w.write_episode_ends(ends).unwrap();
+}
+
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("crossway-train-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -271,23 +281,7 @@ fn bad_datasets_are_refused_by_name() {
 
     // A NaN in the actions and an empty episode.
     let nan = tmp("nan.zarr");
-    let w = ReplayWriter::create(&nan).unwrap();
-    w.write_f32(
-        "img",
-        &[FRAME, FRAME, 3],
-        &vec![0.0; 4 * FRAME * FRAME * 3],
-        4,
-    )
-    .unwrap();
-    w.write_f32("state", &[5], &[0.0; 20], 4).unwrap();
-    w.write_f32(
-        "action",
-        &[2],
-        &[0.0, 1.0, f32::NAN, 0.0, 0.0, 0.0, 1.0, 1.0],
-        4,
-    )
-    .unwrap();
-    w.write_episode_ends(&[4]).unwrap();
+    write_rows(&nan, &[0.0, 1.0, f32::NAN, 0.0, 0.0, 0.0, 1.0, 1.0], &[4]);
     let cfg = small_config(&nan, 1, &[]);
     let err = format!("{:#}", Dataset::load(&cfg.data, 16, 2, 8).err().unwrap());
     assert!(
@@ -296,17 +290,7 @@ fn bad_datasets_are_refused_by_name() {
     );
 
     let empty = tmp("empty.zarr");
-    let w = ReplayWriter::create(&empty).unwrap();
-    w.write_f32(
-        "img",
-        &[FRAME, FRAME, 3],
-        &vec![0.0; 4 * FRAME * FRAME * 3],
-        4,
-    )
-    .unwrap();
-    w.write_f32("state", &[5], &[0.0; 20], 4).unwrap();
-    w.write_f32("action", &[2], &[0.0; 8], 4).unwrap();
-    w.write_episode_ends(&[2, 2, 4]).unwrap();
+    write_rows(&empty, &[0.0; 8], &[2, 2, 4]);
     let cfg = small_config(&empty, 1, &[]);
     let err = format!("{:#}", Dataset::load(&cfg.data, 16, 2, 8).err().unwrap());
     assert!(err.contains("episode 1 is empty"), "{err}");
