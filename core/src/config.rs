@@ -359,8 +359,10 @@ pub struct Conv2dGeom {
 
 impl Conv2dGeom {
     /// Output side for a square input of side `size` (PyTorch's formula).
+    /// Saturating: a kernel larger than the padded input gives 1 here and is rejected by
+    /// [`EncoderConfig::validate`].
     pub fn out_size(&self, size: usize) -> usize {
-        (size + 2 * self.padding - self.kernel) / self.stride + 1
+        (size + 2 * self.padding).saturating_sub(self.kernel) / self.stride.max(1) + 1
     }
 }
 
@@ -383,15 +385,21 @@ impl ImageEncoderConfig {
 
     /// Largest `channels * h * w` of any trunk activation, the crop included.
     pub fn max_activation_len(&self) -> usize {
-        let crop = self.crop_size as usize;
+        self.max_activation_len_u64() as usize
+    }
+
+    /// In u64, so a hostile header cannot wrap it on 32-bit targets before it is checked.
+    fn max_activation_len_u64(&self) -> u64 {
+        let crop = self.crop_size as u64;
         let mut m = 3 * crop * crop;
         crate::params::for_each_trunk_conv(self, &mut |_, g: Conv2dGeom, size_in| {
-            let s = g.out_size(size_in);
-            m = m.max(g.c_out * s * s);
+            let s = g.out_size(size_in) as u64;
+            m = m.max((g.c_out as u64).saturating_mul(s * s));
             Ok::<(), ()>(())
         })
         .ok();
-        m
+        let (_, s) = self.trunk_output();
+        m.max((self.keypoints as u64).saturating_mul((s * s) as u64))
     }
 
     /// Multiply-accumulates of one frame through trunk, keypoints and the linear layer.
@@ -399,13 +407,16 @@ impl ImageEncoderConfig {
         let mut total = 0u64;
         crate::params::for_each_trunk_conv(self, &mut |_, g: Conv2dGeom, size_in| {
             let s = g.out_size(size_in) as u64;
-            total += s * s * (g.c_out * g.c_in * g.kernel * g.kernel) as u64;
+            let per = g.c_out as u64 * g.c_in as u64 * (g.kernel * g.kernel) as u64;
+            total = total.saturating_add(s * s * per);
             Ok::<(), ()>(())
         })
         .ok();
         let (c, s) = self.trunk_output();
         let k = self.keypoints as u64;
-        total + (s * s) as u64 * c as u64 * k + 2 * k * self.feature_dim as u64
+        total
+            .saturating_add((s * s) as u64 * c as u64 * k)
+            .saturating_add(2 * k * self.feature_dim as u64)
     }
 
     fn validate(&self) -> Result<(), ConfigError> {
@@ -486,7 +497,7 @@ impl ImageEncoderConfig {
                 field: "trunk output size (crop too small for the trunk)",
             });
         }
-        let m = self.max_activation_len() as u64;
+        let m = self.max_activation_len_u64();
         if m > (u32::MAX / 16) as u64 {
             return Err(ConfigError::TooLarge {
                 field: "trunk activations",

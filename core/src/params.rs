@@ -342,7 +342,7 @@ pub fn for_each_trunk_conv<E>(
 
 /// Side after ResNet's `MaxPool2d(3, stride 2, padding 1)`.
 pub fn resnet_pool_out(size: usize) -> usize {
-    (size + 2 - 3) / 2 + 1
+    (size + 2).saturating_sub(3) / 2 + 1
 }
 
 /// Calls `f` for every tensor of the observation encoder in forward order: the low-dim

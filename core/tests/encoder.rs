@@ -371,3 +371,33 @@ fn version_1_files_are_still_read() {
         }
     );
 }
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(1500))]
+    /// Edits of a valid file with an encoder (CRC resealed, so the deeper checks run) give a
+    /// model or an error, never a panic; accepted models run.
+    #[test]
+    fn edited_encoder_models_never_panic(edits in proptest::collection::vec((0usize..4096, proptest::prelude::any::<u8>()), 1..6)) {
+        let (mut file, _) = model_with_encoder();
+        for &(at, v) in &edits {
+            // Most edits land in the header and table, where the structure lives.
+            let i = at % 512.min(file.len());
+            file[i] = v;
+        }
+        common::reseal(&mut file);
+        if let Ok(model) = Model::parse(&file) {
+            if let Ok(policy) = crossway_core::policy::Policy::new(&model) {
+                if policy.scratch_len() < 1 << 22 && policy.frame_len() < 1 << 20 {
+                    let enc = policy.encoder().config().clone();
+                    let frames = vec![128u8; policy.n_obs() * policy.frame_len()];
+                    let low = vec![0.1f32; policy.n_obs() * enc.low_dim as usize];
+                    let mut scratch = vec![0.0; policy.scratch_len()];
+                    let mut actions = vec![0.0; model.header().unet.action_len()];
+                    let obs = crossway_core::policy::Observation { frames: &frames, low_dim: &low };
+                    let sampler = crossway_core::sampler::SamplerConfig { kind: crossway_core::schedule::SchedulerKind::Ddim, steps: 2 };
+                    let _ = policy.act(&obs, sampler, &mut crossway_core::rng::GaussianRng::new(0), &mut (), &mut actions, &mut scratch);
+                }
+            }
+        }
+    }
+}
