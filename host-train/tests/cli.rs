@@ -127,3 +127,104 @@ fn import_inspect_sample_trace() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn train_export_and_sample_from_observations() {
+    let dir = std::env::temp_dir().join(format!("crossway-cli-train-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let data = fixtures().join("replay/pusht_like.zarr");
+    let run = dir.join("run");
+    let data_set = format!("data.path={:?}", data.to_str().unwrap());
+    let mut args = vec!["train", "--out", run.to_str().unwrap(), "--set", &data_set];
+    let sets = [
+        "train.steps=2",
+        "train.batch_size=4",
+        "model.down_dims=[16, 32]",
+        "model.step_embed_dim=16",
+        "model.trunk_widths=[16]",
+        "model.trunk_strides=[4]",
+        "decoder.design=\"baseline\"",
+    ];
+    for s in &sets {
+        args.extend(["--set", s]);
+    }
+    let (ok, out, err) = crossway(&args);
+    assert!(ok, "{out}{err}");
+    assert!(out.contains("trained 2 steps"), "{out}");
+    let model = dir.join("m.crwy");
+    let (ok, out, err) = crossway(&[
+        "export",
+        "--run",
+        run.to_str().unwrap(),
+        "--out",
+        model.to_str().unwrap(),
+    ]);
+    assert!(ok, "{out}{err}");
+    let (ok, out, _) = crossway(&["inspect", model.to_str().unwrap()]);
+    assert!(
+        ok && out.contains("encoder      low_dim 2, image 96x96 crop 84"),
+        "{out}"
+    );
+
+    // The same observation given as a dataset window and as PNG frames + JSON.
+    let m = model.to_str().unwrap();
+    let (ok, from_dataset, err) = crossway(&[
+        "sample",
+        "--model",
+        m,
+        "--dataset",
+        data.to_str().unwrap(),
+        "--episode",
+        "1",
+        "--step",
+        "4",
+    ]);
+    assert!(ok, "{err}");
+    let buf = crossway_train::data::ReplayBuffer::load(
+        &data,
+        "action",
+        &["state".to_string()],
+        Some("img"),
+    )
+    .unwrap();
+    let rows = buf.episode(1);
+    let mut low = Vec::new();
+    for (j, r) in [rows.start + 3, rows.start + 4].into_iter().enumerate() {
+        let img = image::RgbImage::from_raw(96, 96, buf.images.as_ref().unwrap().row(r).to_vec())
+            .unwrap();
+        img.save(dir.join(format!("f{j}.png"))).unwrap();
+        low.push(buf.low_dim[0].1.row(r)[..2].to_vec());
+    }
+    let obs = serde_json::json!({"low_dim": low, "images": ["f0.png", "f1.png"]});
+    std::fs::write(dir.join("obs.json"), obs.to_string()).unwrap();
+    let (ok, from_obs, err) = crossway(&[
+        "sample",
+        "--model",
+        m,
+        "--obs",
+        dir.join("obs.json").to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    assert_eq!(from_obs, from_dataset);
+
+    // Wrong inputs are named.
+    std::fs::write(
+        dir.join("bad.json"),
+        r#"{"low_dim": [[1.0, 2.0]], "images": []}"#,
+    )
+    .unwrap();
+    let (ok, _, err) = crossway(&[
+        "sample",
+        "--model",
+        m,
+        "--obs",
+        dir.join("bad.json").to_str().unwrap(),
+    ]);
+    assert!(
+        !ok && err.contains("bad.json") && err.contains("2 frames"),
+        "{err}"
+    );
+    let (ok, _, err) = crossway(&["train", "--out", run.to_str().unwrap(), "--set", &data_set]);
+    assert!(!ok && err.contains("--resume"), "{err}");
+}
