@@ -102,6 +102,34 @@ fn bench_model(label: &str, model: &Model<'_>, seconds: f64, steps: u32) -> Resu
         s.as_secs_f64() * 1e3,
         macs * steps as f64 / s.as_secs_f64() / 1e9
     );
+    if let Some(img) = model
+        .header()
+        .encoder
+        .as_ref()
+        .and_then(|e| e.image.clone())
+    {
+        let policy = crossway_core::policy::Policy::new(model)?;
+        let frames: Vec<u8> = (0..policy.n_obs() * policy.frame_len())
+            .map(|i| (i % 251) as u8)
+            .collect();
+        let low = vec![0.0f32; policy.n_obs() * policy.encoder().config().low_dim as usize];
+        let mut cond = vec![0.0; policy.cond_len()];
+        let mut scratch = vec![0.0; policy.scratch_len()];
+        let obs = crossway_core::policy::Observation {
+            frames: &frames,
+            low_dim: &low,
+        };
+        let (e, runs) = measure(budget, || {
+            Ok(policy.encode(&obs, &mut cond, &mut scratch)?)
+        })?;
+        let per_frame = e.as_secs_f64() / policy.n_obs() as f64;
+        println!(
+            "{label:<8} encoder {:>10.3} ms/frame  {:>7.2} GMAC/s  ({} MACs/frame, {runs} runs)",
+            per_frame * 1e3,
+            img.macs() as f64 / per_frame / 1e9,
+            img.macs()
+        );
+    }
     Ok(())
 }
 
