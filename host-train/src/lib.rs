@@ -5,6 +5,7 @@
 pub mod cli;
 pub mod config_file;
 pub mod data;
+pub mod envs;
 pub mod export;
 pub mod import;
 pub mod model;

@@ -1,0 +1,3 @@
+//! Environments: the Push-T task of the reference (issue 4, in progress).
+
+pub mod np_random;
