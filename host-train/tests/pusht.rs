@@ -84,3 +84,53 @@ fn reset_states_of_the_reference_evaluation_seeds() {
         );
     }
 }
+
+#[derive(Deserialize)]
+struct CoverageCase {
+    pose: [f64; 3],
+    coverage: f64,
+    keypoints: Vec<f64>,
+}
+
+#[derive(Deserialize)]
+struct Coverage {
+    cases: Vec<CoverageCase>,
+}
+
+#[test]
+fn coverage_and_keypoints_match_gym_pusht() {
+    use crossway_train::envs::geometry::{coverage, Pose};
+    let p = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../tests/golden/fixtures/pusht/coverage.json"
+    );
+    let cases: Coverage = serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
+    let mut worst: f64 = 0.0;
+    for c in &cases.cases {
+        let pose = Pose {
+            x: c.pose[0],
+            y: c.pose[1],
+            angle: c.pose[2],
+        };
+        let got = coverage(&pose);
+        worst = worst.max((got - c.coverage).abs());
+        assert!(
+            (got - c.coverage).abs() < 1e-6,
+            "pose {:?}: {got} vs {}",
+            c.pose,
+            c.coverage
+        );
+        let kp: Vec<f64> = pose.keypoints().iter().flatten().copied().collect();
+        for (a, b) in kp.iter().zip(&c.keypoints) {
+            assert!(
+                (a - b).abs() < 1e-9,
+                "pose {:?}: keypoint {a} vs {b}",
+                c.pose
+            );
+        }
+    }
+    println!(
+        "{} poses, coverage max |diff| {worst:.1e}",
+        cases.cases.len()
+    );
+}

@@ -25,8 +25,37 @@ def dp_reset_state(seed):
     ]
 
 
+def coverage_cases():
+    """gym-pusht's own _get_coverage (shapely) and keypoints on block poses set directly, no
+    physics; the pose is the body origin (pymunk's `position`) and angle."""
+    os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+    from gym_pusht.envs.pusht import PushTEnv
+
+    env = PushTEnv(obs_type="state")
+    env._setup()
+    rng = np.random.default_rng(3)
+    cases = []
+    poses = [(256.0, 256.0, np.pi / 4), (256.0, 300.0, 0.0), (0.0, 0.0, 0.0)]
+    for _ in range(150):
+        poses.append((rng.uniform(150, 360), rng.uniform(150, 360), rng.uniform(-np.pi, np.pi)))
+    for _ in range(50):  # near the goal, where success is decided
+        poses.append((256 + rng.normal(0, 4), 256 + rng.normal(0, 4), np.pi / 4 + rng.normal(0, 0.05)))
+    for x, y, a in poses:
+        # Angle first, then position: the body origin is then exactly (x, y) (pymunk's position
+        # setter keeps the centre of gravity where the current rotation puts it).
+        env.block.angle = float(a)
+        env.block.position = (float(x), float(y))
+        origin = env.block.position
+        cases.append({"pose": [float(origin[0]), float(origin[1]), float(env.block.angle)],
+                      "coverage": float(env._get_coverage()),
+                      "keypoints": env.get_keypoints(env._block_shapes).ravel().tolist()})
+    return cases
+
+
 def main():
     os.makedirs(OUT, exist_ok=True)
+    with open(os.path.join(OUT, "coverage.json"), "w") as f:
+        json.dump({"generator": "tests/golden/generate_pusht.py", "cases": coverage_cases()}, f)
     streams = []
     for seed in [0, 1, 42, 4294967295]:
         rs = np.random.RandomState(seed)

@@ -1,3 +1,4 @@
 //! Environments: the Push-T task of the reference (issue 4, in progress).
 
+pub mod geometry;
 pub mod np_random;
