@@ -461,7 +461,19 @@ impl ImageEncoderConfig {
                     strides: strides.len(),
                 });
             }
-            if *kernel_size == 0 || kernel_size % 2 == 0 || *kernel_size > 15 {
+            if *kernel_size == 0 {
+                return Err(ConfigError::Zero {
+                    field: "trunk.kernel_size",
+                });
+            }
+            if *kernel_size > 15 {
+                return Err(ConfigError::TooLarge {
+                    field: "trunk.kernel_size",
+                    value: *kernel_size as u64,
+                    max: 15,
+                });
+            }
+            if kernel_size % 2 == 0 {
                 return Err(ConfigError::EvenKernel {
                     kernel_size: *kernel_size,
                 });
@@ -475,9 +487,16 @@ impl ImageEncoderConfig {
                 }
             }
             for &s in strides {
-                if s == 0 || s > 4 {
+                if s == 0 {
                     return Err(ConfigError::Zero {
-                        field: "trunk.strides (1..=4)",
+                        field: "trunk.strides",
+                    });
+                }
+                if s > 4 {
+                    return Err(ConfigError::TooLarge {
+                        field: "trunk.strides",
+                        value: s as u64,
+                        max: 4,
                     });
                 }
             }

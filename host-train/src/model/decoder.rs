@@ -72,7 +72,6 @@ impl DecoderConfig {
         if self.design == Design::Baseline {
             return Ok(());
         }
-        let per_frame = intersection_channels / n_obs;
         anyhow::ensure!(
             intersection_channels % (4 * n_obs) == 0,
             "decoder: the intersection's {intersection_channels} channels must split into {n_obs} frames of (C/4, 2, 2)"
@@ -105,7 +104,6 @@ impl DecoderConfig {
                 self.groups
             );
         }
-        let _ = per_frame;
         Ok(())
     }
 

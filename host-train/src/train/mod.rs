@@ -7,7 +7,6 @@ pub mod figures;
 
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use anyhow::{Context, Result};
 use burn::module::{Module, ModuleVisitor, Param, ParamId};
@@ -422,7 +421,6 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
     let mut first = None;
     let mut last = Metric::default();
     let mut vals = Vec::new();
-    let started = Instant::now();
     while state.step < total {
         let epoch = state.step / per_epoch;
         let i = state.step % per_epoch;
@@ -516,7 +514,6 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
         }
     }
     bar.finish_and_clear();
-    let _ = started;
     Ok(TrainSummary {
         steps: state.step,
         first: first.unwrap_or_else(|| last.clone()),
