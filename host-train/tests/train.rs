@@ -5,14 +5,14 @@
 use std::path::{Path, PathBuf};
 
 use burn::optim::GradientsParams;
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Tensor};
 use crossway_core::model_file::Model;
 use crossway_core::params::{Layer, Stage};
 use crossway_train::data::{Dataset, ReplayWriter};
 use crossway_train::model::{Crossway, ModelShape};
 use crossway_train::rng::SplitRng;
 use crossway_train::train::{
-    self, alphas_cumprod, draw_noise, noisy_actions, read_metrics, to_device, Config, TrainOptions,
+    self, alphas_cumprod, noise_batch, read_metrics, to_device, Config, TrainOptions,
 };
 
 const FRAME: usize = 32;
@@ -162,16 +162,18 @@ fn reconstruction_gradients_reach_the_unet() {
     let hb = ds.batch(&ds.train[..4], 28, None, 0);
     let db = to_device(&hb, &shape, FRAME, 16, &device);
     let acp = alphas_cumprod(100);
-    let (noise, steps) = draw_noise(&mut SplitRng::new(3), 4, 16, 2, 100);
-    let noisy = noisy_actions(&hb.actions, &noise, &steps, &acp);
+    let nb = noise_batch(
+        &mut SplitRng::new(3),
+        &hb.actions,
+        [4, 16, 2],
+        &acp,
+        &device,
+    );
     let l = model.losses(
         &db.inputs,
-        Tensor::from_data(TensorData::new(noisy, [4, 16, 2]), &device),
-        Tensor::from_data(
-            TensorData::new(steps.iter().map(|&s| s as f32).collect::<Vec<_>>(), [4]),
-            &device,
-        ),
-        Tensor::from_data(TensorData::new(noise, [4, 16, 2]), &device),
+        nb.noisy,
+        nb.steps,
+        nb.noise,
         db.target_images,
         db.target_low_dim,
     );

@@ -237,7 +237,6 @@ impl Dataset {
     ) -> HostBatch {
         let n_obs = self.n_obs;
         let d = self.low_dim_width;
-        let a = self.action_dim();
         let mut b = HostBatch {
             batch: windows.len(),
             ..Default::default()
@@ -249,7 +248,6 @@ impl Dataset {
                 self.normalizers.action.apply(&mut act);
                 b.actions.extend_from_slice(&act);
             }
-            debug_assert_eq!(a, self.buffer.action.row_len());
             for j in 0..n_obs as i32 {
                 let r = self.row(w, j);
                 let mut low = self.low_dim[r * d..(r + 1) * d].to_vec();

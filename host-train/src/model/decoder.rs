@@ -5,7 +5,9 @@ use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
 use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig2d};
 use burn::tensor::activation::mish;
-use burn::tensor::{Device, Int, Tensor};
+use burn::tensor::{Device, Tensor};
+
+use super::ops::linspace;
 use serde::{Deserialize, Serialize};
 
 /// Where the decoder reads its input (the paper's designs and ablations).
@@ -212,15 +214,8 @@ pub struct Reconstruction {
 
 /// The 2-D sinusoidal positional embedding `(1, P, h, w)` (model.md §3).
 pub fn positional_embedding(p: usize, h: usize, w: usize, device: &Device) -> Tensor<4> {
-    let lin = |n: usize| {
-        if n == 1 {
-            Tensor::<1>::zeros([1], device)
-        } else {
-            Tensor::<1, Int>::arange(0..n as i64, device).float() * (2.0 / (n - 1) as f32) - 1.0
-        }
-    };
-    let ys = lin(h).unsqueeze_dim::<2>(1).repeat_dim(1, w);
-    let xs = lin(w).unsqueeze_dim::<2>(0).repeat_dim(0, h);
+    let ys = linspace(h, device).unsqueeze_dim::<2>(1).repeat_dim(1, w);
+    let xs = linspace(w, device).unsqueeze_dim::<2>(0).repeat_dim(0, h);
     let mut parts = Vec::new();
     for i in 0..p / 4 {
         let f = (1u64 << i) as f32 * std::f32::consts::PI;

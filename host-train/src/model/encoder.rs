@@ -4,11 +4,11 @@
 use burn::tensor::activation::{relu, softmax};
 use burn::tensor::module::max_pool2d;
 use burn::tensor::ops::MaxPoolOptions;
-use burn::tensor::{Int, Tensor};
+use burn::tensor::Tensor;
 use crossway_core::config::{ImageEncoderConfig, Trunk, RESNET18_STAGES, TRUNK_GROUP_CHANNELS};
 use crossway_core::params::Layer;
 
-use super::ops::{conv2d_at, group_norm_2d, linear};
+use super::ops::{conv2d_at, group_norm_2d, linear, linspace};
 use super::params::{CoreParams, Cursor};
 
 fn conv_norm(
@@ -23,14 +23,6 @@ fn conv_norm(
     let gamma = c.take();
     let beta = c.take();
     group_norm_2d(y, ch / TRUNK_GROUP_CHANNELS as usize, gamma, beta)
-}
-
-/// `[-1, 1]` coordinates of `n` grid positions (`linspace(-1, 1, n)`).
-fn linspace(n: usize, device: &burn::tensor::Device) -> Tensor<1> {
-    if n == 1 {
-        return Tensor::zeros([1], device);
-    }
-    Tensor::<1, Int>::arange(0..n as i64, device).float() * (2.0 / (n - 1) as f32) - 1.0
 }
 
 /// Image features `(N, feature_dim)` of cropped frames `(N, 3, crop, crop)` already mapped to

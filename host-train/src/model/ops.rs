@@ -3,7 +3,7 @@
 use burn::tensor::activation::mish;
 use burn::tensor::module::{conv1d, conv2d};
 use burn::tensor::ops::ConvOptions;
-use burn::tensor::Tensor;
+use burn::tensor::{Device, Int, Tensor};
 
 use super::params::Cursor;
 
@@ -58,4 +58,13 @@ pub fn conv2d_at(
         b,
         ConvOptions::new([stride, stride], [padding, padding], [1, 1], 1),
     )
+}
+
+/// `linspace(-1, 1, n)` (a single 0 for `n = 1`): the coordinate grids of the spatial softmax
+/// and the positional embedding.
+pub fn linspace(n: usize, device: &Device) -> Tensor<1> {
+    if n == 1 {
+        return Tensor::zeros([1], device);
+    }
+    Tensor::<1, Int>::arange(0..n as i64, device).float() * (2.0 / (n - 1) as f32) - 1.0
 }

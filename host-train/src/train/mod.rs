@@ -143,12 +143,37 @@ pub fn noisy_actions(actions: &[f32], noise: &[f32], steps: &[usize], acp: &[f32
         .collect()
 }
 
+/// A batch's noised actions, timesteps and the noise added, as tensors.
+pub struct Noised {
+    pub noisy: Tensor<3>,
+    pub steps: Tensor<1>,
+    pub noise: Tensor<3>,
+}
+
+/// Draws noise and timesteps for `actions` (`(b, t, a)`, normalized) and noises them.
+pub fn noise_batch(
+    rng: &mut SplitRng,
+    actions: &[f32],
+    [b, t, a]: [usize; 3],
+    acp: &[f32],
+    device: &Device,
+) -> Noised {
+    let (noise, steps) = draw_noise(rng, b, t, a, acp.len());
+    let noisy = noisy_actions(actions, &noise, &steps, acp);
+    let steps: Vec<f32> = steps.iter().map(|&s| s as f32).collect();
+    Noised {
+        noisy: Tensor::from_data(TensorData::new(noisy, [b, t, a]), device),
+        steps: Tensor::from_data(TensorData::new(steps, [b]), device),
+        noise: Tensor::from_data(TensorData::new(noise, [b, t, a]), device),
+    }
+}
+
 /// Scales all gradients so that their global L2 norm is at most `max` (PyTorch's
 /// `clip_grad_norm_`; burn's own clipping is per parameter). Returns the norm before clipping.
 fn clip_global(model: &Crossway, grads: GradientsParams, max: f32) -> (GradientsParams, f32) {
     struct Visit<'a> {
         grads: &'a mut GradientsParams,
-        sq: f64,
+        sq: Option<Tensor<1>>,
         scale: Option<f32>,
     }
     impl ModuleVisitor for Visit<'_> {
@@ -157,7 +182,11 @@ fn clip_global(model: &Crossway, grads: GradientsParams, max: f32) -> (Gradients
             match self.scale {
                 None => {
                     if let Some(g) = self.grads.get::<D>(id) {
-                        self.sq += g.square().sum().into_scalar::<f32>() as f64;
+                        let s = g.square().sum();
+                        self.sq = Some(match self.sq.take() {
+                            Some(acc) => acc + s,
+                            None => s,
+                        });
                     }
                 }
                 Some(s) => {
@@ -171,15 +200,16 @@ fn clip_global(model: &Crossway, grads: GradientsParams, max: f32) -> (Gradients
     let mut grads = grads;
     let mut v = Visit {
         grads: &mut grads,
-        sq: 0.0,
+        sq: None,
         scale: None,
     };
     model.visit(&mut v);
-    let norm = v.sq.sqrt() as f32;
+    // One read of the summed squares, not one device sync per parameter.
+    let norm = v.sq.map_or(0.0, |s| s.into_scalar::<f32>().sqrt());
     if max > 0.0 && norm > max {
         let mut v = Visit {
             grads: &mut grads,
-            sq: 0.0,
+            sq: None,
             scale: Some(max / (norm + 1e-6)),
         };
         model.visit(&mut v);
@@ -433,17 +463,12 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
             .collect();
         let hb = ds.batch(&windows, crop, Some(&mut state.rng), cfg.decoder.future);
         let db = to_device(&hb, &shape, frame, cfg.decoder.image_size, &device);
-        let (noise, steps) = draw_noise(&mut state.rng, batch, t, a, acp.len());
-        let noisy = noisy_actions(&hb.actions, &noise, &steps, &acp);
-        let dims = vec![batch, t, a];
+        let nb = noise_batch(&mut state.rng, &hb.actions, [batch, t, a], &acp, &device);
         let losses = model.losses(
             &db.inputs,
-            Tensor::from_data(TensorData::new(noisy, dims.clone()), &device),
-            Tensor::from_data(
-                TensorData::new(steps.iter().map(|&s| s as f32).collect::<Vec<_>>(), [batch]),
-                &device,
-            ),
-            Tensor::from_data(TensorData::new(noise, dims), &device),
+            nb.noisy,
+            nb.steps,
+            nb.noise,
             db.target_images,
             db.target_low_dim,
         );
@@ -552,18 +577,16 @@ fn validate(
         let hb = ds.batch(chunk, crop, None, cfg.decoder.future);
         let db = to_device(&hb, shape, ds.frame_size(), cfg.decoder.image_size, &dev);
         let b = chunk.len();
-        let (noise, steps) = draw_noise(&mut rng, b, t, a, acp.len());
-        let noisy = noisy_actions(&hb.actions, &noise, &steps, acp);
-        let noisy = Tensor::<3>::from_data(TensorData::new(noisy, [b, t, a]), &dev);
-        let ts = Tensor::<1>::from_data(
-            TensorData::new(steps.iter().map(|&s| s as f32).collect::<Vec<_>>(), [b]),
-            &dev,
-        );
+        let Noised {
+            noisy,
+            steps: ts,
+            noise,
+        } = noise_batch(&mut rng, &hb.actions, [b, t, a], acp, &dev);
         let l = eval.losses(
             &db.inputs,
             noisy.clone(),
             ts.clone(),
-            Tensor::from_data(TensorData::new(noise, [b, t, a]), &dev),
+            noise,
             db.target_images.clone(),
             db.target_low_dim.clone(),
         );
