@@ -2,3 +2,5 @@
 
 pub mod geometry;
 pub mod np_random;
+pub mod physics;
+pub mod pusht;
