@@ -386,6 +386,95 @@ def write_trajectories_deterministic():
     subprocess.run([sys.executable, "-B", "-c", code], cwd=HERE, env=env, preexec_fn=_no_aslr, check=True)
 
 
+def render_cases():
+    """gym-pusht's `pixels` observation (96 x 96, cv2.resize of its 512 x 512 pygame canvas) on
+    poses set directly on the bodies, no physics step, so each pose is known exactly: the block
+    angle first, then its position (the body origin is then exactly that; recorded as pymunk
+    reads it back), then Space.reindex_shapes_for_body, which refreshes the world vertices
+    Chipmunk caches per shape (debug_draw draws those, and they are only refreshed by a step or a
+    reindex). Two more cases come after real env.step calls that leave the agent pressing on the
+    block: debug_draw then also draws the arbiters' contact segments (DRAW_COLLISION_POINTS),
+    recorded as the endpoints it passed to draw_segment. PNGs under render/ (RGB, lossless): the
+    observation and the canvas before the resize. Returns render.json's case list."""
+    os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+    import cv2
+    import pygame
+    from gym_pusht.envs import pymunk_override
+    from gym_pusht.envs.pusht import PushTEnv
+
+    rdir = os.path.join(OUT, "render")
+    os.makedirs(rdir, exist_ok=True)
+    env = PushTEnv(obs_type="pixels_agent_pos")
+    env.reset(seed=0)
+    segments = []
+    draw_segment = pymunk_override.DrawOptions.draw_segment
+
+    def recording_draw_segment(self, a, b, color):
+        segments.append([float(a[0]), float(a[1]), float(b[0]), float(b[1])])
+        draw_segment(self, a, b, color)
+
+    def png(name, rgb):
+        cv2.imwrite(os.path.join(rdir, name), np.ascontiguousarray(rgb[:, :, ::-1]),
+                    [cv2.IMWRITE_PNG_COMPRESSION, 9])
+        return name
+
+    def record(name):
+        segments.clear()
+        obs = env.get_obs()["pixels"]
+        contacts = list(segments)
+        canvas = np.transpose(np.array(pygame.surfarray.pixels3d(env._draw())), (1, 0, 2))
+        assert segments == contacts + contacts  # the same scene twice
+        assert np.array_equal(cv2.resize(canvas, (96, 96)), obs)
+        b = env.block
+        return {"name": name, "agent": [float(v) for v in env.agent.position],
+                "block": [float(b.position[0]), float(b.position[1]), float(b.angle)],
+                "contacts": contacts, "obs": png(f"{name}_obs.png", obs),
+                "canvas": png(f"{name}_canvas.png", canvas)}
+
+    rng = np.random.default_rng(11)
+    poses = [  # name, agent position, block origin and angle
+        ("goal", (100.0, 420.0), (256.0, 256.0, np.pi / 4)),
+        ("near_goal", (300.0, 380.0), (261.0, 249.5, np.pi / 4 + 0.08)),
+        ("setup", (256.0, 400.0), (256.0, 300.0, 0.0)),
+        ("agent_on_block", (205.0, 212.0), (200.0, 200.0, 0.7)),
+        ("agent_on_stem", (330.0, 330.0), (300.0, 260.0, -0.4)),
+        ("left_wall", (250.0, 60.0), (70.0, 250.0, np.pi / 2)),
+        ("top_wall_off_canvas", (480.0, 480.0), (300.0, 20.0, np.pi)),
+        ("corner", (12.0, 500.0), (470.0, 455.0, -2.3)),
+        ("agent_off_canvas", (3.0, 256.0), (140.0, 380.0, 2.2)),
+        ("half_pixel_ties", (100.5, 300.5), (250.5, 200.5, 0.0)),
+    ]
+    for i in range(4):
+        poses.append((f"random{i}", tuple(rng.uniform(20.0, 492.0, 2)),
+                      (rng.uniform(60.0, 450.0), rng.uniform(60.0, 450.0), rng.uniform(-np.pi, np.pi))))
+    pymunk_override.DrawOptions.draw_segment = recording_draw_segment
+    try:
+        cases = []
+        for name, agent, (x, y, a) in poses:
+            env.agent.position = (float(agent[0]), float(agent[1]))
+            env.block.angle = float(a)
+            env.block.position = (float(x), float(y))
+            env.space.reindex_shapes_for_body(env.agent)
+            env.space.reindex_shapes_for_body(env.block)
+            cases.append(record(name))
+            assert not cases[-1]["contacts"]
+        # Contact cases: reset, then push the agent into the block until a step ends in contact.
+        for name, state, target in [("contact_bar", [256.0, 420.0, 256.0, 300.0, 0.0], (256.0, 300.0)),
+                                    ("contact_stem", [420.0, 330.0, 300.0, 260.0, 1.2], (300.0, 300.0))]:
+            env.reset(options={"reset_to_state": state})
+            for _ in range(40):
+                env.step(np.array(target, dtype=np.float32))
+                segments.clear()
+                env._draw()
+                if segments:
+                    break
+            assert segments, name
+            cases.append(record(name))
+    finally:
+        pymunk_override.DrawOptions.draw_segment = draw_segment
+    return cases
+
+
 def main():
     os.makedirs(OUT, exist_ok=True)
     with open(os.path.join(OUT, "coverage.json"), "w") as f:
@@ -405,6 +494,8 @@ def main():
     with open(os.path.join(OUT, "np_random.json"), "w") as f:
         json.dump({"generator": "tests/golden/generate_pusht.py", "numpy": np.__version__,
                    "streams": streams, "dp_resets": resets}, f)
+    with open(os.path.join(OUT, "render.json"), "w") as f:
+        json.dump({"generator": "tests/golden/generate_pusht.py", "cases": render_cases()}, f, indent=1)
     write_trajectories_deterministic()
 
 

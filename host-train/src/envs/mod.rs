@@ -4,3 +4,4 @@ pub mod geometry;
 pub mod np_random;
 pub mod physics;
 pub mod pusht;
+pub mod render;
