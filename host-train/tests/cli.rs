@@ -227,4 +227,86 @@ fn train_export_and_sample_from_observations() {
     );
     let (ok, _, err) = crossway(&["train", "--out", run.to_str().unwrap(), "--set", &data_set]);
     assert!(!ok && err.contains("--resume"), "{err}");
+
+    // The model in closed loop on Push-T through the core, twice: the same seeds give the
+    // same episodes.
+    let eval_dir = dir.join("eval");
+    let eval = |out: &std::path::Path| {
+        crossway(&[
+            "eval",
+            "--model",
+            m,
+            "--episodes",
+            "2",
+            "--max-steps",
+            "24",
+            "--steps",
+            "4",
+            "--out",
+            out.to_str().unwrap(),
+            "--gifs",
+            "1",
+        ])
+    };
+    let (ok, out, err) = eval(&eval_dir);
+    assert!(
+        ok && out.contains("score") && out.contains("success rate"),
+        "{out}{err}"
+    );
+    let csv = std::fs::read_to_string(eval_dir.join("episodes.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 3, "{csv}");
+    assert!(
+        csv.lines()
+            .all(|l| !l.contains(",24,") || l.contains("false")),
+        "{csv}"
+    );
+    let gif = std::fs::read(eval_dir.join("episode_100000.gif")).unwrap();
+    assert_eq!(&gif[..6], b"GIF89a");
+    assert!(!eval_dir.join("episode_100001.gif").exists());
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(eval_dir.join("eval.json")).unwrap())
+            .unwrap();
+    assert_eq!(json["summary"]["episodes"], 2);
+    let (ok, _, err) = eval(&dir.join("eval2"));
+    assert!(ok, "{err}");
+    assert_eq!(
+        std::fs::read_to_string(dir.join("eval2/episodes.csv")).unwrap(),
+        csv
+    );
+    // The controller is a model or the expert, not both.
+    let (ok, _, err) = crossway(&["eval", "--expert", "--model", m]);
+    assert!(!ok && err.contains("exactly one"), "{err}");
+}
+
+#[test]
+fn gen_demos_then_replay() {
+    let dir = std::env::temp_dir().join(format!("crossway-cli-demos-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("d.zarr");
+    let (ok, text, err) = crossway(&[
+        "gen-demos",
+        "--episodes",
+        "2",
+        "--seed",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        ok && text.contains("2 expert episodes from seed 3"),
+        "{text}{err}"
+    );
+    let (ok, text, err) = crossway(&["replay", "--dataset", out.to_str().unwrap()]);
+    assert!(
+        ok && text.contains("2 episodes: worst agent"),
+        "{text}{err}"
+    );
+    let (ok, _, err) = crossway(&[
+        "replay",
+        "--dataset",
+        dir.join("none.zarr").to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("none.zarr"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
 }

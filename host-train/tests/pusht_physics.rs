@@ -152,3 +152,25 @@ fn substep_traces_match_gym_pusht() {
         }
     }
 }
+
+#[test]
+fn seeded_resets_are_the_recorded_reference_starts() {
+    // The fixture's dp<seed>_push episodes start from diffusion_policy's RandomState(seed)
+    // reset state, set by gym-pusht: the seeded reset must land on exactly that state.
+    let fx = fixture();
+    let mut n = 0;
+    for ep in &fx.episodes {
+        let Some(seed) = ep
+            .name
+            .strip_prefix("dp")
+            .and_then(|s| s.strip_suffix("_push"))
+        else {
+            continue;
+        };
+        let env = PushT::from_seed(seed.parse().unwrap());
+        let e = Err::of(&env, &ep.states[0]);
+        assert!(e.is_zero(), "{}: {e:?}", ep.name);
+        n += 1;
+    }
+    assert!(n >= 10, "{n} seeded episodes");
+}

@@ -226,3 +226,64 @@ pub fn train_throughput(preset: &str, backend: &str, batch: usize, seconds: f64)
     );
     Ok(())
 }
+
+/// The Push-T simulator, renderer and expert on this host: one action (10 physics sub-steps)
+/// replayed along an expert episode (contacts most of the time), one 96x96 observation, one
+/// expert decision.
+pub fn pusht(seconds: f64) -> Result<()> {
+    use crate::envs::{expert::Expert, pusht::PushT, render::render_observation_with_contacts};
+    let budget = Duration::from_secs_f64(seconds);
+    let seed = 100000;
+    let mut env = PushT::from_seed(seed);
+    let mut expert = Expert::new(seed as u64);
+    let (mut actions, mut contacts) = (Vec::new(), 0);
+    while env.steps < 300 {
+        let a = expert.act(&env);
+        let info = env.step(a);
+        actions.push(a);
+        contacts += usize::from(info.contact_points > 0);
+        if info.success {
+            break;
+        }
+    }
+    let (t, runs) = measure(budget, || {
+        let mut e = PushT::from_seed(seed);
+        for a in &actions {
+            e.step(*a);
+        }
+        Ok(())
+    })?;
+    println!(
+        "crossway bench --pusht on this host ({} {}), single thread",
+        std::env::consts::ARCH,
+        std::env::consts::OS
+    );
+    println!(
+        "step (10 sub-steps)   {:>9.2} us  (expert episode of seed {seed}: {} actions, {contacts} with contact; {runs} runs)",
+        t.as_secs_f64() * 1e6 / actions.len() as f64,
+        actions.len()
+    );
+    let (t, runs) = measure(budget, || {
+        std::hint::black_box(render_observation_with_contacts(
+            env.agent(),
+            &env.block(),
+            &env.contact_segments(),
+            96,
+        ));
+        Ok(())
+    })?;
+    println!(
+        "observation 96x96     {:>9.2} ms  ({runs} runs)",
+        t.as_secs_f64() * 1e3
+    );
+    let start = PushT::from_seed(seed);
+    let (t, runs) = measure(budget, || {
+        std::hint::black_box(Expert::new(1).act(&start));
+        Ok(())
+    })?;
+    println!(
+        "expert decision       {:>9.2} ms  ({runs} runs)",
+        t.as_secs_f64() * 1e3
+    );
+    Ok(())
+}

@@ -2,6 +2,7 @@
 
 mod bench;
 mod inspect;
+mod pusht;
 mod sample;
 
 use std::path::PathBuf;
@@ -112,6 +113,57 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Record Push-T demonstrations with the scripted expert into a diffusion_policy zarr.
+    GenDemos {
+        #[arg(long, default_value_t = 100)]
+        episodes: usize,
+        /// Seed of the first episode (diffusion_policy's RandomState reset); one per episode.
+        #[arg(long, default_value_t = 0)]
+        seed: u32,
+        /// The dataset to create (must not exist).
+        #[arg(long)]
+        out: PathBuf,
+        /// Keep episodes the expert did not finish (dropped by default).
+        #[arg(long)]
+        keep_failures: bool,
+    },
+    /// Replay a Push-T dataset's actions from each episode's first state and report how far
+    /// the simulator drifts from the recorded states.
+    Replay {
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Also write the per-episode results as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Evaluate a policy (or the expert) in closed loop on Push-T.
+    Eval {
+        /// The model file; its policy runs in the core.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Evaluate the scripted expert instead.
+        #[arg(long)]
+        expert: bool,
+        #[arg(long, default_value_t = 50)]
+        episodes: usize,
+        /// Seed of the first episode (the reference evaluation uses 100000..100049).
+        #[arg(long, default_value_t = 100000)]
+        seed: u32,
+        /// Denoising steps per policy call.
+        #[arg(long, default_value_t = 10)]
+        steps: u32,
+        #[arg(long, value_enum, default_value = "ddim")]
+        scheduler: SchedulerArg,
+        /// Episode length limit, actions.
+        #[arg(long, default_value_t = crate::eval::DEFAULT_MAX_STEPS)]
+        max_steps: usize,
+        /// Directory for episodes.csv, eval.json and GIFs.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Animate this many episodes (the first seeds) into --out.
+        #[arg(long, default_value_t = 2)]
+        gifs: usize,
+    },
     /// Benchmark one U-Net forward and one DDIM sample on this host.
     Bench {
         /// Configurations to run.
@@ -135,6 +187,9 @@ enum Command {
         /// Batch size for --train.
         #[arg(long, default_value_t = 64)]
         batch: usize,
+        /// Benchmark the Push-T simulator, renderer and expert instead.
+        #[arg(long)]
+        pusht: bool,
     },
 }
 
@@ -239,6 +294,34 @@ fn run(cli: Cli) -> Result<()> {
                 bytes.len()
             ))
         }
+        Command::GenDemos {
+            episodes,
+            seed,
+            out,
+            keep_failures,
+        } => pusht::gen_demos(&out, episodes, seed, keep_failures),
+        Command::Replay { dataset, json } => pusht::replay(&dataset, json.as_deref()),
+        Command::Eval {
+            model,
+            expert,
+            episodes,
+            seed,
+            steps,
+            scheduler,
+            max_steps,
+            out,
+            gifs,
+        } => pusht::eval(&pusht::EvalArgs {
+            model: model.as_deref(),
+            expert,
+            episodes,
+            seed,
+            steps,
+            scheduler,
+            max_steps,
+            out: out.as_deref(),
+            gifs,
+        }),
         Command::Bench {
             preset,
             model,
@@ -247,7 +330,9 @@ fn run(cli: Cli) -> Result<()> {
             train,
             backend,
             batch,
+            pusht,
         } => match train {
+            _ if pusht => bench::pusht(seconds),
             Some(p) => {
                 let backends: Vec<&str> = match backend.as_str() {
                     "both" => vec!["flex", "ndarray"],

@@ -276,6 +276,43 @@ impl ReplayWriter {
         Ok(())
     }
 
+    /// Writes a float32 array `data/<key>` of `rows` rows chunk by chunk: `fill(range, buf)`
+    /// puts the rows of `range` into `buf`, so a large array (images) never needs to be held
+    /// in f32 at once.
+    pub fn write_f32_rows(
+        &self,
+        key: &str,
+        row_shape: &[usize],
+        rows: usize,
+        chunk_rows: usize,
+        mut fill: impl FnMut(Range<usize>, &mut Vec<f32>),
+    ) -> Result<()> {
+        let chunk_rows = chunk_rows.max(1);
+        let mut shape = vec![rows as u64];
+        shape.extend(row_shape.iter().map(|&d| d as u64));
+        let mut chunks = vec![chunk_rows as u64];
+        chunks.extend(row_shape.iter().map(|&d| d as u64));
+        let a = self.create_array(&format!("/data/{key}"), shape, chunks, "<f4", Some(blosc()))?;
+        let row: usize = row_shape.iter().product();
+        let mut buf = Vec::new();
+        for start in (0..rows).step_by(chunk_rows) {
+            let end = (start + chunk_rows).min(rows);
+            buf.clear();
+            fill(start..end, &mut buf);
+            ensure!(
+                buf.len() == (end - start) * row,
+                "data/{key}: rows {start}..{end} filled with {} values, expected {}",
+                buf.len(),
+                (end - start) * row
+            );
+            let r: Vec<Range<u64>> = std::iter::once(start as u64..end as u64)
+                .chain(row_shape.iter().map(|&d| 0..d as u64))
+                .collect();
+            a.store_array_subset(&ArraySubset::new_with_ranges(&r), buf.as_slice())?;
+        }
+        Ok(())
+    }
+
     /// Writes `meta/episode_ends`.
     pub fn write_episode_ends(&self, ends: &[i64]) -> Result<()> {
         let n = ends.len() as u64;

@@ -1400,6 +1400,26 @@ impl Space {
         trees.stamp = trees.stamp.wrapping_add(1);
     }
 
+    /// The contacts of the last step's solved arbiters, as pymunk's debug draw sees them:
+    /// `(point on a, point on b, normal)` with the bodies' current positions.
+    pub fn contacts(&self) -> Vec<(Vect, Vect, Vect)> {
+        let mut out = Vec::new();
+        for arb in self
+            .arbiters
+            .iter()
+            .filter_map(|&i| self.cached[i].as_ref())
+        {
+            let (a, b) = (
+                &self.bodies[self.shapes[arb.a].body],
+                &self.bodies[self.shapes[arb.b].body],
+            );
+            for c in &arb.contacts[..arb.count] {
+                out.push((a.p + c.r1, b.p + c.r2, arb.n));
+            }
+        }
+        out
+    }
+
     /// The arbiters solved in the last step, in solver order.
     pub fn arbiters(&self) -> Vec<ArbiterReport> {
         self.arbiters

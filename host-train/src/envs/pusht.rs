@@ -58,6 +58,8 @@ pub struct PushT {
     space: Space,
     /// Actions taken since the reset.
     pub steps: usize,
+    /// diffusion_policy's `n_contacts` of the last step (the reset's physics step at first).
+    pub n_contacts: usize,
 }
 
 impl PushT {
@@ -92,14 +94,19 @@ impl PushT {
                 block.set_position(v(state[2], state[3]));
             }
         }
-        space.step(DT);
-        PushT { space, steps: 0 }
+        let contacts = space.step(DT);
+        PushT {
+            space,
+            steps: 0,
+            n_contacts: contacts.div_ceil(SUBSTEPS),
+        }
     }
 
     /// Moves the agent towards `target` (pixels) for one control period.
     pub fn step(&mut self, target: [f64; 2]) -> StepInfo {
         let contacts: usize = (0..SUBSTEPS).map(|_| self.substep(target)).sum();
         self.steps += 1;
+        self.n_contacts = contacts.div_ceil(SUBSTEPS);
         let coverage = self.coverage();
         StepInfo {
             coverage,
@@ -162,6 +169,21 @@ impl PushT {
             b.y,
             py_mod(b.angle, 2.0 * std::f64::consts::PI),
         ]
+    }
+
+    /// The contacts of the last physics step as the reference's renderer draws them: red
+    /// segments from `point_a - 2 n` to `point_b + 2 n`.
+    pub fn contact_segments(&self) -> Vec<[[f64; 2]; 2]> {
+        self.space
+            .contacts()
+            .into_iter()
+            .map(|(a, b, n)| {
+                [
+                    [a.x - 2.0 * n.x, a.y - 2.0 * n.y],
+                    [b.x + 2.0 * n.x, b.y + 2.0 * n.y],
+                ]
+            })
+            .collect()
     }
 
     /// Goal coverage of the block now.

@@ -1,0 +1,184 @@
+//! The Push-T commands: `gen-demos`, `replay` and `eval`.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use crossway_core::sampler::SamplerConfig;
+use crossway_core::schedule::SchedulerKind;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use super::SchedulerArg;
+use crate::envs::demos;
+use crate::envs::expert::Expert;
+use crate::eval::{self, Controller, EpisodeResult, ExpertController, PolicyController};
+use crate::model_io::{parse_model, read_model, write_atomic};
+
+fn bar(len: usize, what: &str) -> ProgressBar {
+    let b = ProgressBar::new(len as u64);
+    b.set_style(
+        ProgressStyle::with_template(&format!(
+            "{{bar:30}} {{pos}}/{{len}} {what}  [{{elapsed}} < {{eta}}]"
+        ))
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    b
+}
+
+pub fn gen_demos(out: &Path, episodes: usize, seed: u32, keep_failures: bool) -> Result<()> {
+    if episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let b = bar(episodes, "episodes");
+    let s = demos::gen_demos(out, episodes, seed, keep_failures, Some(&b))?;
+    b.finish_and_clear();
+    super::emit(&format!(
+        "{} expert episodes from seed {seed}: score {:.3}, {} successes; wrote {} episodes ({} \
+         steps) to {}\n",
+        s.episodes,
+        s.score,
+        s.successes,
+        s.kept,
+        s.steps,
+        out.display()
+    ))
+}
+
+pub fn replay(dataset: &Path, json: Option<&Path>) -> Result<()> {
+    let b = bar(0, "episodes");
+    let r = demos::replay_dataset(dataset, Some(&b))?;
+    b.finish_and_clear();
+    let mut t = String::from(
+        "episode  steps  max |agent| px  max |block| px  max |angle| rad  replay reward\n",
+    );
+    for e in &r {
+        writeln!(
+            t,
+            "{:>7}  {:>5}  {:>14.3e}  {:>14.3e}  {:>15.3e}  {:>13.3}",
+            e.episode, e.steps, e.agent, e.block_pos, e.block_angle, e.max_reward
+        )?;
+    }
+    let worst = |f: fn(&demos::ReplayResult) -> f64| r.iter().map(f).fold(0.0, f64::max);
+    writeln!(
+        t,
+        "{} episodes: worst agent {:.3e} px, block {:.3e} px / {:.3e} rad; {} replays succeed",
+        r.len(),
+        worst(|e| e.agent),
+        worst(|e| e.block_pos),
+        worst(|e| e.block_angle),
+        r.iter().filter(|e| e.success).count()
+    )?;
+    if let Some(j) = json {
+        write_atomic(j, serde_json::to_string_pretty(&r)?.as_bytes())?;
+    }
+    super::emit(&t)
+}
+
+/// Options of `crossway eval`.
+pub struct EvalArgs<'a> {
+    pub model: Option<&'a Path>,
+    pub expert: bool,
+    pub episodes: usize,
+    pub seed: u32,
+    pub steps: u32,
+    pub scheduler: SchedulerArg,
+    pub max_steps: usize,
+    pub out: Option<&'a Path>,
+    pub gifs: usize,
+}
+
+pub fn eval(a: &EvalArgs<'_>) -> Result<()> {
+    if a.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let seeds: Vec<u32> = (0..a.episodes as u32).map(|i| a.seed + i).collect();
+    let record_n = if a.out.is_some() { a.gifs } else { 0 };
+    let record = |s: u32| s < a.seed + record_n as u32;
+    let b = bar(a.episodes, "episodes");
+    let sampler = SamplerConfig {
+        kind: match a.scheduler {
+            SchedulerArg::Ddim => SchedulerKind::Ddim,
+            SchedulerArg::Ddpm => SchedulerKind::Ddpm,
+        },
+        steps: a.steps,
+    };
+    let bytes;
+    let (label, results): (String, Vec<EpisodeResult>) = match (a.model, a.expert) {
+        (Some(path), false) => {
+            bytes = read_model(path)?;
+            let model = parse_model(path, &bytes)?;
+            PolicyController::new(&model, sampler, 0)
+                .with_context(|| format!("{}: cannot run on Push-T", path.display()))?;
+            let make = |seed: u32| -> Result<Box<dyn Controller + '_>> {
+                Ok(Box::new(PolicyController::new(
+                    &model,
+                    sampler,
+                    seed as u64,
+                )?))
+            };
+            let r = eval::evaluate(&make, &seeds, a.max_steps, &record, Some(&b))?;
+            (path.display().to_string(), r)
+        }
+        (None, true) => {
+            let make = |seed: u32| -> Result<Box<dyn Controller>> {
+                Ok(Box::new(ExpertController {
+                    expert: Expert::new(seed as u64),
+                    chunk: 8,
+                }))
+            };
+            let r = eval::evaluate(&make, &seeds, a.max_steps, &record, Some(&b))?;
+            ("expert".to_string(), r)
+        }
+        _ => bail!("give exactly one of --model and --expert"),
+    };
+    b.finish_and_clear();
+    let s = eval::summarize(&results);
+    let mut t = format!(
+        "{label} on {} Push-T episodes (seeds {}..{}, {} steps max",
+        s.episodes,
+        a.seed,
+        a.seed + a.episodes as u32 - 1,
+        a.max_steps
+    );
+    if !a.expert {
+        write!(t, ", {:?} {} steps", a.scheduler, a.steps)?;
+    }
+    writeln!(
+        t,
+        "):\n  score {:.3} ± {:.3} (95% CI; std {:.3}), success rate {:.3} ± {:.3}, mean steps {:.1}",
+        s.score, s.score_ci95, s.score_std, s.success_rate, s.success_ci95, s.mean_steps
+    )?;
+    if let Some(dir) = a.out {
+        write_outputs(dir, &label, &s, &results)?;
+        writeln!(t, "  wrote {}", dir.display())?;
+    }
+    super::emit(&t)
+}
+
+fn write_outputs(
+    dir: &Path,
+    label: &str,
+    s: &eval::Summary,
+    results: &[EpisodeResult],
+) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut csv = String::from("seed,max_reward,success,steps,final_coverage\n");
+    for e in results {
+        writeln!(
+            csv,
+            "{},{:.6},{},{},{:.6}",
+            e.seed, e.max_reward, e.success, e.steps, e.final_coverage
+        )?;
+    }
+    write_atomic(&dir.join("episodes.csv"), csv.as_bytes())?;
+    let json = serde_json::json!({ "controller": label, "summary": s, "episodes": results });
+    write_atomic(
+        &dir.join("eval.json"),
+        serde_json::to_string_pretty(&json)?.as_bytes(),
+    )?;
+    for e in results.iter().filter(|e| !e.frames.is_empty()) {
+        let p: PathBuf = dir.join(format!("episode_{}.gif", e.seed));
+        eval::gif::write(&p, &e.frames, 256)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,373 @@
+//! Closed-loop evaluation on Push-T, the way diffusion_policy's runner does it: `n_obs` frames
+//! of history (the first frame repeated at the start), `n_action` actions executed per policy
+//! call, an episode ending at success or after 300 steps, and the score = mean over episodes of
+//! the best reward reached.
+
+pub mod gif;
+
+use std::collections::VecDeque;
+
+use anyhow::{anyhow, Context, Result};
+use crossway_core::model_file::Model;
+use crossway_core::policy::{Observation, Policy};
+use crossway_core::rng::GaussianRng;
+use crossway_core::sampler::SamplerConfig;
+use serde::Serialize;
+
+use crate::envs::expert::Expert;
+use crate::envs::geometry::Pose;
+use crate::envs::pusht::{PushT, MAX_STEPS};
+use crate::envs::render::render_observation_with_contacts;
+use crate::rng::SplitRng;
+
+/// Side of the image observation.
+pub const OBS_SIZE: usize = 96;
+
+/// What a controller sees: the last `n_obs` observations, oldest first.
+pub struct History {
+    /// u8 HWC frames (empty when the controller takes no images).
+    pub frames: VecDeque<Vec<u8>>,
+    /// Agent positions.
+    pub agent_pos: VecDeque<[f64; 2]>,
+}
+
+/// A controller's answer at a decision point.
+pub struct Plan {
+    /// Actions to execute now (agent targets in pixels).
+    pub execute: Vec<[f64; 2]>,
+    /// The whole predicted sequence, for drawing.
+    pub horizon: Vec<[f64; 2]>,
+}
+
+/// Something that drives the agent.
+pub trait Controller {
+    /// Observation frames it needs (0: none, rendering is skipped).
+    fn n_obs(&self) -> usize;
+    fn needs_images(&self) -> bool;
+    fn plan(&mut self, env: &PushT, history: &History) -> Result<Plan>;
+}
+
+/// The scripted expert, `chunk` actions per call.
+pub struct ExpertController {
+    pub expert: Expert,
+    pub chunk: usize,
+}
+
+impl Controller for ExpertController {
+    fn n_obs(&self) -> usize {
+        1
+    }
+    fn needs_images(&self) -> bool {
+        false
+    }
+    fn plan(&mut self, env: &PushT, _: &History) -> Result<Plan> {
+        // The expert replans from the true state; simulating ahead on a copy gives exactly the
+        // states it will see, so a chunk of its actions is what it would do step by step.
+        let mut sim = env.clone();
+        let mut execute = Vec::with_capacity(self.chunk);
+        for _ in 0..self.chunk {
+            let a = self.expert.act(&sim);
+            sim.step(a);
+            execute.push(a);
+        }
+        Ok(Plan {
+            horizon: execute.clone(),
+            execute,
+        })
+    }
+}
+
+/// Uniformly random targets near the agent (a baseline that should score low).
+pub struct RandomController {
+    pub rng: SplitRng,
+    pub chunk: usize,
+}
+
+impl Controller for RandomController {
+    fn n_obs(&self) -> usize {
+        1
+    }
+    fn needs_images(&self) -> bool {
+        false
+    }
+    fn plan(&mut self, env: &PushT, _: &History) -> Result<Plan> {
+        let a = env.agent();
+        let execute: Vec<[f64; 2]> = (0..self.chunk)
+            .map(|_| {
+                let t = [
+                    a[0] + (self.rng.uniform() - 0.5) * 200.0,
+                    a[1] + (self.rng.uniform() - 0.5) * 200.0,
+                ];
+                [t[0].clamp(0.0, 512.0), t[1].clamp(0.0, 512.0)]
+            })
+            .collect();
+        Ok(Plan {
+            horizon: execute.clone(),
+            execute,
+        })
+    }
+}
+
+/// A model file's policy run by the core, as a controller would run it.
+pub struct PolicyController<'a> {
+    policy: Policy<'a>,
+    sampler: SamplerConfig,
+    noise: GaussianRng,
+    n_action: usize,
+    scratch: Vec<f32>,
+    actions: Vec<f32>,
+    frames: Vec<u8>,
+    low_dim: Vec<f32>,
+}
+
+impl<'a> PolicyController<'a> {
+    pub fn new(model: &Model<'a>, sampler: SamplerConfig, seed: u64) -> Result<Self> {
+        let policy = Policy::new(model).map_err(|e| anyhow!("the model has no policy: {e:?}"))?;
+        let enc = policy.encoder().config();
+        if enc.low_dim != 2 {
+            anyhow::bail!(
+                "Push-T gives agent_pos (2 values) as the low-dim observation; the model takes {}",
+                enc.low_dim
+            );
+        }
+        if let Some(img) = &enc.image {
+            if img.frame_size as usize != OBS_SIZE {
+                anyhow::bail!(
+                    "Push-T renders {OBS_SIZE}x{OBS_SIZE} frames; the model takes {}x{}",
+                    img.frame_size,
+                    img.frame_size
+                );
+            }
+        }
+        let ucfg = policy.unet().config();
+        if ucfg.action_dim != 2 {
+            anyhow::bail!(
+                "Push-T actions have 2 values; the model predicts {}",
+                ucfg.action_dim
+            );
+        }
+        let header = model.header();
+        Ok(PolicyController {
+            scratch: vec![0.0; policy.scratch_len()],
+            actions: vec![0.0; ucfg.action_len()],
+            n_action: header.policy.n_action_steps as usize,
+            policy,
+            sampler,
+            noise: GaussianRng::new(seed),
+            frames: Vec::new(),
+            low_dim: Vec::new(),
+        })
+    }
+}
+
+impl Controller for PolicyController<'_> {
+    fn n_obs(&self) -> usize {
+        self.policy.n_obs()
+    }
+    fn needs_images(&self) -> bool {
+        self.policy.frame_len() > 0
+    }
+    fn plan(&mut self, _: &PushT, h: &History) -> Result<Plan> {
+        self.frames.clear();
+        self.low_dim.clear();
+        for f in &h.frames {
+            self.frames.extend_from_slice(f);
+        }
+        for p in &h.agent_pos {
+            self.low_dim.extend(p.iter().map(|&v| v as f32));
+        }
+        let obs = Observation {
+            frames: &self.frames,
+            low_dim: &self.low_dim,
+        };
+        self.policy
+            .act(
+                &obs,
+                self.sampler,
+                &mut self.noise,
+                &mut (),
+                &mut self.actions,
+                &mut self.scratch,
+            )
+            .map_err(|e| anyhow!("policy: {e:?}"))?;
+        let horizon: Vec<[f64; 2]> = self
+            .actions
+            .chunks(2)
+            .map(|a| [a[0] as f64, a[1] as f64])
+            .collect();
+        // The action aligned with the latest observation comes first (diffusion_policy's
+        // `start = n_obs_steps - 1`).
+        let start = self.policy.n_obs() - 1;
+        let end = (start + self.n_action).min(horizon.len());
+        Ok(Plan {
+            execute: horizon[start..end].to_vec(),
+            horizon: horizon[start..].to_vec(),
+        })
+    }
+}
+
+/// One recorded step, for animations.
+#[derive(Clone, Debug)]
+pub struct Frame {
+    pub agent: [f64; 2],
+    pub block: Pose,
+    pub contacts: Vec<[[f64; 2]; 2]>,
+    /// The controller's current plan (targets still ahead, then the rest of the horizon).
+    pub plan: Vec<[f64; 2]>,
+    pub coverage: f64,
+}
+
+/// The outcome of one episode.
+#[derive(Clone, Debug, Serialize)]
+pub struct EpisodeResult {
+    pub seed: u32,
+    pub max_reward: f64,
+    pub success: bool,
+    pub steps: usize,
+    pub final_coverage: f64,
+    #[serde(skip)]
+    pub frames: Vec<Frame>,
+}
+
+/// Runs one episode from `env`.
+pub fn run_episode(
+    ctl: &mut dyn Controller,
+    mut env: PushT,
+    seed: u32,
+    max_steps: usize,
+    record: bool,
+) -> Result<EpisodeResult> {
+    let n = ctl.n_obs().max(1);
+    let images = ctl.needs_images();
+    let observe = |env: &PushT| {
+        images.then(|| {
+            render_observation_with_contacts(
+                env.agent(),
+                &env.block(),
+                &env.contact_segments(),
+                OBS_SIZE,
+            )
+        })
+    };
+    let mut h = History {
+        frames: VecDeque::new(),
+        agent_pos: VecDeque::new(),
+    };
+    let first = observe(&env);
+    for _ in 0..n {
+        h.agent_pos.push_back(env.agent());
+        if let Some(f) = &first {
+            h.frames.push_back(f.clone());
+        }
+    }
+    let mut frames = Vec::new();
+    let frame = |env: &PushT, plan: &[[f64; 2]]| Frame {
+        agent: env.agent(),
+        block: env.block(),
+        contacts: env.contact_segments(),
+        plan: plan.to_vec(),
+        coverage: env.coverage(),
+    };
+    if record {
+        frames.push(frame(&env, &[]));
+    }
+    let mut max_reward = crate::envs::pusht::reward(env.coverage());
+    let mut success = false;
+    while env.steps < max_steps && !success {
+        let plan = ctl.plan(&env, &h)?;
+        if plan.execute.is_empty() {
+            anyhow::bail!("the controller planned no action");
+        }
+        for (i, a) in plan.execute.iter().enumerate() {
+            if env.steps >= max_steps {
+                break;
+            }
+            let info = env.step(*a);
+            max_reward = max_reward.max(info.reward);
+            if let Some(f) = observe(&env) {
+                h.frames.push_back(f);
+                h.frames.pop_front();
+            }
+            h.agent_pos.push_back(env.agent());
+            h.agent_pos.pop_front();
+            if record {
+                frames.push(frame(
+                    &env,
+                    &plan.horizon[(i + 1).min(plan.horizon.len())..],
+                ));
+            }
+            if info.success {
+                success = true;
+                break;
+            }
+        }
+    }
+    Ok(EpisodeResult {
+        seed,
+        max_reward,
+        success,
+        steps: env.steps,
+        final_coverage: env.coverage(),
+        frames,
+    })
+}
+
+/// Runs episodes from `PushT::from_seed(seed)` for each seed, over all cores. `make(seed)`
+/// builds each episode's controller; `record(seed)` says which episodes keep their frames.
+pub fn evaluate<'m>(
+    make: &(dyn Fn(u32) -> Result<Box<dyn Controller + 'm>> + Sync),
+    seeds: &[u32],
+    max_steps: usize,
+    record: &(dyn Fn(u32) -> bool + Sync),
+    progress: Option<&indicatif::ProgressBar>,
+) -> Result<Vec<EpisodeResult>> {
+    crate::par::par_map(seeds, progress, |&seed| {
+        let mut c = make(seed)?;
+        run_episode(
+            c.as_mut(),
+            PushT::from_seed(seed),
+            seed,
+            max_steps,
+            record(seed),
+        )
+        .with_context(|| format!("episode with seed {seed}"))
+    })
+}
+
+/// Score and success rate with their spread.
+#[derive(Clone, Debug, Serialize)]
+pub struct Summary {
+    pub episodes: usize,
+    /// Mean over episodes of the best reward.
+    pub score: f64,
+    /// Standard deviation of the best reward over episodes.
+    pub score_std: f64,
+    /// Half-width of a 95% normal confidence interval of the score.
+    pub score_ci95: f64,
+    pub success_rate: f64,
+    pub success_ci95: f64,
+    pub mean_steps: f64,
+}
+
+pub fn summarize(r: &[EpisodeResult]) -> Summary {
+    let n = r.len().max(1) as f64;
+    let score = r.iter().map(|e| e.max_reward).sum::<f64>() / n;
+    let var = r
+        .iter()
+        .map(|e| (e.max_reward - score).powi(2))
+        .sum::<f64>()
+        / (n - 1.0).max(1.0);
+    let sr = r.iter().filter(|e| e.success).count() as f64 / n;
+    Summary {
+        episodes: r.len(),
+        score,
+        score_std: var.sqrt(),
+        score_ci95: 1.96 * (var / n).sqrt(),
+        success_rate: sr,
+        success_ci95: 1.96 * (sr * (1.0 - sr) / n).sqrt(),
+        mean_steps: r.iter().map(|e| e.steps as f64).sum::<f64>() / n,
+    }
+}
+
+/// The default step limit.
+pub const DEFAULT_MAX_STEPS: usize = MAX_STEPS;
