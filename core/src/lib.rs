@@ -8,6 +8,7 @@
 //! - [`schedule`], [`sampler`]: `squaredcos_cap_v2`, DDPM and DDIM with diffusers semantics.
 //! - [`model_file`]: the model file, parsed and read in place (weights stay in flash).
 //! - [`params`]: the single definition of parameter names, shapes and order.
+//! - [`quant`]: TFLite Micro / CMSIS-NN fixed-point arithmetic for the int8 kernels in [`nn`].
 //! - [`rng`], [`normalizer`], [`config`], [`error`].
 //!
 //! ```
@@ -64,6 +65,7 @@ pub mod nn;
 pub mod normalizer;
 pub mod params;
 pub mod policy;
+pub mod quant;
 pub mod rng;
 pub mod sampler;
 pub mod schedule;

@@ -21,6 +21,39 @@ impl Conv1dSpec {
     }
 }
 
+/// Walks a 1-D convolution's taps: for every output channel `o`, input channel `i` and tap
+/// `kk`, the outputs `t` in `t_lo..t_hi` read the in-bounds input `s = t * stride + kk - padding`
+/// (the zero padding contributes nothing). Shared by the f32 and the int8 kernels.
+#[inline(always)]
+pub(crate) fn for_each_tap(
+    spec: Conv1dSpec,
+    len_in: usize,
+    mut f: impl FnMut(usize, usize, usize, usize, usize),
+) {
+    let len_out = spec.out_len(len_in);
+    let Conv1dSpec {
+        c_in,
+        c_out,
+        kernel,
+        stride,
+        padding,
+    } = spec;
+    for o in 0..c_out {
+        for i in 0..c_in {
+            for kk in 0..kernel {
+                let t_lo = padding.saturating_sub(kk).div_ceil(stride);
+                let t_hi = (len_in + padding)
+                    .saturating_sub(kk)
+                    .div_ceil(stride)
+                    .min(len_out);
+                if t_lo < t_hi {
+                    f(o, i, kk, t_lo, t_hi);
+                }
+            }
+        }
+    }
+}
+
 /// `y (c_out, out_len) = conv1d(x (c_in, len_in)) + bias`, or added to `y` when `accumulate`.
 /// Weights `(c_out, c_in, kernel)`.
 pub fn conv1d(
@@ -35,12 +68,12 @@ pub fn conv1d(
     let len_out = spec.out_len(len_in);
     let Conv1dSpec {
         c_in,
-        c_out,
         kernel,
         stride,
         padding,
+        ..
     } = spec;
-    for o in 0..c_out {
+    for o in 0..spec.c_out {
         let yo = &mut y[o * len_out..(o + 1) * len_out];
         let bias = b.get(o);
         if accumulate {
@@ -48,33 +81,23 @@ pub fn conv1d(
         } else {
             yo.fill(bias);
         }
-        for i in 0..c_in {
-            let xi = &x[i * len_in..(i + 1) * len_in];
-            for kk in 0..kernel {
-                let wv = w.get((o * c_in + i) * kernel + kk);
-                // Output t reads input s = t * stride + kk - padding; keep 0 <= s < len_in.
-                let t_lo = padding.saturating_sub(kk).div_ceil(stride);
-                let t_hi = (len_in + padding)
-                    .saturating_sub(kk)
-                    .div_ceil(stride)
-                    .min(len_out);
-                if t_lo >= t_hi {
-                    continue;
-                }
-                if stride == 1 {
-                    let s_lo = t_lo + kk - padding;
-                    let src = &xi[s_lo..s_lo + (t_hi - t_lo)];
-                    for (yv, &xv) in yo[t_lo..t_hi].iter_mut().zip(src) {
-                        *yv += wv * xv;
-                    }
-                } else {
-                    for t in t_lo..t_hi {
-                        yo[t] += wv * xi[t * stride + kk - padding];
-                    }
-                }
+    }
+    for_each_tap(spec, len_in, |o, i, kk, t_lo, t_hi| {
+        let wv = w.get((o * c_in + i) * kernel + kk);
+        let xi = &x[i * len_in..(i + 1) * len_in];
+        let yo = &mut y[o * len_out..(o + 1) * len_out];
+        if stride == 1 {
+            let s_lo = t_lo + kk - padding;
+            let src = &xi[s_lo..s_lo + (t_hi - t_lo)];
+            for (yv, &xv) in yo[t_lo..t_hi].iter_mut().zip(src) {
+                *yv += wv * xv;
+            }
+        } else {
+            for t in t_lo..t_hi {
+                yo[t] += wv * xi[t * stride + kk - padding];
             }
         }
-    }
+    });
 }
 
 /// `y (c_out, out_len) = conv_transpose1d(x (c_in, len_in)) + bias`. Weights `(c_in, c_out, kernel)`.

@@ -6,12 +6,17 @@
 mod activation;
 mod conv;
 mod conv2d;
+mod int8;
 mod linear;
 mod norm;
 
 pub use activation::{mish, mish_in_place};
 pub use conv::{conv1d, conv_transpose1d, Conv1dSpec};
 pub use conv2d::{conv2d, max_pool_3s2, spatial_softmax};
+pub use int8::{
+    apply_table, conv1d_s8, conv_transpose1d_s8, dequantize_channels, linear_s8,
+    requantize_channels, I32Slice, I8Slice,
+};
 pub use linear::linear;
 pub use norm::{group_norm_act, group_norm_mish, relu};
 

@@ -1,0 +1,209 @@
+//! The integer arithmetic of TensorFlow Lite Micro and CMSIS-NN (../shared/reference/int8.md),
+//! so int8 results can be compared with theirs: symmetric per-channel int8 weights, asymmetric
+//! per-tensor int8 activations, int32 accumulators and biases, and requantization by a Q31
+//! fixed-point multiplier with a power-of-two shift ("double rounding").
+
+/// Quantization of one activation tensor: `real = (q - zero_point) * scale`.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct QParams {
+    pub scale: f32,
+    pub zero_point: i32,
+}
+
+impl QParams {
+    /// Parameters covering `[lo, hi]` (widened to contain 0, so zero padding is exact), as
+    /// TFLite's converter chooses them: 256 levels, the zero point rounded and clamped.
+    pub fn from_range(lo: f32, hi: f32) -> QParams {
+        let (lo, hi) = (lo.min(0.0), hi.max(0.0));
+        let scale = if hi > lo { (hi - lo) / 255.0 } else { 1.0 };
+        let zp = libm::roundf(-128.0 - lo / scale) as i32;
+        QParams {
+            scale,
+            zero_point: zp.clamp(-128, 127),
+        }
+    }
+
+    /// `round(x / scale) + zero_point`, saturated to int8.
+    #[inline]
+    pub fn quantize(&self, x: f32) -> i8 {
+        let q = libm::roundf(x / self.scale) as i32 + self.zero_point;
+        q.clamp(-128, 127) as i8
+    }
+
+    #[inline]
+    pub fn dequantize(&self, q: i8) -> f32 {
+        (q as i32 - self.zero_point) as f32 * self.scale
+    }
+}
+
+/// A real multiplier `m` as `q31 * 2^(shift - 31)` (TFLite's `QuantizeMultiplier`): `q31` in
+/// `[2^30, 2^31)` for `m > 0`. Computed once, on the host, when a model is quantized.
+pub fn quantize_multiplier(m: f64) -> (i32, i32) {
+    if m <= 0.0 || !m.is_finite() {
+        return (0, 0);
+    }
+    let (q, mut shift) = libm::frexp(m);
+    let mut q31 = libm::round(q * (1u64 << 31) as f64) as i64;
+    if q31 == 1i64 << 31 {
+        q31 /= 2;
+        shift += 1;
+    }
+    if shift < -31 {
+        return (0, 0);
+    }
+    if shift > 30 {
+        // Beyond any ratio of scales a calibrated model produces; saturate like TFLite.
+        return (i32::MAX, 30);
+    }
+    (q31 as i32, shift)
+}
+
+/// `SaturatingRoundingDoublingHighMul`: `(a * b * 2 + 2^31) >> 32` rounded half away from zero.
+#[inline]
+pub fn saturating_rounding_doubling_high_mul(a: i32, b: i32) -> i32 {
+    if a == i32::MIN && b == i32::MIN {
+        return i32::MAX;
+    }
+    let ab = a as i64 * b as i64;
+    let nudge = if ab >= 0 {
+        1i64 << 30
+    } else {
+        1 - (1i64 << 30)
+    };
+    // Division truncating towards zero, as in C.
+    ((ab + nudge) / (1i64 << 31)) as i32
+}
+
+/// `RoundingDivideByPOT`: `x / 2^exponent` rounded half away from zero.
+#[inline]
+pub fn rounding_divide_by_pot(x: i32, exponent: i32) -> i32 {
+    let mask = ((1i64 << exponent) - 1) as i32;
+    let remainder = x & mask;
+    let threshold = (mask >> 1) + i32::from(x < 0);
+    (x >> exponent) + i32::from(remainder > threshold)
+}
+
+/// `MultiplyByQuantizedMultiplier`: `x * q31 * 2^(shift - 31)` with TFLite's double rounding.
+/// The left shift wraps where TFLite's C would overflow (never for calibrated models).
+#[inline]
+pub fn multiply_by_quantized_multiplier(x: i32, q31: i32, shift: i32) -> i32 {
+    let left = shift.max(0);
+    let right = (-shift).max(0);
+    rounding_divide_by_pot(
+        saturating_rounding_doubling_high_mul(x.wrapping_mul(1 << left), q31),
+        right,
+    )
+}
+
+/// An int32 accumulator to int8: `clamp(MultiplyByQuantizedMultiplier(acc) + zp_out)`.
+#[inline]
+pub fn requantize(acc: i32, q31: i32, shift: i32, zp_out: i32) -> i8 {
+    (multiply_by_quantized_multiplier(acc, q31, shift) + zp_out).clamp(-128, 127) as i8
+}
+
+/// A 256-entry table of `f` from int8 input `inq` to int8 output `outq` (index `q + 128`), as
+/// TFLite builds its int8 activation tables.
+pub fn lookup_table(inq: QParams, outq: QParams, f: impl Fn(f32) -> f32) -> [i8; 256] {
+    core::array::from_fn(|i| outq.quantize(f(inq.dequantize((i as i32 - 128) as i8))))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// int8.md's definition, written independently: floor((a b + 2^30) / 2^31) in i128.
+    fn high_mul_ref(a: i32, b: i32) -> i64 {
+        let p = a as i128 * b as i128 + (1i128 << 30);
+        p.div_euclid(1i128 << 31) as i64
+    }
+
+    /// Round half away from zero of x / 2^e, by exact rational arithmetic.
+    fn div_pot_ref(x: i32, e: i32) -> i64 {
+        let d = 1i128 << e;
+        let (n, s) = ((x as i128).abs(), (x as i128).signum());
+        (s * ((2 * n + d) / (2 * d))) as i64
+    }
+
+    #[test]
+    fn high_mul_matches_the_definition() {
+        let mut z = 0x1234_5678_9abc_def0u64;
+        let mut next = || {
+            z ^= z << 13;
+            z ^= z >> 7;
+            z ^= z << 17;
+            z as i32
+        };
+        for _ in 0..200_000 {
+            let (a, b) = (next(), next().max(0));
+            assert_eq!(
+                saturating_rounding_doubling_high_mul(a, b) as i64,
+                high_mul_ref(a, b),
+                "{a} * {b}"
+            );
+        }
+        assert_eq!(
+            saturating_rounding_doubling_high_mul(i32::MIN, i32::MIN),
+            i32::MAX
+        );
+    }
+
+    #[test]
+    fn rounding_shift_is_half_away_from_zero() {
+        for e in 0..31 {
+            for x in [
+                -1_000_001,
+                -6,
+                -5,
+                -4,
+                -3,
+                -2,
+                -1,
+                0,
+                1,
+                2,
+                3,
+                5,
+                6,
+                999_999,
+                i32::MAX,
+                i32::MIN + 1,
+            ] {
+                assert_eq!(
+                    rounding_divide_by_pot(x, e) as i64,
+                    div_pot_ref(x, e),
+                    "{x} >> {e}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn multipliers_round_trip() {
+        for m in [
+            1e-9, 3.1e-4, 0.0078125, 0.25, 0.5, 0.75, 0.9999999, 1.0, 1.5, 7.3,
+        ] {
+            let (q, s) = quantize_multiplier(m);
+            let back = q as f64 * 2f64.powi(s - 31);
+            assert!((back - m).abs() <= m * 1e-9, "{m}: {q} 2^{s} = {back}");
+            assert!(q >= 1 << 30, "{m}: {q}");
+        }
+        assert_eq!(quantize_multiplier(0.0), (0, 0));
+        // x * m for exact dyadic multipliers is exact rounding of the product.
+        let (q, s) = quantize_multiplier(0.25);
+        assert_eq!(multiply_by_quantized_multiplier(10, q, s), 3); // 2.5 -> 3
+        assert_eq!(multiply_by_quantized_multiplier(-10, q, s), -3);
+        let (q, s) = quantize_multiplier(3.0);
+        assert_eq!(multiply_by_quantized_multiplier(7, q, s), 21);
+    }
+
+    #[test]
+    fn params_cover_the_range_and_zero() {
+        let p = QParams::from_range(-1.0, 3.0);
+        assert_eq!(p.quantize(0.0) as i32, p.zero_point);
+        assert_eq!(p.dequantize(p.quantize(0.0)), 0.0);
+        assert!((p.dequantize(-128) + 1.0).abs() <= p.scale);
+        assert!((p.dequantize(127) - 3.0).abs() <= p.scale);
+        let pos = QParams::from_range(0.5, 2.0);
+        assert_eq!(pos.zero_point, -128);
+    }
+}
