@@ -1,7 +1,8 @@
 //! `crossway-core`: a `no_std`, allocation-free inference core for Diffusion Policy and
 //! Crossway Diffusion policies on microcontrollers.
 //!
-//! - [`unet`]: the conditional 1-D U-Net of the reference, as one graph over a kernel set.
+//! - [`unet`]: the conditional 1-D U-Net of the reference, as one graph over a kernel set;
+//!   [`unet_int8`] runs it in int8.
 //! - [`encoder`]: the observation encoder (plain conv trunk or ResNet-18, spatial softmax).
 //! - [`policy`]: observation to actions, the whole loop a controller runs.
 //! - [`nn`]: stateless f32 kernels (conv, transposed conv, GroupNorm + Mish, linear).
@@ -70,5 +71,6 @@ pub mod rng;
 pub mod sampler;
 pub mod schedule;
 pub mod unet;
+pub mod unet_int8;
 
 pub use error::Error;

@@ -10,6 +10,16 @@ pub struct QParams {
     pub zero_point: i32,
 }
 
+impl Default for QParams {
+    /// Scale 1, zero point 0.
+    fn default() -> Self {
+        QParams {
+            scale: 1.0,
+            zero_point: 0,
+        }
+    }
+}
+
 impl QParams {
     /// Parameters covering `[lo, hi]` (widened to contain 0, so zero padding is exact), as
     /// TFLite's converter chooses them: 256 levels, the zero point rounded and clamped.

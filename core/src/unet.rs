@@ -1,84 +1,107 @@
 //! The conditional 1-D U-Net of Diffusion Policy (model.md §1), written once as a graph over a
-//! kernel set ([`UnetKernels`]). The f32 kernel set is here; the int8 one reuses [`forward`].
+//! kernel set ([`UnetKernels`]). The f32 kernel set is here; the int8 one
+//! ([`crate::unet_int8`]) runs the same [`forward`].
 
 use crate::config::UnetConfig;
 use crate::error::{check_len, check_scratch, Error};
 use crate::nn::{self, Conv1dSpec, F32Slice};
 
+/// Most U-Net levels a graph tracks skip connections for.
+pub const MAX_SKIPS: usize = crate::config::MAX_LEVELS;
+
 /// The operations the U-Net graph needs, one implementation per number format.
 ///
 /// Each operation consumes its layer's parameters from the kernel set's own parameter stream,
 /// in the order of [`crate::params::for_each_unet_layer`]; [`forward`] calls them in that order.
-/// Activations are channel-major `(channels, len)`.
+/// Activations are channel-major `(channels, len)`. `Q` describes how an activation tensor is
+/// encoded (`()` for f32, scale and zero point for int8): every operation takes its inputs'
+/// `Q` and returns its output's.
 pub trait UnetKernels {
     /// Activation element type.
     type Act: Copy;
+    /// Encoding of one activation tensor.
+    type Q: Copy + Default;
     /// Rewinds the parameter stream to the first U-Net layer.
     fn rewind(&mut self);
     /// A Linear layer of the step encoder, in f32: `y = W x + b`.
     fn step_linear(&mut self, x: &[f32], y: &mut [f32]) -> Result<(), Error>;
     /// Writes the `(horizon, action_dim)` sample into channel-major activations.
-    fn load_sample(&mut self, sample: &[f32], action_dim: usize, x: &mut [Self::Act]);
+    fn load_sample(&mut self, sample: &[f32], action_dim: usize, x: &mut [Self::Act]) -> Self::Q;
     /// `Conv1dBlock`: Conv1d(kernel, padding kernel/2) -> GroupNorm(groups) -> Mish.
     #[allow(clippy::too_many_arguments)]
     fn conv_block(
         &mut self,
         x: &[Self::Act],
+        xq: Self::Q,
         c_in: usize,
         len: usize,
         y: &mut [Self::Act],
         c_out: usize,
         kernel: usize,
         groups: usize,
-    ) -> Result<(), Error>;
+    ) -> Result<Self::Q, Error>;
     /// FiLM: `film = Linear(mish_cond)`, then `h = scale * h + bias` (or `h + bias`).
+    #[allow(clippy::too_many_arguments)]
     fn film(
         &mut self,
         mish_cond: &[f32],
         film: &mut [f32],
         h: &mut [Self::Act],
+        hq: Self::Q,
         channels: usize,
         len: usize,
         with_scale: bool,
-    ) -> Result<(), Error>;
+    ) -> Result<Self::Q, Error>;
     /// `y += Conv1d(c_in, c_out, 1)(x)` when the channel counts differ, else `y += x`.
+    #[allow(clippy::too_many_arguments)]
     fn residual(
         &mut self,
         x: &[Self::Act],
+        xq: Self::Q,
         c_in: usize,
         y: &mut [Self::Act],
+        yq: Self::Q,
         c_out: usize,
         len: usize,
-    ) -> Result<(), Error>;
+    ) -> Result<Self::Q, Error>;
     /// `Downsample1d`: Conv1d(C, C, 3, stride 2, padding 1), `len -> len / 2`.
     fn downsample(
         &mut self,
         x: &[Self::Act],
+        xq: Self::Q,
         channels: usize,
         len: usize,
         y: &mut [Self::Act],
-    ) -> Result<(), Error>;
+    ) -> Result<Self::Q, Error>;
     /// `Upsample1d`: ConvTranspose1d(C, C, 4, stride 2, padding 1), `len -> 2 len`.
     fn upsample(
         &mut self,
         x: &[Self::Act],
+        xq: Self::Q,
         channels: usize,
         len: usize,
         y: &mut [Self::Act],
-    ) -> Result<(), Error>;
+    ) -> Result<Self::Q, Error>;
     /// The final Conv1d(c_in, action_dim, 1), written to `eps` as `(len, action_dim)` f32.
     fn output(
         &mut self,
         x: &[Self::Act],
+        xq: Self::Q,
         c_in: usize,
         len: usize,
         action_dim: usize,
         eps: &mut [f32],
     ) -> Result<(), Error>;
-    /// Appends `skip` after `x` on the channel axis (a plain copy in f32).
-    fn concat(&mut self, x_tail: &mut [Self::Act], skip: &[Self::Act]) {
-        x_tail.copy_from_slice(skip);
-    }
+    /// Concatenates `skip` after the first `n` values of `x` on the channel axis: `x[..n]`
+    /// (encoded `xq`) and `skip` (`skipq`) become `x[..2 n]`.
+    fn concat(
+        &mut self,
+        x: &mut [Self::Act],
+        n: usize,
+        xq: Self::Q,
+        skip: &[Self::Act],
+        skipq: Self::Q,
+    ) -> Result<Self::Q, Error>;
 }
 
 /// Writes the sinusoidal embedding of diffusion step `t` (sin half first) into `out`.
@@ -153,63 +176,73 @@ pub fn forward<K: UnetKernels>(
     // ConditionalResidualBlock1D: x (c_in) -> y (c_out).
     let mut res_block = |k: &mut K,
                          x: &[K::Act],
+                         xq: K::Q,
                          y: &mut [K::Act],
                          h: &mut [K::Act],
                          c_in: usize,
                          c_out: usize,
                          len: usize|
-     -> Result<(), Error> {
-        k.conv_block(x, c_in, len, h, c_out, kernel, groups)?;
-        k.film(mc, film, &mut h[..c_out * len], c_out, len, film_scale)?;
-        k.conv_block(h, c_out, len, y, c_out, kernel, groups)?;
-        k.residual(x, c_in, y, c_out, len)
+     -> Result<K::Q, Error> {
+        let hq = k.conv_block(x, xq, c_in, len, h, c_out, kernel, groups)?;
+        let hq = k.film(mc, film, &mut h[..c_out * len], hq, c_out, len, film_scale)?;
+        let yq = k.conv_block(h, hq, c_out, len, y, c_out, kernel, groups)?;
+        k.residual(x, xq, c_in, y, yq, c_out, len)
     };
 
-    k.load_sample(sample, a, &mut x[..a * t]);
+    let mut xq = k.load_sample(sample, a, &mut x[..a * t]);
+    let mut skip_q = [K::Q::default(); MAX_SKIPS];
     let mut ch = a;
     let mut len = t;
     let mut skip_off = 0;
+    #[allow(clippy::needless_range_loop)] // i also selects the level's width
     for i in 0..levels {
         let di = cfg.dim(i);
-        res_block(k, x, y, h, ch, di, len)?;
+        xq = res_block(k, x, xq, y, h, ch, di, len)?;
         core::mem::swap(&mut x, &mut y);
-        res_block(k, x, y, h, di, di, len)?;
+        xq = res_block(k, x, xq, y, h, di, di, len)?;
         core::mem::swap(&mut x, &mut y);
         ch = di;
         // The reference keeps s0 too but never reads it.
         if i > 0 {
             skips[skip_off..skip_off + ch * len].copy_from_slice(&x[..ch * len]);
+            skip_q[i] = xq;
             skip_off += ch * len;
         }
         if i + 1 < levels {
-            k.downsample(x, ch, len, y)?;
+            xq = k.downsample(x, xq, ch, len, y)?;
             core::mem::swap(&mut x, &mut y);
             len /= 2;
         }
     }
     for _ in 0..2 {
-        res_block(k, x, y, h, ch, ch, len)?;
+        xq = res_block(k, x, xq, y, h, ch, ch, len)?;
         core::mem::swap(&mut x, &mut y);
     }
     for i in (0..levels - 1).rev() {
         // Pop the skip of level i + 1 and concatenate it after x.
         let n = ch * len;
         skip_off -= n;
-        k.concat(&mut x[n..2 * n], &skips[skip_off..skip_off + n]);
+        xq = k.concat(
+            &mut x[..2 * n],
+            n,
+            xq,
+            &skips[skip_off..skip_off + n],
+            skip_q[i + 1],
+        )?;
         let di = cfg.dim(i);
-        res_block(k, x, y, h, 2 * ch, di, len)?;
+        xq = res_block(k, x, xq, y, h, 2 * ch, di, len)?;
         core::mem::swap(&mut x, &mut y);
-        res_block(k, x, y, h, di, di, len)?;
+        xq = res_block(k, x, xq, y, h, di, di, len)?;
         core::mem::swap(&mut x, &mut y);
         ch = di;
         // Both up levels upsample (a reference quirk kept for checkpoint compatibility).
-        k.upsample(x, ch, len, y)?;
+        xq = k.upsample(x, xq, ch, len, y)?;
         core::mem::swap(&mut x, &mut y);
         len *= 2;
     }
-    k.conv_block(x, ch, len, y, ch, kernel, groups)?;
+    xq = k.conv_block(x, xq, ch, len, y, ch, kernel, groups)?;
     core::mem::swap(&mut x, &mut y);
-    k.output(x, ch, len, a, eps)
+    k.output(x, xq, ch, len, a, eps)
 }
 
 /// A cursor over f32 parameters stored in forward order.
@@ -242,24 +275,111 @@ impl<'a> ParamStream<'a> {
     }
 }
 
-/// The f32 kernel set over weights read in place.
+/// What the f32 kernel set computed at one quantization site, with the layer's parameters and
+/// its inputs' ids (`Q`, assigned by the observer): the host calibrates int8 ranges and
+/// quantizes weights from these, in forward order.
 #[derive(Clone, Copy, Debug)]
-pub struct F32Kernels<'a> {
+pub enum Site<'e, Q> {
+    /// A Linear layer of the step MLP (kept in f32).
+    StepLinear { w: F32Slice<'e>, b: F32Slice<'e> },
+    /// The sample, channel-major.
+    Sample { out: &'e [f32] },
+    /// A `Conv1dBlock`'s GroupNorm output, before Mish (reported just before its block).
+    ConvPre { out: &'e [f32] },
+    /// A `Conv1dBlock` and its output.
+    ConvBlock {
+        input: Q,
+        spec: Conv1dSpec,
+        w: F32Slice<'e>,
+        b: F32Slice<'e>,
+        gamma: F32Slice<'e>,
+        beta: F32Slice<'e>,
+        out: &'e [f32],
+    },
+    /// A FiLM layer: its input `h`, the Mish of the condition, and the modulated activations.
+    Film {
+        input: Q,
+        w: F32Slice<'e>,
+        b: F32Slice<'e>,
+        cond: &'e [f32],
+        out: &'e [f32],
+    },
+    /// A residual sum `y + x` (or `y + conv(x)`; `conv` holds its weight and bias).
+    Residual {
+        x: Q,
+        y: Q,
+        conv: Option<(F32Slice<'e>, F32Slice<'e>)>,
+        out: &'e [f32],
+    },
+    /// Downsample (`transposed = false`) or Upsample.
+    Resample {
+        input: Q,
+        spec: Conv1dSpec,
+        transposed: bool,
+        w: F32Slice<'e>,
+        b: F32Slice<'e>,
+        out: &'e [f32],
+    },
+    /// A skip concatenation's output.
+    Concat { x: Q, skip: Q, out: &'e [f32] },
+    /// The final 1x1 conv.
+    Output {
+        input: Q,
+        w: F32Slice<'e>,
+        b: F32Slice<'e>,
+    },
+}
+
+/// Receives every [`Site`] of an f32 forward pass, in order, and names each output with a `Q`
+/// that later sites quote as their inputs.
+pub trait SiteObserver {
+    /// Whether sites are wanted at all (`false` lets the f32 path skip the extra work).
+    const ACTIVE: bool = true;
+    type Q: Copy + Default;
+    fn site(&mut self, site: Site<'_, Self::Q>) -> Self::Q;
+}
+
+/// No observation (the normal f32 path).
+impl SiteObserver for () {
+    const ACTIVE: bool = false;
+    type Q = ();
+    #[inline(always)]
+    fn site(&mut self, _: Site<'_, ()>) {}
+}
+
+/// The f32 kernel set over weights read in place, optionally reporting its quantization sites.
+#[derive(Debug)]
+pub struct F32Kernels<'a, O: SiteObserver = ()> {
     params: ParamStream<'a>,
     start: ParamStream<'a>,
+    observer: O,
 }
 
 impl<'a> F32Kernels<'a> {
     pub fn new(params: F32Slice<'a>) -> Self {
+        F32Kernels::with_observer(params, ())
+    }
+}
+
+impl<'a, O: SiteObserver> F32Kernels<'a, O> {
+    /// A kernel set that reports each site to `observer`.
+    pub fn with_observer(params: F32Slice<'a>, observer: O) -> Self {
         let s = ParamStream::new(params);
         F32Kernels {
             params: s,
             start: s,
+            observer,
         }
     }
     /// Parameters the last forward pass left unread (0 after a complete pass).
     pub fn remaining(&self) -> usize {
         self.params.remaining()
+    }
+    pub fn observer_mut(&mut self) -> &mut O {
+        &mut self.observer
+    }
+    pub fn into_observer(self) -> O {
+        self.observer
     }
     fn conv(&mut self, spec: Conv1dSpec) -> Result<(F32Slice<'a>, F32Slice<'a>), Error> {
         let w = self.params.take(spec.c_out * spec.c_in * spec.kernel)?;
@@ -268,8 +388,9 @@ impl<'a> F32Kernels<'a> {
     }
 }
 
-impl UnetKernels for F32Kernels<'_> {
+impl<O: SiteObserver> UnetKernels for F32Kernels<'_, O> {
     type Act = f32;
+    type Q = O::Q;
 
     fn rewind(&mut self) {
         self.params = self.start;
@@ -279,28 +400,31 @@ impl UnetKernels for F32Kernels<'_> {
         let w = self.params.take(y.len() * x.len())?;
         let b = self.params.take(y.len())?;
         nn::linear(x, w, b, y);
+        self.observer.site(Site::StepLinear { w, b });
         Ok(())
     }
 
-    fn load_sample(&mut self, sample: &[f32], action_dim: usize, x: &mut [f32]) {
+    fn load_sample(&mut self, sample: &[f32], action_dim: usize, x: &mut [f32]) -> O::Q {
         let len = sample.len() / action_dim;
         for (ti, row) in sample.chunks_exact(action_dim).enumerate() {
             for (ci, &v) in row.iter().enumerate() {
                 x[ci * len + ti] = v;
             }
         }
+        self.observer.site(Site::Sample { out: x })
     }
 
     fn conv_block(
         &mut self,
         x: &[f32],
+        xq: O::Q,
         c_in: usize,
         len: usize,
         y: &mut [f32],
         c_out: usize,
         kernel: usize,
         groups: usize,
-    ) -> Result<(), Error> {
+    ) -> Result<O::Q, Error> {
         let spec = Conv1dSpec {
             c_in,
             c_out,
@@ -313,8 +437,23 @@ impl UnetKernels for F32Kernels<'_> {
         let beta = self.params.take(c_out)?;
         let y = &mut y[..c_out * len];
         nn::conv1d(spec, &x[..c_in * len], len, w, b, y, false);
-        nn::group_norm_mish(y, c_out, len, groups, gamma, beta);
-        Ok(())
+        if O::ACTIVE {
+            // The same values as the fused path: GroupNorm, then Mish element by element.
+            nn::group_norm_act(y, c_out, len, groups, gamma, beta, |v| v);
+            self.observer.site(Site::ConvPre { out: y });
+            nn::mish_in_place(y);
+        } else {
+            nn::group_norm_mish(y, c_out, len, groups, gamma, beta);
+        }
+        Ok(self.observer.site(Site::ConvBlock {
+            input: xq,
+            spec,
+            w,
+            b,
+            gamma,
+            beta,
+            out: y,
+        }))
     }
 
     fn film(
@@ -322,10 +461,11 @@ impl UnetKernels for F32Kernels<'_> {
         mish_cond: &[f32],
         film: &mut [f32],
         h: &mut [f32],
+        hq: O::Q,
         channels: usize,
         len: usize,
         with_scale: bool,
-    ) -> Result<(), Error> {
+    ) -> Result<O::Q, Error> {
         let n = if with_scale { 2 * channels } else { channels };
         let w = self.params.take(n * mish_cond.len())?;
         let b = self.params.take(n)?;
@@ -341,94 +481,99 @@ impl UnetKernels for F32Kernels<'_> {
                 *v = scale * *v + bias;
             }
         }
-        Ok(())
+        Ok(self.observer.site(Site::Film {
+            input: hq,
+            w,
+            b,
+            cond: mish_cond,
+            out: h,
+        }))
     }
 
     fn residual(
         &mut self,
         x: &[f32],
+        xq: O::Q,
         c_in: usize,
         y: &mut [f32],
+        yq: O::Q,
         c_out: usize,
         len: usize,
-    ) -> Result<(), Error> {
+    ) -> Result<O::Q, Error> {
         let y = &mut y[..c_out * len];
-        if c_in == c_out {
+        let conv = if c_in == c_out {
             for (yv, &xv) in y.iter_mut().zip(&x[..c_in * len]) {
                 *yv += xv;
             }
-            return Ok(());
-        }
-        let spec = Conv1dSpec {
-            c_in,
-            c_out,
-            kernel: 1,
-            stride: 1,
-            padding: 0,
+            None
+        } else {
+            let spec = Conv1dSpec {
+                c_in,
+                c_out,
+                kernel: 1,
+                stride: 1,
+                padding: 0,
+            };
+            let (w, b) = self.conv(spec)?;
+            nn::conv1d(spec, &x[..c_in * len], len, w, b, y, true);
+            Some((w, b))
         };
-        let (w, b) = self.conv(spec)?;
-        nn::conv1d(spec, &x[..c_in * len], len, w, b, y, true);
-        Ok(())
+        Ok(self.observer.site(Site::Residual {
+            x: xq,
+            y: yq,
+            conv,
+            out: y,
+        }))
     }
 
     fn downsample(
         &mut self,
         x: &[f32],
+        xq: O::Q,
         channels: usize,
         len: usize,
         y: &mut [f32],
-    ) -> Result<(), Error> {
-        let spec = Conv1dSpec {
-            c_in: channels,
-            c_out: channels,
-            kernel: 3,
-            stride: 2,
-            padding: 1,
-        };
+    ) -> Result<O::Q, Error> {
+        let spec = resample_spec(channels, false);
         let (w, b) = self.conv(spec)?;
-        let out = spec.out_len(len);
-        nn::conv1d(
+        let y = &mut y[..channels * spec.out_len(len)];
+        nn::conv1d(spec, &x[..channels * len], len, w, b, y, false);
+        Ok(self.observer.site(Site::Resample {
+            input: xq,
             spec,
-            &x[..channels * len],
-            len,
+            transposed: false,
             w,
             b,
-            &mut y[..channels * out],
-            false,
-        );
-        Ok(())
+            out: y,
+        }))
     }
 
     fn upsample(
         &mut self,
         x: &[f32],
+        xq: O::Q,
         channels: usize,
         len: usize,
         y: &mut [f32],
-    ) -> Result<(), Error> {
-        let spec = Conv1dSpec {
-            c_in: channels,
-            c_out: channels,
-            kernel: 4,
-            stride: 2,
-            padding: 1,
-        };
+    ) -> Result<O::Q, Error> {
+        let spec = resample_spec(channels, true);
         let (w, b) = self.conv(spec)?;
-        let out = spec.transposed_out_len(len);
-        nn::conv_transpose1d(
+        let y = &mut y[..channels * spec.transposed_out_len(len)];
+        nn::conv_transpose1d(spec, &x[..channels * len], len, w, b, y);
+        Ok(self.observer.site(Site::Resample {
+            input: xq,
             spec,
-            &x[..channels * len],
-            len,
+            transposed: true,
             w,
             b,
-            &mut y[..channels * out],
-        );
-        Ok(())
+            out: y,
+        }))
     }
 
     fn output(
         &mut self,
         x: &[f32],
+        xq: O::Q,
         c_in: usize,
         len: usize,
         action_dim: usize,
@@ -446,7 +591,36 @@ impl UnetKernels for F32Kernels<'_> {
                 *e = acc;
             }
         }
+        self.observer.site(Site::Output { input: xq, w, b });
         Ok(())
+    }
+
+    fn concat(
+        &mut self,
+        x: &mut [f32],
+        n: usize,
+        xq: O::Q,
+        skip: &[f32],
+        skipq: O::Q,
+    ) -> Result<O::Q, Error> {
+        x[n..2 * n].copy_from_slice(skip);
+        Ok(self.observer.site(Site::Concat {
+            x: xq,
+            skip: skipq,
+            out: &x[..2 * n],
+        }))
+    }
+}
+
+/// `Downsample1d` (Conv1d k 3, stride 2, padding 1) or `Upsample1d` (ConvTranspose1d k 4,
+/// stride 2, padding 1) on `channels` channels.
+pub fn resample_spec(channels: usize, up: bool) -> Conv1dSpec {
+    Conv1dSpec {
+        c_in: channels,
+        c_out: channels,
+        kernel: if up { 4 } else { 3 },
+        stride: 2,
+        padding: 1,
     }
 }
 
@@ -469,6 +643,11 @@ impl<'a> Unet<'a> {
 
     pub fn config(&self) -> &UnetConfig {
         &self.cfg
+    }
+
+    /// The parameters in forward order, as stored in the model file.
+    pub fn params(&self) -> F32Slice<'a> {
+        self.params
     }
 
     /// f32 elements of scratch one [`Unet::forward`] needs.

@@ -12,5 +12,6 @@ pub mod import;
 pub mod model;
 pub mod model_io;
 pub mod par;
+pub mod quantize;
 pub mod rng;
 pub mod train;

@@ -1,0 +1,535 @@
+//! The int8 U-Net: the graph of [`crate::unet::forward`] over an int8 kernel set.
+//!
+//! What is integer and what is not (the Cortex-M4F/M7 targets have a single-precision FPU):
+//! - every convolution, transposed convolution and Linear of the blocks (conv, FiLM
+//!   projection, 1x1 residual, resampling, output): int8 weights (symmetric, per output channel)
+//!   times int8 activations (per tensor, with a zero point), accumulated in int32 from an
+//!   int32 bias;
+//! - resampling convolutions requantize to int8 in pure integer arithmetic (Q31 multiplier and
+//!   shift per channel, TFLite's double rounding);
+//! - Mish is a 256-entry int8 table per block;
+//! - GroupNorm, the FiLM modulation, residual sums and skip concatenation read the int32
+//!   accumulators or int8 tensors as f32 (one multiply each), compute in f32 and quantize: they
+//!   need per-group statistics or sums of tensors on different scales, cost O(C L) against the
+//!   convolutions' O(C² k L), and stay exact enough in f32 where a fixed-point version would
+//!   need extra rescaling passes;
+//! - the step embedding and its MLP stay f32 (two small Linears per denoising step).
+//!
+//! The parameters are one byte blob, read in place, records in forward order (all little-endian;
+//! `q` = an activation's `QParams`: f32 scale, i32 zero point):
+//! - step Linear (x2): f32 weight, f32 bias;
+//! - sample: `q`;
+//! - conv block: `q` of the GroupNorm output, `q` of the block output, i8 weight `(o, i, k)`,
+//!   i32 bias, f32 dequantization scale per channel (`s_x s_w`), f32 gamma, f32 beta, i8 Mish
+//!   table [256];
+//! - FiLM: `q` of the condition, `q` of the output, i8 weight, i32 bias, f32 scale;
+//! - residual: `q` of the sum, then (only when channels change) i8 weight, i32 bias, f32 scale;
+//! - resample: `q` of the output, i8 weight, i32 bias, i32 multiplier, i32 shift per channel;
+//! - concat: `q` of the output;
+//! - output conv: i8 weight, i32 bias, f32 scale.
+
+use crate::config::UnetConfig;
+use crate::error::{check_scratch, Error};
+use crate::nn::{
+    self, apply_table, conv1d_s8, conv_transpose1d_s8, dequantize_channels, linear_s8,
+    requantize_channels, Conv1dSpec, F32Slice, I32Slice, I8Slice,
+};
+use crate::params::{for_each_unet_layer, Layer};
+use crate::quant::QParams;
+use crate::unet::{forward, resample_spec, UnetKernels};
+
+/// Bytes of one stored `QParams`.
+pub const Q_LEN: usize = 8;
+/// Entries of a Mish table.
+pub const TABLE_LEN: usize = 256;
+
+/// A cursor over the int8 parameter blob.
+#[derive(Clone, Copy, Debug)]
+struct Blob<'a> {
+    bytes: &'a [u8],
+    pos: usize,
+}
+
+impl<'a> Blob<'a> {
+    fn bytes(&mut self, n: usize) -> Result<&'a [u8], Error> {
+        let left = self.bytes.len() - self.pos;
+        if n > left {
+            return Err(Error::Params {
+                expected: n,
+                got: left,
+            });
+        }
+        let b = &self.bytes[self.pos..self.pos + n];
+        self.pos += n;
+        Ok(b)
+    }
+    fn i8s(&mut self, n: usize) -> Result<I8Slice<'a>, Error> {
+        Ok(I8Slice::new(self.bytes(n)?))
+    }
+    fn i32s(&mut self, n: usize) -> Result<I32Slice<'a>, Error> {
+        Ok(I32Slice::new(self.bytes(4 * n)?).expect("a multiple of 4"))
+    }
+    fn f32s(&mut self, n: usize) -> Result<F32Slice<'a>, Error> {
+        Ok(F32Slice::new(self.bytes(4 * n)?).expect("a multiple of 4"))
+    }
+    fn q(&mut self) -> Result<QParams, Error> {
+        let b = self.bytes(Q_LEN)?;
+        Ok(QParams {
+            scale: f32::from_le_bytes([b[0], b[1], b[2], b[3]]),
+            zero_point: i32::from_le_bytes([b[4], b[5], b[6], b[7]]),
+        })
+    }
+}
+
+/// Bytes of the int8 parameter blob for `cfg` (the layout in the module docs).
+pub fn int8_blob_len(cfg: &UnetConfig) -> usize {
+    let mut n = 0;
+    let levels = cfg.levels();
+    let _ = for_each_unet_layer(cfg, &mut |layer, w, b| {
+        let (wn, bn) = (w.numel() as usize, b.numel() as usize);
+        n += match layer {
+            Layer::StepLinear { .. } => 4 * (wn + bn),
+            // The conv of a block: q pre, q out, w, bias, scale; its GroupNorm: gamma, beta,
+            // table.
+            Layer::BlockConv { norm: false, .. } | Layer::FinalBlock { norm: false } => {
+                2 * Q_LEN + wn + 8 * bn
+            }
+            Layer::BlockConv { norm: true, .. } | Layer::FinalBlock { norm: true } => {
+                4 * (wn + bn) + TABLE_LEN
+            }
+            Layer::BlockCond { .. } => 2 * Q_LEN + wn + 8 * bn,
+            Layer::BlockResidual { .. } => wn + 8 * bn,
+            Layer::Resample { .. } => Q_LEN + wn + 12 * bn,
+            Layer::FinalOut => wn + 8 * bn,
+            _ => 0,
+        };
+        Ok::<(), ()>(())
+    });
+    // One residual q per block (blocks = 2 per level, 2 mid, 2 per up level), one concat q per
+    // up level, and the sample's q.
+    let blocks = 2 * levels + 2 + 2 * (levels - 1);
+    n + Q_LEN * (blocks + (levels - 1) + 1)
+}
+
+/// Scratch of the int8 kernels besides the int8 activations.
+pub struct Int8Scratch<'s> {
+    /// int32 accumulators, [`UnetConfig::max_activation_len`] values.
+    pub acc: &'s mut [i32],
+    /// f32 staging for GroupNorm and sums, [`UnetConfig::max_activation_len`] values.
+    pub real: &'s mut [f32],
+    /// The quantized FiLM condition, [`UnetConfig::cond_dim`] values.
+    pub cond: &'s mut [i8],
+}
+
+/// The int8 kernel set over a parameter blob read in place.
+pub struct Int8Kernels<'a, 's> {
+    blob: Blob<'a>,
+    s: Int8Scratch<'s>,
+}
+
+impl<'a, 's> Int8Kernels<'a, 's> {
+    pub fn new(blob: &'a [u8], scratch: Int8Scratch<'s>) -> Self {
+        Int8Kernels {
+            blob: Blob {
+                bytes: blob,
+                pos: 0,
+            },
+            s: scratch,
+        }
+    }
+    /// Blob bytes the last forward pass left unread (0 after a complete pass).
+    pub fn remaining(&self) -> usize {
+        self.blob.bytes.len() - self.blob.pos
+    }
+}
+
+fn quantize_into(q: QParams, real: &[f32], out: &mut [i8]) {
+    for (o, &r) in out.iter_mut().zip(real) {
+        *o = q.quantize(r);
+    }
+}
+
+impl UnetKernels for Int8Kernels<'_, '_> {
+    type Act = i8;
+    type Q = QParams;
+
+    fn rewind(&mut self) {
+        self.blob.pos = 0;
+    }
+
+    fn step_linear(&mut self, x: &[f32], y: &mut [f32]) -> Result<(), Error> {
+        let w = self.blob.f32s(y.len() * x.len())?;
+        let b = self.blob.f32s(y.len())?;
+        nn::linear(x, w, b, y);
+        Ok(())
+    }
+
+    fn load_sample(&mut self, sample: &[f32], action_dim: usize, x: &mut [i8]) -> QParams {
+        // An exhausted blob surfaces in the first layer that reads it; use a neutral q here.
+        let q = self.blob.q().unwrap_or_default();
+        let len = sample.len() / action_dim;
+        for (ti, row) in sample.chunks_exact(action_dim).enumerate() {
+            for (ci, &v) in row.iter().enumerate() {
+                x[ci * len + ti] = q.quantize(v);
+            }
+        }
+        q
+    }
+
+    fn conv_block(
+        &mut self,
+        x: &[i8],
+        xq: QParams,
+        c_in: usize,
+        len: usize,
+        y: &mut [i8],
+        c_out: usize,
+        kernel: usize,
+        groups: usize,
+    ) -> Result<QParams, Error> {
+        let spec = Conv1dSpec {
+            c_in,
+            c_out,
+            kernel,
+            stride: 1,
+            padding: kernel / 2,
+        };
+        let pre = self.blob.q()?;
+        let out = self.blob.q()?;
+        let w = self.blob.i8s(c_out * c_in * kernel)?;
+        let bias = self.blob.i32s(c_out)?;
+        let scale = self.blob.f32s(c_out)?;
+        let gamma = self.blob.f32s(c_out)?;
+        let beta = self.blob.f32s(c_out)?;
+        let table = self.blob.i8s(TABLE_LEN)?;
+        let n = c_out * len;
+        let (acc, real) = (&mut self.s.acc[..n], &mut self.s.real[..n]);
+        conv1d_s8(spec, &x[..c_in * len], len, xq.zero_point, w, bias, acc);
+        dequantize_channels(acc, len, scale, real);
+        nn::group_norm_act(real, c_out, len, groups, gamma, beta, |v| v);
+        let y = &mut y[..n];
+        quantize_into(pre, real, y);
+        apply_table(y, table);
+        Ok(out)
+    }
+
+    fn film(
+        &mut self,
+        mish_cond: &[f32],
+        film: &mut [f32],
+        h: &mut [i8],
+        hq: QParams,
+        channels: usize,
+        len: usize,
+        with_scale: bool,
+    ) -> Result<QParams, Error> {
+        let n = if with_scale { 2 * channels } else { channels };
+        let cq = self.blob.q()?;
+        let out = self.blob.q()?;
+        let w = self.blob.i8s(n * mish_cond.len())?;
+        let bias = self.blob.i32s(n)?;
+        let scale = self.blob.f32s(n)?;
+        let cond = &mut self.s.cond[..mish_cond.len()];
+        quantize_into(cq, mish_cond, cond);
+        let acc = &mut self.s.acc[..n];
+        linear_s8(cond, cq.zero_point, w, bias, acc);
+        let film = &mut film[..n];
+        dequantize_channels(acc, 1, scale, film);
+        for (c, row) in h.chunks_exact_mut(len).enumerate() {
+            let (s, b) = if with_scale {
+                (film[c], film[channels + c])
+            } else {
+                (1.0, film[c])
+            };
+            for v in row {
+                *v = out.quantize(s * hq.dequantize(*v) + b);
+            }
+        }
+        Ok(out)
+    }
+
+    fn residual(
+        &mut self,
+        x: &[i8],
+        xq: QParams,
+        c_in: usize,
+        y: &mut [i8],
+        yq: QParams,
+        c_out: usize,
+        len: usize,
+    ) -> Result<QParams, Error> {
+        let out = self.blob.q()?;
+        let n = c_out * len;
+        let y = &mut y[..n];
+        if c_in == c_out {
+            for (yv, &xv) in y.iter_mut().zip(&x[..n]) {
+                *yv = out.quantize(yq.dequantize(*yv) + xq.dequantize(xv));
+            }
+            return Ok(out);
+        }
+        let spec = Conv1dSpec {
+            c_in,
+            c_out,
+            kernel: 1,
+            stride: 1,
+            padding: 0,
+        };
+        let w = self.blob.i8s(c_out * c_in)?;
+        let bias = self.blob.i32s(c_out)?;
+        let scale = self.blob.f32s(c_out)?;
+        let (acc, real) = (&mut self.s.acc[..n], &mut self.s.real[..n]);
+        conv1d_s8(spec, &x[..c_in * len], len, xq.zero_point, w, bias, acc);
+        dequantize_channels(acc, len, scale, real);
+        for (yv, &r) in y.iter_mut().zip(real.iter()) {
+            *yv = out.quantize(yq.dequantize(*yv) + r);
+        }
+        Ok(out)
+    }
+
+    fn downsample(
+        &mut self,
+        x: &[i8],
+        xq: QParams,
+        channels: usize,
+        len: usize,
+        y: &mut [i8],
+    ) -> Result<QParams, Error> {
+        self.resample(x, xq, channels, len, y, false)
+    }
+
+    fn upsample(
+        &mut self,
+        x: &[i8],
+        xq: QParams,
+        channels: usize,
+        len: usize,
+        y: &mut [i8],
+    ) -> Result<QParams, Error> {
+        self.resample(x, xq, channels, len, y, true)
+    }
+
+    fn output(
+        &mut self,
+        x: &[i8],
+        xq: QParams,
+        c_in: usize,
+        len: usize,
+        action_dim: usize,
+        eps: &mut [f32],
+    ) -> Result<(), Error> {
+        let w = self.blob.i8s(action_dim * c_in)?;
+        let bias = self.blob.i32s(action_dim)?;
+        let scale = self.blob.f32s(action_dim)?;
+        for (ti, row) in eps.chunks_exact_mut(action_dim).enumerate() {
+            for (ai, e) in row.iter_mut().enumerate() {
+                let mut acc = bias.get(ai);
+                for ci in 0..c_in {
+                    acc += w.get(ai * c_in + ci) * (x[ci * len + ti] as i32 - xq.zero_point);
+                }
+                *e = acc as f32 * scale.get(ai);
+            }
+        }
+        Ok(())
+    }
+
+    fn concat(
+        &mut self,
+        x: &mut [i8],
+        n: usize,
+        xq: QParams,
+        skip: &[i8],
+        skipq: QParams,
+    ) -> Result<QParams, Error> {
+        // The two halves come on different scales: bring both to the concatenation's.
+        let out = self.blob.q()?;
+        let (head, tail) = x.split_at_mut(n);
+        for v in head.iter_mut() {
+            *v = out.quantize(xq.dequantize(*v));
+        }
+        for (v, &s) in tail[..n].iter_mut().zip(skip) {
+            *v = out.quantize(skipq.dequantize(s));
+        }
+        Ok(out)
+    }
+}
+
+impl Int8Kernels<'_, '_> {
+    fn resample(
+        &mut self,
+        x: &[i8],
+        xq: QParams,
+        channels: usize,
+        len: usize,
+        y: &mut [i8],
+        up: bool,
+    ) -> Result<QParams, Error> {
+        let spec = resample_spec(channels, up);
+        let out = self.blob.q()?;
+        let w = self.blob.i8s(channels * channels * spec.kernel)?;
+        let bias = self.blob.i32s(channels)?;
+        let mult = self.blob.i32s(channels)?;
+        let shift = self.blob.i32s(channels)?;
+        let len_out = if up {
+            spec.transposed_out_len(len)
+        } else {
+            spec.out_len(len)
+        };
+        let n = channels * len_out;
+        let acc = &mut self.s.acc[..n];
+        let x = &x[..channels * len];
+        if up {
+            conv_transpose1d_s8(spec, x, len, xq.zero_point, w, bias, acc);
+        } else {
+            conv1d_s8(spec, x, len, xq.zero_point, w, bias, acc);
+        }
+        requantize_channels(acc, len_out, mult, shift, out.zero_point, &mut y[..n]);
+        Ok(out)
+    }
+}
+
+/// The int8 U-Net over a parameter blob read in place.
+#[derive(Clone, Debug)]
+pub struct Int8Unet<'a> {
+    cfg: UnetConfig,
+    blob: &'a [u8],
+}
+
+/// Element counts of the int8 U-Net's scratch.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Int8ScratchLen {
+    /// int8 activations (x, y, h and the skips).
+    pub act: usize,
+    /// int32 accumulators.
+    pub acc: usize,
+    /// f32: the condition buffers plus the GroupNorm staging.
+    pub real: usize,
+    /// int8 FiLM condition.
+    pub cond: usize,
+}
+
+impl Int8ScratchLen {
+    /// Total bytes.
+    pub fn bytes(&self) -> usize {
+        self.act + 4 * self.acc + 4 * self.real + self.cond
+    }
+}
+
+impl<'a> Int8Unet<'a> {
+    /// Checks the configuration and that `blob` is exactly its int8 parameters.
+    pub fn new(cfg: UnetConfig, blob: &'a [u8]) -> Result<Self, Error> {
+        cfg.validate()?;
+        crate::error::check_len("int8 U-Net parameters", blob.len(), int8_blob_len(&cfg))?;
+        Ok(Int8Unet { cfg, blob })
+    }
+
+    pub fn config(&self) -> &UnetConfig {
+        &self.cfg
+    }
+
+    pub fn scratch_len(&self) -> Int8ScratchLen {
+        let m = self.cfg.max_activation_len();
+        Int8ScratchLen {
+            act: self.cfg.activation_scratch_len(),
+            acc: m,
+            real: m + self.cfg.cond_scratch_len(),
+            cond: self.cfg.cond_dim(),
+        }
+    }
+
+    /// Predicts the noise in `sample` at step `timestep`, like [`crate::unet::Unet::forward`].
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward(
+        &self,
+        sample: &[f32],
+        timestep: u32,
+        global_cond: &[f32],
+        eps: &mut [f32],
+        act: &mut [i8],
+        acc: &mut [i32],
+        real: &mut [f32],
+        cond8: &mut [i8],
+    ) -> Result<(), Error> {
+        let need = self.scratch_len();
+        check_scratch(act.len(), need.act)?;
+        check_scratch(acc.len(), need.acc)?;
+        check_scratch(real.len(), need.real)?;
+        check_scratch(cond8.len(), need.cond)?;
+        let m = self.cfg.max_activation_len();
+        let (staging, cond) = real.split_at_mut(m);
+        let mut k = Int8Kernels::new(
+            self.blob,
+            Int8Scratch {
+                acc,
+                real: staging,
+                cond: cond8,
+            },
+        );
+        forward(
+            &self.cfg,
+            &mut k,
+            sample,
+            timestep as f32,
+            global_cond,
+            eps,
+            act,
+            cond,
+        )?;
+        match k.remaining() {
+            0 => Ok(()),
+            left => Err(Error::Params {
+                expected: 0,
+                got: left,
+            }),
+        }
+    }
+}
+
+/// The scratch of one int8 U-Net evaluation (sizes from [`Int8Unet::scratch_len`]).
+pub struct Int8Buffers<'s> {
+    pub act: &'s mut [i8],
+    pub acc: &'s mut [i32],
+    pub real: &'s mut [f32],
+    pub cond: &'s mut [i8],
+}
+
+/// The int8 U-Net as the sampler's [`crate::sampler::Denoiser`], over [`Int8Buffers`].
+pub struct Int8Denoiser<'u, 'a, 's> {
+    unet: &'u Int8Unet<'a>,
+    _scratch: core::marker::PhantomData<&'s mut ()>,
+}
+
+impl<'a> Int8Unet<'a> {
+    /// This U-Net as a denoiser for [`crate::sampler::sample`].
+    pub fn denoiser<'s>(&self) -> Int8Denoiser<'_, 'a, 's> {
+        Int8Denoiser {
+            unet: self,
+            _scratch: core::marker::PhantomData,
+        }
+    }
+}
+
+impl<'s> crate::sampler::Denoiser for Int8Denoiser<'_, '_, 's> {
+    type Scratch = Int8Buffers<'s>;
+    fn action_len(&self) -> usize {
+        self.unet.cfg.action_len()
+    }
+    fn predict(
+        &self,
+        sample: &[f32],
+        t: u32,
+        cond: &[f32],
+        eps: &mut [f32],
+        s: &mut Int8Buffers<'s>,
+    ) -> Result<(), Error> {
+        self.unet.forward(
+            sample,
+            t,
+            cond,
+            eps,
+            &mut s.act[..],
+            &mut s.acc[..],
+            &mut s.real[..],
+            &mut s.cond[..],
+        )
+    }
+}

@@ -1,0 +1,357 @@
+//! Post-training int8 quantization of the U-Net: calibrate activation ranges by running the f32
+//! core's own kernels over real conditions and every denoising step, then write the int8
+//! parameter blob of `crossway_core::unet_int8` (weights symmetric per output channel,
+//! activations per tensor, int32 biases, Q31 requantization multipliers, Mish tables).
+//!
+//! Both passes see the layers through `crossway_core::unet::SiteObserver`, so the blob follows
+//! the graph's own order and every bias is quantized with the scale of the tensor that really
+//! feeds its layer.
+
+use anyhow::{ensure, Result};
+use crossway_core::config::UnetConfig;
+use crossway_core::nn::{mish, F32Slice};
+use crossway_core::quant::{lookup_table, quantize_multiplier, QParams};
+use crossway_core::rng::GaussianRng;
+use crossway_core::sampler::{sample, sampler_scratch_len, Denoiser, SamplerConfig};
+use crossway_core::schedule::{Schedule, SchedulerKind};
+use crossway_core::unet::{forward, F32Kernels, Site, SiteObserver};
+use crossway_core::unet_int8::int8_blob_len;
+use crossway_core::Error;
+
+/// Running min/max of every activation site, indexed in forward order.
+#[derive(Clone, Debug, Default)]
+pub struct Calibration {
+    pub ranges: Vec<(f32, f32)>,
+    next: usize,
+}
+
+impl Calibration {
+    fn id(&mut self, data: &[f32]) -> u32 {
+        let i = self.next;
+        self.next += 1;
+        if self.ranges.len() <= i {
+            self.ranges.push((f32::INFINITY, f32::NEG_INFINITY));
+        }
+        let r = &mut self.ranges[i];
+        for &v in data {
+            r.0 = r.0.min(v);
+            r.1 = r.1.max(v);
+        }
+        i as u32
+    }
+
+    /// The activation parameters of site `id`.
+    pub fn q(&self, id: u32) -> QParams {
+        let (lo, hi) = self.ranges[id as usize];
+        QParams::from_range(lo, hi)
+    }
+}
+
+impl SiteObserver for Calibration {
+    type Q = u32;
+    fn site(&mut self, site: Site<'_, u32>) -> u32 {
+        match site {
+            Site::StepLinear { .. } | Site::Output { .. } => 0,
+            Site::Sample { out } => {
+                // The first tensor of a forward pass: ids restart.
+                self.next = 0;
+                self.id(out)
+            }
+            Site::ConvPre { out }
+            | Site::ConvBlock { out, .. }
+            | Site::Residual { out, .. }
+            | Site::Resample { out, .. }
+            | Site::Concat { out, .. } => self.id(out),
+            Site::Film { cond, out, .. } => {
+                self.id(cond);
+                self.id(out)
+            }
+        }
+    }
+}
+
+/// Calibrates the f32 U-Net `params` (its tensors in forward order) on full denoising
+/// trajectories: one per condition in `conds`, `steps` steps of `kind`, noise from `seed`.
+pub fn calibrate(
+    cfg: &UnetConfig,
+    params: F32Slice<'_>,
+    schedule: &Schedule,
+    conds: &[Vec<f32>],
+    sampler: SamplerConfig,
+    seed: u64,
+) -> Result<Calibration> {
+    struct Calibrating<'a, 'c> {
+        cfg: &'a UnetConfig,
+        k: std::cell::RefCell<F32Kernels<'a, &'c mut Calibration>>,
+    }
+    impl Denoiser for Calibrating<'_, '_> {
+        type Scratch = [f32];
+        fn action_len(&self) -> usize {
+            self.cfg.action_len()
+        }
+        fn predict(
+            &self,
+            sample: &[f32],
+            t: u32,
+            cond: &[f32],
+            eps: &mut [f32],
+            scratch: &mut [f32],
+        ) -> Result<(), Error> {
+            let (act, c) = scratch.split_at_mut(self.cfg.activation_scratch_len());
+            forward(
+                self.cfg,
+                &mut *self.k.borrow_mut(),
+                sample,
+                t as f32,
+                cond,
+                eps,
+                act,
+                c,
+            )
+        }
+    }
+    let mut cal = Calibration::default();
+    {
+        let d = Calibrating {
+            cfg,
+            k: std::cell::RefCell::new(F32Kernels::with_observer(params, &mut cal)),
+        };
+        let n = cfg.action_len();
+        let mut net = vec![0.0; cfg.scratch_len()];
+        let mut samp = vec![0.0; sampler_scratch_len(n)];
+        let mut out = vec![0.0; n];
+        for (i, c) in conds.iter().enumerate() {
+            let mut noise = GaussianRng::new(seed.wrapping_add(i as u64));
+            sample(
+                &d,
+                schedule,
+                sampler,
+                c,
+                &mut noise,
+                &mut (),
+                &mut out,
+                &mut samp,
+                &mut net,
+            )
+            .map_err(|e| anyhow::anyhow!("calibration sample {i}: {e:?}"))?;
+        }
+    }
+    ensure!(!cal.ranges.is_empty(), "calibration saw no activation");
+    Ok(cal)
+}
+
+impl SiteObserver for &mut Calibration {
+    type Q = u32;
+    fn site(&mut self, site: Site<'_, u32>) -> u32 {
+        (**self).site(site)
+    }
+}
+
+/// Writes the int8 blob while an f32 forward pass walks the layers.
+struct Emitter<'c> {
+    cal: &'c Calibration,
+    ids: Calibration,
+    pre: u32,
+    out: Vec<u8>,
+}
+
+fn put_f32s(out: &mut Vec<u8>, v: impl IntoIterator<Item = f32>) {
+    for x in v {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+}
+fn put_i32s(out: &mut Vec<u8>, v: impl IntoIterator<Item = i32>) {
+    for x in v {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+}
+fn put_q(out: &mut Vec<u8>, q: QParams) {
+    out.extend_from_slice(&q.scale.to_le_bytes());
+    out.extend_from_slice(&q.zero_point.to_le_bytes());
+}
+
+/// Per-output-channel symmetric int8 weights. `index(o, j)` gives the position of the `j`-th
+/// of the `per` weights of output channel `o` in `w`. Returns the int8 values in `w`'s order
+/// and the scale of each channel.
+fn quantize_weights(
+    w: F32Slice<'_>,
+    channels: usize,
+    per: usize,
+    index: impl Fn(usize, usize) -> usize,
+) -> (Vec<u8>, Vec<f32>) {
+    let mut q = vec![0u8; w.len()];
+    let mut scales = Vec::with_capacity(channels);
+    for o in 0..channels {
+        let m = (0..per)
+            .map(|j| w.get(index(o, j)).abs())
+            .fold(0f32, f32::max);
+        let s = if m > 0.0 { m / 127.0 } else { 1.0 };
+        for j in 0..per {
+            let i = index(o, j);
+            q[i] = (w.get(i) / s).round().clamp(-127.0, 127.0) as i8 as u8;
+        }
+        scales.push(s);
+    }
+    (q, scales)
+}
+
+impl Emitter<'_> {
+    /// A layer whose accumulators are dequantized (`s_x s_w`) rather than requantized.
+    fn dequantized(&mut self, w: F32Slice<'_>, b: F32Slice<'_>, x: QParams, rows: usize) {
+        let per = w.len() / rows;
+        let (q, sw) = quantize_weights(w, rows, per, |o, j| o * per + j);
+        self.out.extend_from_slice(&q);
+        put_i32s(
+            &mut self.out,
+            (0..rows).map(|o| bias_i32(b.get(o), x.scale * sw[o])),
+        );
+        put_f32s(&mut self.out, sw.iter().map(|s| x.scale * s));
+    }
+}
+
+fn bias_i32(b: f32, scale: f32) -> i32 {
+    (b as f64 / scale as f64)
+        .round()
+        .clamp(i32::MIN as f64, i32::MAX as f64) as i32
+}
+
+impl SiteObserver for Emitter<'_> {
+    type Q = u32;
+    fn site(&mut self, site: Site<'_, u32>) -> u32 {
+        let cal = self.cal;
+        match site {
+            Site::StepLinear { w, b } => {
+                put_f32s(&mut self.out, w.iter().chain(b.iter()));
+                0
+            }
+            Site::Sample { out } => {
+                self.ids.next = 0;
+                let id = self.ids.id(out);
+                put_q(&mut self.out, cal.q(id));
+                id
+            }
+            Site::ConvPre { out } => {
+                self.pre = self.ids.id(out);
+                self.pre
+            }
+            Site::ConvBlock {
+                input,
+                spec,
+                w,
+                b,
+                gamma,
+                beta,
+                out,
+            } => {
+                let id = self.ids.id(out);
+                let (pre, yq) = (cal.q(self.pre), cal.q(id));
+                put_q(&mut self.out, pre);
+                put_q(&mut self.out, yq);
+                self.dequantized(w, b, cal.q(input), spec.c_out);
+                put_f32s(&mut self.out, gamma.iter().chain(beta.iter()));
+                let table = lookup_table(pre, yq, mish);
+                self.out.extend(table.iter().map(|&v| v as u8));
+                id
+            }
+            Site::Film {
+                input: _,
+                w,
+                b,
+                cond,
+                out,
+            } => {
+                let cid = self.ids.id(cond);
+                let id = self.ids.id(out);
+                put_q(&mut self.out, cal.q(cid));
+                put_q(&mut self.out, cal.q(id));
+                self.dequantized(w, b, cal.q(cid), b.len());
+                id
+            }
+            Site::Residual { x, conv, out, .. } => {
+                let id = self.ids.id(out);
+                put_q(&mut self.out, cal.q(id));
+                if let Some((w, b)) = conv {
+                    self.dequantized(w, b, cal.q(x), b.len());
+                }
+                id
+            }
+            Site::Resample {
+                input,
+                spec,
+                transposed,
+                w,
+                b,
+                out,
+            } => {
+                let id = self.ids.id(out);
+                let (xq, yq) = (cal.q(input), cal.q(id));
+                put_q(&mut self.out, yq);
+                let (c, k) = (spec.c_out, spec.kernel);
+                // Conv weights are (out, in, k); transposed ones (in, out, k).
+                let (q, sw) = if transposed {
+                    quantize_weights(w, c, c * k, |o, j| ((j / k) * c + o) * k + j % k)
+                } else {
+                    quantize_weights(w, c, c * k, |o, j| o * c * k + j)
+                };
+                self.out.extend_from_slice(&q);
+                put_i32s(
+                    &mut self.out,
+                    (0..c).map(|o| bias_i32(b.get(o), xq.scale * sw[o])),
+                );
+                let m: Vec<(i32, i32)> = sw
+                    .iter()
+                    .map(|s| quantize_multiplier(xq.scale as f64 * *s as f64 / yq.scale as f64))
+                    .collect();
+                put_i32s(&mut self.out, m.iter().map(|p| p.0));
+                put_i32s(&mut self.out, m.iter().map(|p| p.1));
+                id
+            }
+            Site::Concat { out, .. } => {
+                let id = self.ids.id(out);
+                put_q(&mut self.out, cal.q(id));
+                id
+            }
+            Site::Output { input, w, b } => {
+                self.dequantized(w, b, cal.q(input), b.len());
+                0
+            }
+        }
+    }
+}
+
+/// The int8 parameter blob of the f32 U-Net `params`, with activation ranges from `cal`.
+pub fn int8_blob(cfg: &UnetConfig, params: F32Slice<'_>, cal: &Calibration) -> Result<Vec<u8>> {
+    let mut k = F32Kernels::with_observer(
+        params,
+        Emitter {
+            cal,
+            ids: Calibration::default(),
+            pre: 0,
+            out: Vec::with_capacity(int8_blob_len(cfg)),
+        },
+    );
+    // One pass over any input visits every layer once, in order.
+    let n = cfg.action_len();
+    let mut eps = vec![0.0; n];
+    let mut scratch = vec![0.0; cfg.scratch_len()];
+    let (act, c) = scratch.split_at_mut(cfg.activation_scratch_len());
+    let cond = vec![0.0; cfg.global_cond_dim as usize];
+    forward(cfg, &mut k, &vec![0.0; n], 0.0, &cond, &mut eps, act, c)
+        .map_err(|e| anyhow::anyhow!("quantizing the U-Net: {e:?}"))?;
+    let blob = k.into_observer().out;
+    ensure!(
+        blob.len() == int8_blob_len(cfg),
+        "int8 blob of {} bytes, the layout needs {}",
+        blob.len(),
+        int8_blob_len(cfg)
+    );
+    Ok(blob)
+}
+
+/// DDIM with `steps` steps, the default calibration trajectory.
+pub fn calibration_sampler(steps: u32) -> SamplerConfig {
+    SamplerConfig {
+        kind: SchedulerKind::Ddim,
+        steps,
+    }
+}

@@ -1,0 +1,188 @@
+//! The int8 U-Net against the f32 U-Net of the same exported model: calibrated on conditions
+//! from rendered Push-T observations, compared on held-out ones with identical noise.
+
+use burn::tensor::Device;
+use crossway_core::config::{EncoderConfig, ImageEncoderConfig, PolicyConfig, Trunk, UnetConfig};
+use crossway_core::model_file::Model;
+use crossway_core::policy::{Observation, Policy};
+use crossway_core::rng::GaussianRng;
+use crossway_core::sampler::{sample, sampler_scratch_len, SamplerConfig};
+use crossway_core::schedule::SchedulerKind;
+use crossway_core::unet_int8::{Int8Buffers, Int8Unet};
+use crossway_train::data::{Limits, Normalizers};
+use crossway_train::envs::pusht::PushT;
+use crossway_train::envs::render::render_observation_with_contacts;
+use crossway_train::export::export_model;
+use crossway_train::model::decoder::{DecoderConfig, Design};
+use crossway_train::model::{Crossway, ModelShape};
+use crossway_train::quantize::{calibrate, int8_blob};
+use crossway_train::train::CoreConfigs;
+
+fn model_bytes() -> Vec<u8> {
+    let device = Device::flex();
+    device.seed(5);
+    let encoder = EncoderConfig {
+        low_dim: 2,
+        image: Some(ImageEncoderConfig {
+            frame_size: 96,
+            crop_size: 84,
+            trunk: Trunk::Plain {
+                widths: heapless::Vec::from_slice(&[16, 32]).unwrap(),
+                strides: heapless::Vec::from_slice(&[2, 2]).unwrap(),
+                kernel_size: 3,
+            },
+            keypoints: 16,
+            feature_dim: 32,
+        }),
+    };
+    let unet = UnetConfig {
+        action_dim: 2,
+        horizon: 16,
+        down_dims: heapless::Vec::from_slice(&[32, 64, 128]).unwrap(),
+        kernel_size: 5,
+        n_groups: 8,
+        step_embed_dim: 32,
+        global_cond_dim: 2 * 34,
+        film_scale: true,
+    };
+    let shape = ModelShape {
+        unet: unet.clone(),
+        encoder: encoder.clone(),
+        n_obs: 2,
+        decoder: DecoderConfig {
+            design: Design::Baseline,
+            ..DecoderConfig::default()
+        },
+    };
+    let model = Crossway::new(shape, &device);
+    let norms = Normalizers {
+        action: Limits {
+            scale: vec![1.0 / 256.0, 1.0 / 256.0],
+            offset: vec![-1.0, -1.0],
+        },
+        low_dim: Limits {
+            scale: vec![1.0 / 256.0, 1.0 / 256.0],
+            offset: vec![-1.0, -1.0],
+        },
+    };
+    export_model(
+        &CoreConfigs { unet, encoder },
+        &PolicyConfig::default(),
+        &norms,
+        model.core.values(),
+    )
+    .unwrap()
+}
+
+/// U-Net conditions of the starts of Push-T episodes `seeds` (both frames the first one).
+fn conds(policy: &Policy<'_>, seeds: std::ops::Range<u32>) -> Vec<Vec<f32>> {
+    seeds
+        .map(|s| {
+            let env = PushT::from_seed(s);
+            let f = render_observation_with_contacts(env.agent(), &env.block(), &[], 96);
+            let frames = [f.clone(), f].concat();
+            let a = env.agent().map(|v| v as f32);
+            let low = [a[0], a[1], a[0], a[1]];
+            let mut c = vec![0.0; policy.cond_len()];
+            let mut scratch = vec![0.0; policy.scratch_len()];
+            policy
+                .encode(
+                    &Observation {
+                        frames: &frames,
+                        low_dim: &low,
+                    },
+                    &mut c,
+                    &mut scratch,
+                )
+                .unwrap();
+            c
+        })
+        .collect()
+}
+
+#[test]
+fn int8_unet_tracks_f32_over_ddim_trajectories() {
+    let bytes = model_bytes();
+    let model = Model::parse(&bytes).unwrap();
+    let policy = Policy::new(&model).unwrap();
+    let unet = model.unet().unwrap();
+    let schedule = model.schedule().unwrap();
+    let cfg = unet.config().clone();
+    let calib = conds(&policy, 0..24);
+    let all_steps = SamplerConfig {
+        kind: SchedulerKind::Ddim,
+        steps: 100,
+    };
+    let cal = calibrate(&cfg, unet.params(), &schedule, &calib, all_steps, 1).unwrap();
+    let blob = int8_blob(&cfg, unet.params(), &cal).unwrap();
+    let q = Int8Unet::new(cfg.clone(), &blob).unwrap();
+    println!(
+        "int8 U-Net: {} bytes of parameters vs {} in f32; {} activation sites",
+        blob.len(),
+        4 * unet.params().len(),
+        cal.ranges.len()
+    );
+
+    let held_out = conds(&policy, 100000..100016);
+    let n = cfg.action_len();
+    let need = q.scratch_len();
+    let (mut act, mut acc, mut real, mut c8) = (
+        vec![0i8; need.act],
+        vec![0i32; need.acc],
+        vec![0f32; need.real],
+        vec![0i8; need.cond],
+    );
+    let mut net = vec![0.0; unet.scratch_len()];
+    for steps in [4u32, 10, 16] {
+        let sampler = SamplerConfig {
+            kind: SchedulerKind::Ddim,
+            steps,
+        };
+        let (mut worst, mut sum, mut count) = (0f32, 0f64, 0usize);
+        for (i, c) in held_out.iter().enumerate() {
+            let (mut a_f, mut a_q) = (vec![0.0; n], vec![0.0; n]);
+            let mut s1 = vec![0.0; sampler_scratch_len(n)];
+            let mut s2 = vec![0.0; sampler_scratch_len(n)];
+            sample(
+                &unet,
+                &schedule,
+                sampler,
+                c,
+                &mut GaussianRng::new(i as u64),
+                &mut (),
+                &mut a_f,
+                &mut s1,
+                &mut net[..],
+            )
+            .unwrap();
+            let mut b = Int8Buffers {
+                act: &mut act,
+                acc: &mut acc,
+                real: &mut real,
+                cond: &mut c8,
+            };
+            sample(
+                &q.denoiser(),
+                &schedule,
+                sampler,
+                c,
+                &mut GaussianRng::new(i as u64),
+                &mut (),
+                &mut a_q,
+                &mut s2,
+                &mut b,
+            )
+            .unwrap();
+            for (x, y) in a_f.iter().zip(&a_q) {
+                let d = (x - y).abs();
+                worst = worst.max(d);
+                sum += d as f64;
+                count += 1;
+            }
+        }
+        let mean = sum / count as f64;
+        println!("DDIM-{steps}: int8 vs f32 actions (normalized units), 16 held-out conditions: mean {mean:.4}, max {worst:.4}");
+        assert!(mean < 0.02, "DDIM-{steps}: mean error {mean}");
+        assert!(worst < 0.2, "DDIM-{steps}: max error {worst}");
+    }
+}
