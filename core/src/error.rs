@@ -93,6 +93,10 @@ pub enum Error {
     },
     /// A policy over observations was asked of a model without an observation encoder.
     NoEncoder,
+    /// The U-Net was asked for in the other number format than the file stores.
+    WeightFormat {
+        stored: crate::model_file::WeightFormat,
+    },
     /// The parameter stream ran out or did not match the layer asking for it.
     Params {
         expected: usize,
@@ -257,6 +261,12 @@ impl fmt::Display for Error {
                 f,
                 "the model has no observation encoder: give it condition features instead"
             ),
+            Error::WeightFormat { stored } => {
+                write!(
+                    f,
+                    "the model's U-Net is stored as {stored:?}; use that path"
+                )
+            }
             Error::Params { expected, got } => write!(
                 f,
                 "parameter stream mismatch: layer needs {expected} values, {got} left"

@@ -1,10 +1,10 @@
-//! The model file, format version 2 (version 1, without an encoder, is still read), read in
-//! place from a byte slice.
+//! The model file, format version 3 (versions 1, without an encoder, and 2, f32 only, are
+//! still read), read in place from a byte slice.
 //!
 //! ```text
 //! offset  size  field
 //!      0     4  magic "CRWY"
-//!      4     2  format version (u16 LE) = 2
+//!      4     2  format version (u16 LE) = 3
 //!      6     2  flags, 0
 //!      8     4  header length H (u32 LE): postcard Header followed by H's tensor entries
 //!     12     4  data offset D (u32 LE), a multiple of 16
@@ -14,7 +14,9 @@
 //!      D  L-D  tensor data, little-endian, in the order of the table
 //! ```
 //! The table must list exactly the tensors of [`crate::params::for_each_model_tensor`] for the
-//! header's configuration, in that order, contiguous from the start of the data section.
+//! header's configuration, in that order, contiguous from the start of the data section. In an
+//! int8 model (`unet_weights = Int8`) the U-Net's f32 tensors are replaced by one `I8` entry,
+//! `unet.int8`, the parameter blob of [`crate::unet_int8`].
 //! Bytes after `L` are ignored (flash past the end of the image).
 
 use core::fmt::Write as _;
@@ -27,14 +29,18 @@ use crate::encoder::Encoder;
 use crate::error::{Error, ModelFileError};
 use crate::nn::F32Slice;
 use crate::normalizer::Normalizer;
-use crate::params::{for_each_encoder_tensor, for_each_model_tensor, Shape};
+use crate::params::{
+    for_each_encoder_tensor, for_each_model_tensor, for_each_policy_tensor, Shape,
+};
 use crate::schedule::Schedule;
 use crate::unet::Unet;
 
 /// The first four bytes of every model file.
 pub const MAGIC: [u8; 4] = *b"CRWY";
-/// The format version this core writes; it also reads version 1.
-pub const FORMAT_VERSION: u16 = 2;
+/// The format version this core writes; it also reads versions 1 and 2.
+pub const FORMAT_VERSION: u16 = 3;
+/// Name of the int8 U-Net's parameter blob in the tensor table.
+pub const INT8_UNET_TENSOR: &str = "unet.int8";
 /// Bytes of the fixed prelude before the postcard header.
 pub const PRELUDE_LEN: usize = 24;
 /// Alignment of the data section within the file.
@@ -51,6 +57,27 @@ pub struct Header {
     /// The observation encoder; `None` when the condition is given as features (imported U-Nets).
     pub encoder: Option<EncoderConfig>,
     pub tensor_count: u32,
+    /// How the U-Net's weights are stored.
+    pub unet_weights: WeightFormat,
+}
+
+/// Number format of the U-Net's stored weights.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum WeightFormat {
+    #[default]
+    F32,
+    /// The int8 parameter blob of [`crate::unet_int8`].
+    Int8,
+}
+
+/// The version 2 header: no weight format (always f32).
+#[derive(Deserialize)]
+struct HeaderV2 {
+    unet: UnetConfig,
+    schedule: ScheduleConfig,
+    policy: PolicyConfig,
+    encoder: Option<EncoderConfig>,
+    tensor_count: u32,
 }
 
 /// The version 1 header: no encoder.
@@ -66,12 +93,15 @@ struct HeaderV1 {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum DType {
     F32,
+    /// Raw bytes (the int8 parameter blob).
+    I8,
 }
 
 impl DType {
     pub fn size(self) -> usize {
         match self {
             DType::F32 => 4,
+            DType::I8 => 1,
         }
     }
 }
@@ -117,7 +147,7 @@ impl<'a> Model<'a> {
             return Err(ModelFileError::BadMagic(magic));
         }
         let version = u16::from_le_bytes([bytes[4], bytes[5]]);
-        if version != FORMAT_VERSION && version != 1 {
+        if !(1..=FORMAT_VERSION).contains(&version) {
             return Err(ModelFileError::UnsupportedVersion {
                 found: version,
                 supported: FORMAT_VERSION,
@@ -160,6 +190,19 @@ impl<'a> Model<'a> {
                 policy: h.policy,
                 encoder: None,
                 tensor_count: h.tensor_count,
+                unet_weights: WeightFormat::F32,
+            };
+            (header, t)
+        } else if version == 2 {
+            let (h, t) = postcard::take_from_bytes::<HeaderV2>(raw)
+                .map_err(|_| ModelFileError::MalformedHeader)?;
+            let header = Header {
+                unet: h.unet,
+                schedule: h.schedule,
+                policy: h.policy,
+                encoder: h.encoder,
+                tensor_count: h.tensor_count,
+                unet_weights: WeightFormat::F32,
             };
             (header, t)
         } else {
@@ -167,6 +210,7 @@ impl<'a> Model<'a> {
         };
         header.unet.validate()?;
         header.schedule.validate()?;
+        header.policy.validate(&header.unet)?;
         if let Some(enc) = &header.encoder {
             enc.validate(header.policy.n_obs_steps, &header.unet)?;
         }
@@ -187,8 +231,11 @@ impl<'a> Model<'a> {
         let mut index = 0u32;
         let mut offset = 0usize;
         let mut expected_name = heapless::String::<MAX_NAME_LEN>::new();
-        let h = &self.header;
-        for_each_model_tensor(&h.unet, h.encoder.as_ref(), &mut |name, shape: Shape| {
+        let data_len = self.data.len() as u64;
+        let mut check = |name: &dyn core::fmt::Display,
+                         dtype: DType,
+                         shape: Shape|
+         -> Result<(), ModelFileError> {
             let (entry, tail) = postcard::take_from_bytes::<TensorEntry<'_>>(rest)
                 .map_err(|_| ModelFileError::MalformedTensorEntry { index })?;
             rest = tail;
@@ -197,22 +244,34 @@ impl<'a> Model<'a> {
             if entry.name != expected_name.as_str() {
                 return Err(ModelFileError::TensorNameMismatch { index });
             }
-            if entry.dtype != DType::F32 || entry.shape.as_slice() != shape.dims() {
+            if entry.dtype != dtype || entry.shape.as_slice() != shape.dims() {
                 return Err(ModelFileError::TensorShapeMismatch { index });
             }
             // In u64: sizes from the header must not wrap on 32-bit targets.
             let bytes = shape.numel().saturating_mul(entry.dtype.size() as u64);
             let end = (offset as u64).saturating_add(bytes);
-            if entry.offset as u64 != offset as u64
-                || entry.len as u64 != bytes
-                || end > self.data.len() as u64
-            {
+            if entry.offset as u64 != offset as u64 || entry.len as u64 != bytes || end > data_len {
                 return Err(ModelFileError::TensorOutOfBounds { index });
             }
             offset = end as usize;
             index += 1;
             Ok(())
-        })?;
+        };
+        let h = &self.header;
+        match h.unet_weights {
+            WeightFormat::F32 => {
+                for_each_model_tensor(&h.unet, h.encoder.as_ref(), &mut |name, shape: Shape| {
+                    check(&name, DType::F32, shape)
+                })?
+            }
+            WeightFormat::Int8 => {
+                for_each_policy_tensor(&h.unet, h.encoder.as_ref(), &mut |name, shape: Shape| {
+                    check(&name, DType::F32, shape)
+                })?;
+                let n = crate::unet_int8::int8_blob_len(&h.unet) as u32;
+                check(&INT8_UNET_TENSOR, DType::I8, Shape::of([n as usize]))?;
+            }
+        }
         if index != self.header.tensor_count {
             return Err(ModelFileError::TensorCount {
                 expected: index,
@@ -284,12 +343,29 @@ impl<'a> Model<'a> {
         Encoder::new(enc.clone(), self.f32s(2 * a, self.encoder_len())).map(Some)
     }
 
-    /// The f32 U-Net over the parameters in the file.
+    /// The f32 U-Net over the parameters in the file (an error for an int8 model).
     pub fn unet(&self) -> Result<Unet<'a>, Error> {
+        if self.header.unet_weights != WeightFormat::F32 {
+            return Err(Error::WeightFormat {
+                stored: self.header.unet_weights,
+            });
+        }
         let a = self.header.unet.action_dim as usize;
         let start = 2 * a + self.encoder_len();
         let n = self.data.len() / 4 - start;
         Unet::new(self.header.unet.clone(), self.f32s(start, n))
+    }
+
+    /// The int8 U-Net over the blob in the file (an error for an f32 model).
+    pub fn int8_unet(&self) -> Result<crate::unet_int8::Int8Unet<'a>, Error> {
+        if self.header.unet_weights != WeightFormat::Int8 {
+            return Err(Error::WeightFormat {
+                stored: self.header.unet_weights,
+            });
+        }
+        let a = self.header.unet.action_dim as usize;
+        let start = 4 * (2 * a + self.encoder_len());
+        crate::unet_int8::Int8Unet::new(self.header.unet.clone(), &self.data[start..])
     }
 
     /// The training noise schedule.
@@ -334,6 +410,17 @@ impl core::fmt::Display for WriteError {
 
 impl core::error::Error for WriteError {}
 
+fn blob_entry<'a>(blob: &[u8], index: usize, offset: usize) -> Result<TensorEntry<'a>, WriteError> {
+    let len = u32::try_from(blob.len()).map_err(|_| WriteError::TooLarge)?;
+    Ok(TensorEntry {
+        name: INT8_UNET_TENSOR,
+        dtype: DType::I8,
+        shape: heapless::Vec::from_slice(&[len]).map_err(|_| WriteError::BadTensor { index })?,
+        offset: u32::try_from(offset).map_err(|_| WriteError::TooLarge)?,
+        len,
+    })
+}
+
 fn entry_of<'a>(
     t: &TensorData<'a>,
     index: usize,
@@ -358,6 +445,7 @@ fn entry_of<'a>(
 fn encode(
     header: &Header,
     tensors: &[TensorData<'_>],
+    blob: Option<&[u8]>,
     out: &mut [u8],
     measure_only: bool,
 ) -> Result<usize, WriteError> {
@@ -378,6 +466,12 @@ fn encode(
         let b = postcard::to_slice(&e, &mut buf).map_err(|_| WriteError::BadTensor { index: i })?;
         put(b, &mut pos, out);
     }
+    if let Some(blob) = blob {
+        let e = blob_entry(blob, tensors.len(), offset)?;
+        offset += blob.len();
+        let b = postcard::to_slice(&e, &mut buf).map_err(|_| WriteError::TooLarge)?;
+        put(b, &mut pos, out);
+    }
     let header_len = pos - PRELUDE_LEN;
     let data_offset = pos.div_ceil(DATA_ALIGN) * DATA_ALIGN;
     let file_len = data_offset + offset;
@@ -394,6 +488,9 @@ fn encode(
             out[at..at + 4].copy_from_slice(&v.to_le_bytes());
             at += 4;
         }
+    }
+    if let Some(blob) = blob {
+        out[at..at + blob.len()].copy_from_slice(blob);
     }
     out[0..4].copy_from_slice(&MAGIC);
     out[4..6].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
@@ -418,13 +515,14 @@ pub struct Configs<'c> {
 }
 
 impl Configs<'_> {
-    fn header(&self, n: usize) -> Header {
+    fn header(&self, n: usize, unet_weights: WeightFormat) -> Header {
         Header {
             unet: self.unet.clone(),
             schedule: self.schedule.clone(),
             policy: self.policy.clone(),
             encoder: self.encoder.cloned(),
             tensor_count: n as u32,
+            unet_weights,
         }
     }
 }
@@ -450,7 +548,13 @@ pub fn encoded_len_of(
     configs: &Configs<'_>,
     tensors: &[TensorData<'_>],
 ) -> Result<usize, WriteError> {
-    encode(&configs.header(tensors.len()), tensors, &mut [], true)
+    encode(
+        &configs.header(tensors.len(), WeightFormat::F32),
+        tensors,
+        None,
+        &mut [],
+        true,
+    )
 }
 
 /// Writes a model file without an encoder; see [`write_configs`].
@@ -477,15 +581,46 @@ pub fn write_configs(
     tensors: &[TensorData<'_>],
     out: &mut [u8],
 ) -> Result<usize, WriteError> {
-    let header = configs.header(tensors.len());
-    let needed = encode(&header, tensors, &mut [], true)?;
+    let header = configs.header(tensors.len(), WeightFormat::F32);
+    write_header(&header, tensors, None, out)
+}
+
+fn write_header(
+    header: &Header,
+    tensors: &[TensorData<'_>],
+    blob: Option<&[u8]>,
+    out: &mut [u8],
+) -> Result<usize, WriteError> {
+    let needed = encode(header, tensors, blob, &mut [], true)?;
     if out.len() < needed {
         return Err(WriteError::BufferTooSmall {
             needed,
             got: out.len(),
         });
     }
-    let n = encode(&header, tensors, out, false)?;
+    let n = encode(header, tensors, blob, out, false)?;
     Model::parse(&out[..n]).map_err(WriteError::Invalid)?;
     Ok(n)
+}
+
+/// Bytes [`write_int8`] needs.
+pub fn encoded_len_int8(
+    configs: &Configs<'_>,
+    tensors: &[TensorData<'_>],
+    blob: &[u8],
+) -> Result<usize, WriteError> {
+    let header = configs.header(tensors.len() + 1, WeightFormat::Int8);
+    encode(&header, tensors, Some(blob), &mut [], true)
+}
+
+/// Writes an int8 model: `tensors` are the f32 ones before the U-Net (action normalizer and
+/// encoder, see [`crate::params::for_each_policy_tensor`]), `blob` the int8 U-Net.
+pub fn write_int8(
+    configs: &Configs<'_>,
+    tensors: &[TensorData<'_>],
+    blob: &[u8],
+    out: &mut [u8],
+) -> Result<usize, WriteError> {
+    let header = configs.header(tensors.len() + 1, WeightFormat::Int8);
+    write_header(&header, tensors, Some(blob), out)
 }

@@ -30,7 +30,7 @@ impl Shape {
             rank: dims.len() as u8,
         })
     }
-    fn of<const N: usize>(dims: [usize; N]) -> Shape {
+    pub(crate) fn of<const N: usize>(dims: [usize; N]) -> Shape {
         let mut d = [0u32; 4];
         for (o, v) in d.iter_mut().zip(dims) {
             *o = v as u32;
@@ -413,32 +413,44 @@ pub fn for_each_model_tensor<E>(
     encoder: Option<&EncoderConfig>,
     f: &mut impl FnMut(TensorName, Shape) -> Result<(), E>,
 ) -> Result<(), E> {
+    for_each_policy_tensor(cfg, encoder, f)?;
+    for_each_unet_layer(cfg, &mut |layer, w, b| pair(f, layer, w, b))
+}
+
+fn pair<E>(
+    f: &mut dyn FnMut(TensorName, Shape) -> Result<(), E>,
+    layer: Layer,
+    w: Shape,
+    b: Shape,
+) -> Result<(), E> {
+    f(
+        TensorName {
+            layer,
+            param: Param::Weight,
+        },
+        w,
+    )?;
+    f(
+        TensorName {
+            layer,
+            param: Param::Bias,
+        },
+        b,
+    )
+}
+
+/// The tensors before the U-Net: the action normalizer, then the encoder's (if any).
+pub fn for_each_policy_tensor<E>(
+    cfg: &UnetConfig,
+    encoder: Option<&EncoderConfig>,
+    f: &mut impl FnMut(TensorName, Shape) -> Result<(), E>,
+) -> Result<(), E> {
     let a = cfg.action_dim as usize;
-    let pair = |f: &mut dyn FnMut(TensorName, Shape) -> Result<(), E>,
-                layer: Layer,
-                w: Shape,
-                b: Shape|
-     -> Result<(), E> {
-        f(
-            TensorName {
-                layer,
-                param: Param::Weight,
-            },
-            w,
-        )?;
-        f(
-            TensorName {
-                layer,
-                param: Param::Bias,
-            },
-            b,
-        )
-    };
     pair(f, Layer::ActionNormalizer, Shape::of([a]), Shape::of([a]))?;
     if let Some(enc) = encoder {
         for_each_encoder_tensor(enc, f)?;
     }
-    for_each_unet_layer(cfg, &mut |layer, w, b| pair(f, layer, w, b))
+    Ok(())
 }
 
 /// Calls `f(layer, weight_shape, bias_shape)` for each parameterised U-Net layer in forward order.

@@ -6,9 +6,10 @@ use crate::error::{check_len as check, check_scratch, Error};
 use crate::model_file::Model;
 use crate::normalizer::Normalizer;
 use crate::rng::NoiseSource;
-use crate::sampler::{sample, sampler_scratch_len, Observer, SamplerConfig};
+use crate::sampler::{sample, sampler_scratch_len, Denoiser, Observer, SamplerConfig};
 use crate::schedule::Schedule;
 use crate::unet::Unet;
+use crate::unet_int8::{Int8Buffers, Int8Unet};
 
 /// `n_obs_steps` observation frames, oldest first.
 #[derive(Clone, Copy, Debug)]
@@ -117,8 +118,26 @@ impl<'a> Policy<'a> {
         let (cond, rest) = scratch.split_at_mut(self.cond_len());
         let (samp, net) = rest.split_at_mut(sampler_scratch_len(self.unet.config().action_len()));
         self.encode(obs, cond, net)?;
+        self.denoise(
+            &self.unet, sampler, cond, noise, observer, actions, samp, net,
+        )
+    }
+
+    /// The sampler over `denoiser`, then the actions unnormalized.
+    #[allow(clippy::too_many_arguments)]
+    fn denoise<D: Denoiser + ?Sized, N: NoiseSource + ?Sized, O: Observer + ?Sized>(
+        &self,
+        denoiser: &D,
+        sampler: SamplerConfig,
+        cond: &[f32],
+        noise: &mut N,
+        observer: &mut O,
+        actions: &mut [f32],
+        samp: &mut [f32],
+        net: &mut D::Scratch,
+    ) -> Result<(), Error> {
         sample(
-            &self.unet,
+            denoiser,
             &self.schedule,
             sampler,
             cond,
@@ -130,5 +149,117 @@ impl<'a> Policy<'a> {
         )?;
         self.action_normalizer.unnormalize(actions);
         Ok(())
+    }
+}
+
+/// The policy of an int8 model: the f32 encoder, then the int8 U-Net
+/// ([`crate::unet_int8`]) in the denoising loop.
+#[derive(Clone, Debug)]
+pub struct Int8Policy<'a> {
+    f32_parts: Policy<'a>,
+    unet: Int8Unet<'a>,
+}
+
+/// Scratch of [`Int8Policy::act`], by element type.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Int8PolicyScratchLen {
+    /// f32: the condition, the sampler, the encoder (or the U-Net's f32 staging).
+    pub f32: usize,
+    /// The U-Net's int8 activations and quantized condition.
+    pub i8: usize,
+    /// The U-Net's int32 accumulators.
+    pub i32: usize,
+}
+
+impl Int8PolicyScratchLen {
+    pub fn bytes(&self) -> usize {
+        4 * self.f32 + self.i8 + 4 * self.i32
+    }
+}
+
+impl<'a> Int8Policy<'a> {
+    /// The policy of an int8 model file (an error for an f32 one or one without an encoder).
+    pub fn new(model: &Model<'a>) -> Result<Self, Error> {
+        let encoder = model.encoder()?.ok_or(Error::NoEncoder)?;
+        let unet = model.int8_unet()?;
+        // The f32 parts share Policy's code; its U-Net slot is never run.
+        let f32_parts = Policy {
+            encoder,
+            unet: Unet::empty(unet.config().clone()),
+            schedule: model.schedule()?,
+            action_normalizer: model.action_normalizer(),
+            n_obs: model.header().policy.n_obs_steps as usize,
+        };
+        Ok(Int8Policy { f32_parts, unet })
+    }
+
+    pub fn encoder(&self) -> &Encoder<'a> {
+        &self.f32_parts.encoder
+    }
+    pub fn unet(&self) -> &Int8Unet<'a> {
+        &self.unet
+    }
+    pub fn n_obs(&self) -> usize {
+        self.f32_parts.n_obs
+    }
+    pub fn frame_len(&self) -> usize {
+        self.f32_parts.frame_len()
+    }
+    pub fn cond_len(&self) -> usize {
+        self.f32_parts.cond_len()
+    }
+
+    /// Elements of scratch [`Int8Policy::act`] needs, by type.
+    pub fn scratch_len(&self) -> Int8PolicyScratchLen {
+        let u = self.unet.scratch_len();
+        let cfg = self.unet.config();
+        Int8PolicyScratchLen {
+            f32: self.cond_len()
+                + sampler_scratch_len(cfg.action_len())
+                + self.f32_parts.encoder.scratch_len().max(u.real),
+            i8: u.act + u.cond,
+            i32: u.acc,
+        }
+    }
+
+    /// Predicts an action sequence `(horizon, action_dim)` in the dataset's units.
+    #[allow(clippy::too_many_arguments)]
+    pub fn act<N: NoiseSource + ?Sized, O: Observer + ?Sized>(
+        &self,
+        obs: &Observation<'_>,
+        sampler: SamplerConfig,
+        noise: &mut N,
+        observer: &mut O,
+        actions: &mut [f32],
+        f32_scratch: &mut [f32],
+        i8_scratch: &mut [i8],
+        i32_scratch: &mut [i32],
+    ) -> Result<(), Error> {
+        let need = self.scratch_len();
+        check_scratch(f32_scratch.len(), need.f32)?;
+        check_scratch(i8_scratch.len(), need.i8)?;
+        check_scratch(i32_scratch.len(), need.i32)?;
+        let p = &self.f32_parts;
+        let (cond, rest) = f32_scratch.split_at_mut(p.cond_len());
+        let (samp, net) = rest.split_at_mut(sampler_scratch_len(self.unet.config().action_len()));
+        p.encode(obs, cond, net)?;
+        let u = self.unet.scratch_len();
+        let (act, cond8) = i8_scratch.split_at_mut(u.act);
+        let mut buffers = Int8Buffers {
+            act,
+            acc: i32_scratch,
+            real: &mut net[..u.real],
+            cond: cond8,
+        };
+        p.denoise(
+            &self.unet.denoiser(),
+            sampler,
+            cond,
+            noise,
+            observer,
+            actions,
+            samp,
+            &mut buffers,
+        )
     }
 }

@@ -361,13 +361,13 @@ fn version_1_files_are_still_read() {
     u2.forward(&x, 5, &[0.1, 0.2, 0.3, 0.4], &mut e2, &mut s)
         .unwrap();
     assert_eq!(e1, e2);
-    // Version 3 is refused by name.
-    f[4] = 3;
+    // A version from the future is refused by name.
+    f[4] = 4;
     assert_eq!(
         Model::parse(&f).unwrap_err(),
         ModelFileError::UnsupportedVersion {
-            found: 3,
-            supported: 2
+            found: 4,
+            supported: 3
         }
     );
 }

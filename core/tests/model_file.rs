@@ -51,12 +51,12 @@ fn typed_errors() {
     f[0] = b'X';
     assert!(matches!(Model::parse(&f), Err(ModelFileError::BadMagic(_))));
     let mut f = good.clone();
-    f[4] = 3;
+    f[4] = 4;
     assert_eq!(
         Model::parse(&f).unwrap_err(),
         ModelFileError::UnsupportedVersion {
-            found: 3,
-            supported: 2
+            found: 4,
+            supported: 3
         }
     );
     assert!(matches!(
@@ -167,9 +167,12 @@ proptest! {
         }
         match Model::parse(&f) {
             Ok(m) => {
-                // Only edits of tensor data survive, and only with a resealed CRC.
+                // Edits survive only with a resealed CRC, and then only as a valid model: tensor
+                // data, or a header that still validates (say n_obs_steps 2 -> 1).
                 prop_assert!(seal || f == good);
-                prop_assert_eq!(m.header().clone(), Model::parse(&good).unwrap().header().clone());
+                prop_assert!(m.header().policy.validate(&m.header().unet).is_ok());
+                let original = Model::parse(&good).unwrap();
+                prop_assert_eq!(&m.header().unet, &original.header().unet);
             }
             Err(_) => prop_assert!(f != good),
         }

@@ -41,6 +41,28 @@ pub fn export_run(run_dir: &Path) -> Result<Vec<u8>> {
     export_model(&CoreConfigs { unet, encoder }, &policy, &norms, values)
 }
 
+/// The int8 model file of a run: its f32 export, quantized with activation ranges calibrated
+/// on `calib` windows of the run's training data.
+pub fn export_run_int8(run_dir: &Path, calib: usize) -> Result<Vec<u8>> {
+    let f32_bytes = export_run(run_dir)?;
+    let run = RunDir(run_dir.to_path_buf());
+    let cfg: Config = toml::from_str(&std::fs::read_to_string(run.config())?)
+        .with_context(|| format!("{}: invalid", run.config().display()))?;
+    let keys: Vec<String> = cfg.data.low_dim.iter().map(|k| k.key.clone()).collect();
+    let buf = crate::data::ReplayBuffer::load(
+        &cfg.data.path,
+        &cfg.data.action_key,
+        &keys,
+        cfg.data.image_key.as_deref(),
+    )?;
+    let model = crossway_core::model_file::Model::parse(&f32_bytes)
+        .map_err(|e| anyhow::anyhow!("the f32 export: {e}"))?;
+    let policy = crossway_core::policy::Policy::new(&model)
+        .map_err(|e| anyhow::anyhow!("the f32 export: {e}"))?;
+    let conds = crate::quantize::dataset_conds(&policy, &buf, &cfg.data.low_dim, calib)?;
+    crate::quantize::quantize_model(&f32_bytes, &conds)
+}
+
 /// Builds a model file from trained tensors (in [`trainable_specs`] order) and normalizers.
 pub fn export_model(
     core: &CoreConfigs,

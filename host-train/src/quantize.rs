@@ -355,3 +355,120 @@ pub fn calibration_sampler(steps: u32) -> SamplerConfig {
         steps,
     }
 }
+
+/// U-Net conditions of `n` observation windows spread evenly over a replay buffer, encoded by
+/// the f32 policy of the model (frames before an episode's start repeat its first frame).
+pub fn dataset_conds(
+    policy: &crossway_core::policy::Policy<'_>,
+    buf: &crate::data::ReplayBuffer,
+    low_dim: &[crate::data::LowDimKey],
+    n: usize,
+) -> Result<Vec<Vec<f32>>> {
+    let d = policy.encoder().config().low_dim as usize;
+    let n_obs = policy.n_obs();
+    let rows = buf.action.rows();
+    ensure!(
+        rows > 0 && n > 0,
+        "{}: no rows to calibrate on",
+        buf.path.display()
+    );
+    let images = buf.images.as_ref();
+    ensure!(
+        policy.frame_len() == 0 || images.is_some(),
+        "{}: the model takes images; the dataset has none",
+        buf.path.display()
+    );
+    let mut out = Vec::with_capacity(n);
+    let mut scratch = vec![0.0; policy.scratch_len()];
+    for i in 0..n {
+        let r = (i * rows) / n + rows / (2 * n);
+        let e = buf.episode_ends.partition_point(|&end| end <= r);
+        let start = if e == 0 { 0 } else { buf.episode_ends[e - 1] };
+        let (mut frames, mut low) = (Vec::new(), Vec::new());
+        for j in 0..n_obs {
+            let rr = (r + j + 1).saturating_sub(n_obs).max(start);
+            let mut row = Vec::new();
+            for (k, (_, col)) in low_dim.iter().zip(&buf.low_dim) {
+                let v = col.row(rr);
+                row.extend_from_slice(&v[..k.take.unwrap_or(v.len()).min(v.len())]);
+            }
+            ensure!(
+                row.len() >= d,
+                "{}: the low-dim keys give {} values, the model needs {d}",
+                buf.path.display(),
+                row.len()
+            );
+            low.extend_from_slice(&row[..d]);
+            if let Some(img) = images.filter(|_| policy.frame_len() > 0) {
+                frames.extend_from_slice(img.row(rr));
+            }
+        }
+        let mut c = vec![0.0; policy.cond_len()];
+        policy
+            .encode(
+                &crossway_core::policy::Observation {
+                    frames: &frames,
+                    low_dim: &low,
+                },
+                &mut c,
+                &mut scratch,
+            )
+            .map_err(|e| anyhow::anyhow!("encoding calibration window {i}: {e}"))?;
+        out.push(c);
+    }
+    Ok(out)
+}
+
+/// The int8 model file of an f32 one: the same normalizers and f32 encoder, the U-Net
+/// quantized with activation ranges calibrated on `conds` over every denoising step (DDIM
+/// through all training timesteps).
+pub fn quantize_model(f32_model: &[u8], conds: &[Vec<f32>]) -> Result<Vec<u8>> {
+    use crossway_core::model_file::{self, Configs, Model, TensorData, WeightFormat};
+    let model = Model::parse(f32_model).map_err(|e| anyhow::anyhow!("the f32 model: {e}"))?;
+    let h = model.header();
+    ensure!(
+        h.unet_weights == WeightFormat::F32,
+        "the model is already quantized"
+    );
+    let unet = model.unet().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let schedule = model.schedule().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let all_steps = calibration_sampler(h.schedule.num_train_timesteps);
+    let cal = calibrate(&h.unet, unet.params(), &schedule, conds, all_steps, 0)?;
+    let blob = int8_blob(&h.unet, unet.params(), &cal)?;
+    // The f32 tensors before the U-Net, copied as they are.
+    let mut prefix = 0;
+    crossway_core::params::for_each_policy_tensor(&h.unet, h.encoder.as_ref(), &mut |_, _| {
+        prefix += 1;
+        Ok::<(), ()>(())
+    })
+    .ok();
+    let entries: Vec<_> = model.tensors().take(prefix).collect();
+    let values: Vec<Vec<f32>> = entries
+        .iter()
+        .map(|e| {
+            model
+                .tensor(e.name)
+                .map(|t| t.iter().collect())
+                .unwrap_or_default()
+        })
+        .collect();
+    let shapes: Vec<Vec<u32>> = entries.iter().map(|e| e.shape.to_vec()).collect();
+    let tensors: Vec<TensorData<'_>> = entries
+        .iter()
+        .enumerate()
+        .map(|(i, e)| TensorData {
+            name: e.name,
+            shape: &shapes[i],
+            data: &values[i],
+        })
+        .collect();
+    let configs = Configs {
+        unet: &h.unet,
+        schedule: &h.schedule,
+        policy: &h.policy,
+        encoder: h.encoder.as_ref(),
+    };
+    let mut out = vec![0u8; model_file::encoded_len_int8(&configs, &tensors, &blob)?];
+    model_file::write_int8(&configs, &tensors, &blob, &mut out)?;
+    Ok(out)
+}

@@ -273,6 +273,49 @@ fn train_export_and_sample_from_observations() {
         std::fs::read_to_string(dir.join("eval2/episodes.csv")).unwrap(),
         csv
     );
+    // The int8 export of the same run: calibrated on the run's data, smaller, and runs
+    // through sample and eval like the f32 one.
+    let m8 = dir.join("m8.crwy");
+    let (ok, out, err) = crossway(&[
+        "export",
+        "--run",
+        run.to_str().unwrap(),
+        "--out",
+        m8.to_str().unwrap(),
+        "--quantize",
+        "int8",
+        "--calib",
+        "4",
+    ]);
+    assert!(ok, "{out}{err}");
+    let (ok, out, _) = crossway(&["inspect", m8.to_str().unwrap()]);
+    assert!(ok && out.contains("U-Net, int8") && out.contains("Int8Policy::act"), "{out}");
+    assert!(std::fs::metadata(&m8).unwrap().len() < std::fs::metadata(&model).unwrap().len());
+    let (ok, from_int8, err) = crossway(&[
+        "sample",
+        "--model",
+        m8.to_str().unwrap(),
+        "--dataset",
+        data.to_str().unwrap(),
+        "--episode",
+        "1",
+        "--step",
+        "4",
+    ]);
+    assert!(ok && from_int8.contains("actions"), "{from_int8}{err}");
+    let (ok, out, err) = crossway(&[
+        "eval",
+        "--model",
+        m8.to_str().unwrap(),
+        "--episodes",
+        "1",
+        "--max-steps",
+        "8",
+        "--steps",
+        "2",
+    ]);
+    assert!(ok && out.contains("score"), "{out}{err}");
+
     // The controller is a model or the expert, not both.
     let (ok, _, err) = crossway(&["eval", "--expert", "--model", m]);
     assert!(!ok && err.contains("exactly one"), "{err}");

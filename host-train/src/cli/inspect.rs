@@ -2,8 +2,9 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use anyhow::Result;
+use crossway_core::model_file::WeightFormat;
 use crossway_core::params::{for_each_encoder_tensor, unet_param_count};
-use crossway_core::policy::Policy;
+use crossway_core::policy::{Int8Policy, Policy};
 use crossway_core::sampler::sampler_scratch_len;
 
 use crate::model_io::{parse_model, read_model};
@@ -35,7 +36,15 @@ pub fn run(path: &Path) -> Result<()> {
         "policy       n_obs_steps {}, n_action_steps {}",
         h.policy.n_obs_steps, h.policy.n_action_steps
     )?;
-    writeln!(out, "parameters   {} (U-Net, f32)", unet_param_count(u))?;
+    match h.unet_weights {
+        WeightFormat::F32 => writeln!(out, "parameters   {} (U-Net, f32)", unet_param_count(u))?,
+        WeightFormat::Int8 => writeln!(
+            out,
+            "parameters   {} (U-Net, int8: {} bytes of weights, scales, biases and tables)",
+            unet_param_count(u),
+            crossway_core::unet_int8::int8_blob_len(u)
+        )?,
+    }
     if let Some(enc) = &h.encoder {
         let mut n = 0u64;
         let _ = for_each_encoder_tensor(enc, &mut |_, s| {
@@ -51,8 +60,20 @@ pub fn run(path: &Path) -> Result<()> {
             )?,
             None => writeln!(out, "encoder      low_dim {} (no image), {n} values", enc.low_dim)?,
         }
-        let policy = Policy::new(&model)?;
-        writeln!(
+        if h.unet_weights == WeightFormat::Int8 {
+            let p = Int8Policy::new(&model)?;
+            let need = p.scratch_len();
+            writeln!(
+                out,
+                "scratch      {} bytes for Int8Policy::act ({} f32, {} i8, {} i32)",
+                need.bytes(),
+                need.f32,
+                need.i8,
+                need.i32
+            )?;
+        } else {
+            let policy = Policy::new(&model)?;
+            writeln!(
             out,
             "scratch      {} bytes for Policy::act (condition {}, sampler {}, max(encoder {}, U-Net {}))",
             4 * policy.scratch_len(),
@@ -61,6 +82,7 @@ pub fn run(path: &Path) -> Result<()> {
             4 * enc.scratch_len(),
             4 * u.scratch_len()
         )?;
+        }
     } else {
         let scratch = u.scratch_len() + sampler_scratch_len(u.action_len());
         writeln!(

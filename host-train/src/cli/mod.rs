@@ -29,6 +29,11 @@ pub enum SchedulerArg {
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum QuantizeArg {
+    Int8,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
 pub enum NamingArg {
     DiffusionPolicy,
     Lerobot,
@@ -106,12 +111,18 @@ enum Command {
         #[arg(long = "set", value_name = "KEY=VALUE")]
         overrides: Vec<String>,
     },
-    /// Export a run's EMA weights into a model file (f32; the decoder is dropped).
+    /// Export a run's EMA weights into a model file (the decoder is dropped).
     Export {
         #[arg(long)]
         run: PathBuf,
         #[arg(long)]
         out: PathBuf,
+        /// Quantize the U-Net: `int8` (post-training; the encoder stays f32).
+        #[arg(long, value_enum)]
+        quantize: Option<QuantizeArg>,
+        /// Training windows to calibrate int8 activation ranges on.
+        #[arg(long, default_value_t = 64)]
+        calib: usize,
     },
     /// Record Push-T demonstrations with the scripted expert into a diffusion_policy zarr.
     GenDemos {
@@ -284,8 +295,16 @@ fn run(cli: Cli) -> Result<()> {
                 out.display()
             ))
         }
-        Command::Export { run, out } => {
-            let bytes = crate::export::export_run(&run)?;
+        Command::Export {
+            run,
+            out,
+            quantize,
+            calib,
+        } => {
+            let bytes = match quantize {
+                None => crate::export::export_run(&run)?,
+                Some(QuantizeArg::Int8) => crate::export::export_run_int8(&run, calib)?,
+            };
             crate::model_io::write_atomic(&out, &bytes)?;
             emit(&format!(
                 "exported {} -> {} ({} bytes)\n",

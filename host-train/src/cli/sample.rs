@@ -3,7 +3,8 @@ use std::path::Path;
 
 use anyhow::{bail, Context, Result};
 use crossway_core::model_file::Model;
-use crossway_core::policy::{Observation, Policy};
+use crossway_core::model_file::WeightFormat;
+use crossway_core::policy::{Int8Policy, Observation, Policy};
 use crossway_core::rng::GaussianRng;
 use crossway_core::sampler::{sample, sampler_scratch_len, Observer, SamplerConfig, Step};
 use crossway_core::schedule::SchedulerKind;
@@ -58,9 +59,11 @@ struct ObsFile {
 }
 
 /// Reads an observation (frames as u8 HWC, raw low-dim) for `policy`.
-fn observation(input: &Input<'_>, policy: &Policy<'_>) -> Result<(Vec<u8>, Vec<f32>)> {
-    let n = policy.n_obs();
-    let enc = policy.encoder().config();
+fn observation(
+    input: &Input<'_>,
+    n: usize,
+    enc: &crossway_core::config::EncoderConfig,
+) -> Result<(Vec<u8>, Vec<f32>)> {
     let d = enc.low_dim as usize;
     let side = enc.image.as_ref().map_or(0, |i| i.frame_size as usize);
     match *input {
@@ -167,13 +170,19 @@ pub fn run(
     let cond_path = match input {
         Input::Cond(p) => p,
         _ => {
-            let policy = Policy::new(&model).with_context(|| {
+            let no_encoder = || {
                 format!(
                     "{}: observations need a model with an encoder (use --cond)",
                     model_path.display()
                 )
-            })?;
-            let (frames, low) = observation(&input, &policy)?;
+            };
+            if model.header().unet_weights == WeightFormat::Int8 {
+                let policy = Int8Policy::new(&model).with_context(no_encoder)?;
+                let (frames, low) = observation(&input, policy.n_obs(), policy.encoder().config())?;
+                return sample_int8(&model, &policy, &frames, &low, steps, scheduler, seed);
+            }
+            let policy = Policy::new(&model).with_context(no_encoder)?;
+            let (frames, low) = observation(&input, policy.n_obs(), policy.encoder().config())?;
             return sample_policy(
                 &model, &policy, &frames, &low, steps, scheduler, seed, trace_path,
             );
@@ -252,6 +261,51 @@ impl Observer for Recorder<'_> {
             });
         }
     }
+}
+
+/// An int8 model's policy on one observation (no trace: the int8 path has no f32 steps to show).
+fn sample_int8(
+    model: &Model<'_>,
+    policy: &Int8Policy<'_>,
+    frames: &[u8],
+    low: &[f32],
+    steps: u32,
+    scheduler: SchedulerArg,
+    seed: u64,
+) -> Result<()> {
+    if let Some(i) = low.iter().position(|v| !v.is_finite()) {
+        bail!("low-dim observation value {i} is not finite");
+    }
+    let (kind, name) = kind_of(scheduler);
+    let n = model.header().unet.action_len();
+    let mut unnorm = vec![0.0; n];
+    let need = policy.scratch_len();
+    let (mut f, mut b, mut w) = (
+        vec![0.0; need.f32],
+        vec![0i8; need.i8],
+        vec![0i32; need.i32],
+    );
+    let obs = Observation {
+        frames,
+        low_dim: low,
+    };
+    policy.act(
+        &obs,
+        SamplerConfig { kind, steps },
+        &mut GaussianRng::new(seed),
+        &mut (),
+        &mut unnorm,
+        &mut f,
+        &mut b,
+        &mut w,
+    )?;
+    let mut actions = unnorm.clone();
+    model.action_normalizer().normalize(&mut actions);
+    let trace = Trace {
+        scheduler: name,
+        steps: Vec::new(),
+    };
+    report(model, name, steps, seed, &actions, &unnorm, None, &trace)
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -9,7 +9,8 @@ use std::collections::VecDeque;
 
 use anyhow::{anyhow, Context, Result};
 use crossway_core::model_file::Model;
-use crossway_core::policy::{Observation, Policy};
+use crossway_core::model_file::WeightFormat;
+use crossway_core::policy::{Int8Policy, Observation, Policy};
 use crossway_core::rng::GaussianRng;
 use crossway_core::sampler::SamplerConfig;
 use serde::Serialize;
@@ -108,12 +109,24 @@ impl Controller for RandomController {
     }
 }
 
-/// A model file's policy run by the core, as a controller would run it.
+/// The core's policy of a model file, f32 or int8.
+enum CorePolicy<'a> {
+    F32(Policy<'a>),
+    Int8 {
+        policy: Int8Policy<'a>,
+        i8s: Vec<i8>,
+        i32s: Vec<i32>,
+    },
+}
+
+/// A model file's policy run by the core, as a controller would run it (f32, or int8 for a
+/// quantized model).
 pub struct PolicyController<'a> {
-    policy: Policy<'a>,
+    policy: CorePolicy<'a>,
     sampler: SamplerConfig,
     noise: GaussianRng,
     n_action: usize,
+    n_obs: usize,
     scratch: Vec<f32>,
     actions: Vec<f32>,
     frames: Vec<u8>,
@@ -122,8 +135,25 @@ pub struct PolicyController<'a> {
 
 impl<'a> PolicyController<'a> {
     pub fn new(model: &Model<'a>, sampler: SamplerConfig, seed: u64) -> Result<Self> {
-        let policy = Policy::new(model).map_err(|e| anyhow!("the model has no policy: {e:?}"))?;
-        let enc = policy.encoder().config();
+        let err = |e: crossway_core::Error| anyhow!("the model has no policy: {e}");
+        let (policy, enc, scratch) = match model.header().unet_weights {
+            WeightFormat::F32 => {
+                let p = Policy::new(model).map_err(err)?;
+                let (enc, n) = (p.encoder().config().clone(), p.scratch_len());
+                (CorePolicy::F32(p), enc, n)
+            }
+            WeightFormat::Int8 => {
+                let p = Int8Policy::new(model).map_err(err)?;
+                let need = p.scratch_len();
+                let enc = p.encoder().config().clone();
+                let policy = CorePolicy::Int8 {
+                    policy: p,
+                    i8s: vec![0; need.i8],
+                    i32s: vec![0; need.i32],
+                };
+                (policy, enc, need.f32)
+            }
+        };
         if enc.low_dim != 2 {
             anyhow::bail!(
                 "Push-T gives agent_pos (2 values) as the low-dim observation; the model takes {}",
@@ -139,18 +169,19 @@ impl<'a> PolicyController<'a> {
                 );
             }
         }
-        let ucfg = policy.unet().config();
+        let header = model.header();
+        let ucfg = &header.unet;
         if ucfg.action_dim != 2 {
             anyhow::bail!(
                 "Push-T actions have 2 values; the model predicts {}",
                 ucfg.action_dim
             );
         }
-        let header = model.header();
         Ok(PolicyController {
-            scratch: vec![0.0; policy.scratch_len()],
+            scratch: vec![0.0; scratch],
             actions: vec![0.0; ucfg.action_len()],
             n_action: header.policy.n_action_steps as usize,
+            n_obs: header.policy.n_obs_steps as usize,
             policy,
             sampler,
             noise: GaussianRng::new(seed),
@@ -162,10 +193,13 @@ impl<'a> PolicyController<'a> {
 
 impl Controller for PolicyController<'_> {
     fn n_obs(&self) -> usize {
-        self.policy.n_obs()
+        self.n_obs
     }
     fn needs_images(&self) -> bool {
-        self.policy.frame_len() > 0
+        match &self.policy {
+            CorePolicy::F32(p) => p.frame_len() > 0,
+            CorePolicy::Int8 { policy, .. } => policy.frame_len() > 0,
+        }
     }
     fn plan(&mut self, _: &PushT, h: &History) -> Result<Plan> {
         self.frames.clear();
@@ -180,16 +214,27 @@ impl Controller for PolicyController<'_> {
             frames: &self.frames,
             low_dim: &self.low_dim,
         };
-        self.policy
-            .act(
+        let r = match &mut self.policy {
+            CorePolicy::F32(p) => p.act(
                 &obs,
                 self.sampler,
                 &mut self.noise,
                 &mut (),
                 &mut self.actions,
                 &mut self.scratch,
-            )
-            .map_err(|e| anyhow!("policy: {e:?}"))?;
+            ),
+            CorePolicy::Int8 { policy, i8s, i32s } => policy.act(
+                &obs,
+                self.sampler,
+                &mut self.noise,
+                &mut (),
+                &mut self.actions,
+                &mut self.scratch,
+                i8s,
+                i32s,
+            ),
+        };
+        r.map_err(|e| anyhow!("policy: {e}"))?;
         let horizon: Vec<[f64; 2]> = self
             .actions
             .chunks(2)
@@ -197,7 +242,7 @@ impl Controller for PolicyController<'_> {
             .collect();
         // The action aligned with the latest observation comes first (diffusion_policy's
         // `start = n_obs_steps - 1`).
-        let start = self.policy.n_obs() - 1;
+        let start = (self.n_obs - 1).min(horizon.len() - 1);
         let end = (start + self.n_action).min(horizon.len());
         Ok(Plan {
             execute: horizon[start..end].to_vec(),
