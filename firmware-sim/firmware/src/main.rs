@@ -1,0 +1,428 @@
+//! Cortex-M firmware that runs `crossway-core`'s policy on test inputs embedded at build time
+//! and reports the outputs (f32 bit patterns) and measurements over semihosting.
+//!
+//! Built and run by the host runner (`crossway-firmware-sim`, `firmware-sim/src/`) under
+//! `qemu-system-arm -icount shift=0`, where SysTick counts instructions, not cycles.
+//!
+//! The output protocol (one record per line, `key=value` fields):
+//! ```text
+//! CROSSWAY-FW 1 part=stm32h743 precision=f32
+//! calib loop_instructions=N ticks=T
+//! meas I encode=T act=T step0=T steps_rest=T steps_rest_n=N
+//! out I HEX HEX ...              (action values as f32 bit patterns, row-major)
+//! mem stack_used=B stack_total=B
+//! done
+//! ```
+//! A panic or hard fault prints `PANIC ...` and exits QEMU with a failure status.
+#![no_std]
+#![no_main]
+
+use core::fmt::{self, Write as _};
+use core::ptr::{addr_of, addr_of_mut};
+use core::sync::atomic::{AtomicU32, Ordering};
+
+use cortex_m::peripheral::{syst::SystClkSource, SYST};
+use cortex_m_rt::{entry, exception, ExceptionFrame};
+use cortex_m_semihosting::{debug, hio};
+use crossway_core::model_file::Model;
+use crossway_core::policy::{Observation, Policy};
+use crossway_core::rng::GaussianRng;
+use crossway_core::sampler::{SamplerConfig, Step};
+use crossway_core::schedule::SchedulerKind;
+
+mod config {
+    include!(concat!(env!("OUT_DIR"), "/config.rs"));
+}
+use config::*;
+
+/// Byte data with the alignment the model file's data section asks for (16).
+#[repr(C, align(16))]
+pub struct Aligned<T: ?Sized>(T);
+
+/// The model file, read in place (weights stay in flash).
+#[no_mangle]
+#[used]
+pub static CROSSWAY_MODEL: Aligned<[u8; MODEL_LEN]> =
+    Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/model.crwy")));
+
+/// The test inputs written by the runner (layout: `firmware-sim/src/inputs.rs`).
+#[no_mangle]
+#[used]
+pub static CROSSWAY_INPUTS: Aligned<[u8; INPUTS_LEN]> =
+    Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/inputs.bin")));
+
+/// Working memory: `Policy::scratch_len()` f32 values, computed by the runner on the host.
+static mut SCRATCH: [f32; SCRATCH_LEN] = [0.0; SCRATCH_LEN];
+static mut ACTIONS: [f32; ACTION_LEN] = [0.0; ACTION_LEN];
+static mut COND: [f32; COND_LEN] = [0.0; COND_LEN];
+static mut LOW_DIM: [f32; LOW_DIM_LEN] = [0.0; LOW_DIM_LEN];
+
+// ---- input blob ---------------------------------------------------------------------------
+
+/// Precision byte of the input header: which path the firmware runs.
+const PRECISION_F32: u8 = 0;
+/// Reserved for the int8 path (the core's quantized policy).
+const PRECISION_INT8: u8 = 1;
+const INPUT_HEADER_LEN: usize = 32;
+
+struct Inputs<'a> {
+    precision: u8,
+    count: usize,
+    steps: u32,
+    kind: SchedulerKind,
+    frames_len: usize,
+    low_dim_len: usize,
+    calib_iters: u32,
+    body: &'a [u8],
+}
+
+fn le32(b: &[u8], at: usize) -> u32 {
+    u32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]])
+}
+
+impl<'a> Inputs<'a> {
+    fn parse(b: &'a [u8]) -> Result<Self, &'static str> {
+        if b.len() < INPUT_HEADER_LEN || &b[0..4] != b"CWIN" || b[4] != 1 {
+            return Err("no input blob embedded (build through crossway-firmware-sim)");
+        }
+        let kind = match le32(b, 16) {
+            0 => SchedulerKind::Ddim,
+            1 => SchedulerKind::Ddpm,
+            _ => return Err("unknown scheduler kind in the input blob"),
+        };
+        let inputs = Inputs {
+            precision: b[5],
+            count: le32(b, 8) as usize,
+            steps: le32(b, 12),
+            kind,
+            frames_len: le32(b, 20) as usize,
+            low_dim_len: le32(b, 24) as usize,
+            calib_iters: le32(b, 28),
+            body: &b[INPUT_HEADER_LEN..],
+        };
+        if inputs.body.len() != inputs.count * inputs.record_len() {
+            return Err("input blob length does not match its header");
+        }
+        if inputs.low_dim_len != LOW_DIM_LEN {
+            return Err("input low-dim length differs from the generated constant");
+        }
+        Ok(inputs)
+    }
+
+    fn record_len(&self) -> usize {
+        8 + 4 * self.low_dim_len + self.frames_len.div_ceil(4) * 4
+    }
+
+    /// Seed, low-dim bytes (f32 LE) and frames of input `i`.
+    fn get(&self, i: usize) -> (u64, &'a [u8], &'a [u8]) {
+        let r = &self.body[i * self.record_len()..(i + 1) * self.record_len()];
+        let seed = u64::from(le32(r, 0)) | (u64::from(le32(r, 4)) << 32);
+        let ld = 8 + 4 * self.low_dim_len;
+        (seed, &r[8..ld], &r[ld..ld + self.frames_len])
+    }
+}
+
+// ---- timing -------------------------------------------------------------------------------
+
+const RELOAD: u32 = 0x00FF_FFFF;
+static WRAPS: AtomicU32 = AtomicU32::new(0);
+
+#[exception]
+fn SysTick() {
+    WRAPS.fetch_add(1, Ordering::Relaxed);
+}
+
+/// SysTick ticks (core clock) since start, wrap-arounds included.
+#[inline(always)]
+fn now() -> u64 {
+    loop {
+        let w = WRAPS.load(Ordering::Relaxed);
+        let v = SYST::get_current();
+        if WRAPS.load(Ordering::Relaxed) == w {
+            return u64::from(w) * (u64::from(RELOAD) + 1) + u64::from(RELOAD - v);
+        }
+    }
+}
+
+/// Runs exactly `2 * n` instructions (`subs` + `bne` per iteration).
+#[inline(never)]
+fn spin(n: u32) {
+    if n == 0 {
+        return;
+    }
+    // SAFETY: a register-only loop.
+    unsafe {
+        core::arch::asm!(
+            "2:",
+            "subs {0}, {0}, #1",
+            "bne 2b",
+            inout(reg) n => _,
+            options(nomem, nostack),
+        );
+    }
+}
+
+// ---- stack high-water mark ----------------------------------------------------------------
+
+const PAINT: u32 = 0xC0DE_5AFE;
+
+extern "C" {
+    /// End of .bss/.uninit (cortex-m-rt): the lowest address the stack can grow to.
+    static __sheap: u32;
+    /// Initial stack pointer: the top of RAM.
+    static _stack_start: u32;
+}
+
+fn stack_bounds() -> (usize, usize) {
+    (addr_of!(__sheap) as usize, addr_of!(_stack_start) as usize)
+}
+
+/// Paints the free stack below the current frame (minus a margin) with [`PAINT`].
+#[inline(never)]
+fn paint_stack() {
+    let (low, _) = stack_bounds();
+    let sp = cortex_m::register::msp::read() as usize - 64;
+    let mut p = low.div_ceil(4) * 4;
+    while p < sp {
+        // SAFETY: between the end of the statics and below the live stack: unused RAM.
+        unsafe { core::ptr::write_volatile(p as *mut u32, PAINT) };
+        p += 4;
+    }
+}
+
+/// Bytes of stack ever used: from the top down to the lowest overwritten word.
+fn stack_used() -> usize {
+    let (low, top) = stack_bounds();
+    let mut p = low.div_ceil(4) * 4;
+    // SAFETY: reads of RAM between the statics and the top of the stack.
+    while p < top && unsafe { core::ptr::read_volatile(p as *const u32) } == PAINT {
+        p += 4;
+    }
+    top - p
+}
+
+// ---- output -------------------------------------------------------------------------------
+
+/// Line-buffered semihosting output (one host call per line, not per fragment).
+struct Out {
+    buf: [u8; 512],
+    len: usize,
+}
+
+impl Out {
+    const fn new() -> Self {
+        Out {
+            buf: [0; 512],
+            len: 0,
+        }
+    }
+    fn flush(&mut self) {
+        if self.len > 0 {
+            if let Ok(mut h) = hio::hstdout() {
+                let _ = h.write_all(&self.buf[..self.len]);
+            }
+            self.len = 0;
+        }
+    }
+}
+
+impl fmt::Write for Out {
+    fn write_str(&mut self, s: &str) -> fmt::Result {
+        for &b in s.as_bytes() {
+            if self.len == self.buf.len() {
+                self.flush();
+            }
+            self.buf[self.len] = b;
+            self.len += 1;
+            if b == b'\n' {
+                self.flush();
+            }
+        }
+        Ok(())
+    }
+}
+
+fn fail(out: &mut Out, what: &str, e: &dyn fmt::Display) -> ! {
+    let _ = writeln!(out, "PANIC {what}: {e}");
+    out.flush();
+    debug::exit(debug::EXIT_FAILURE);
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
+
+#[panic_handler]
+fn panic(info: &core::panic::PanicInfo) -> ! {
+    let mut out = Out::new();
+    fail(&mut out, "panic", info)
+}
+
+#[exception]
+unsafe fn HardFault(ef: &ExceptionFrame) -> ! {
+    let mut out = Out::new();
+    let _ = writeln!(out, "PANIC hard fault at pc {:#010x}", ef.pc());
+    out.flush();
+    debug::exit(debug::EXIT_FAILURE);
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
+
+// ---- main ---------------------------------------------------------------------------------
+
+#[entry]
+fn main() -> ! {
+    paint_stack();
+    let mut out = Out::new();
+    let mut cp = cortex_m::Peripherals::take().unwrap();
+    cp.SYST.set_clock_source(SystClkSource::Core);
+    cp.SYST.set_reload(RELOAD);
+    cp.SYST.clear_current();
+    cp.SYST.enable_interrupt();
+    cp.SYST.enable_counter();
+
+    let inputs = match Inputs::parse(&CROSSWAY_INPUTS.0) {
+        Ok(i) => i,
+        Err(e) => fail(&mut out, "inputs", &e),
+    };
+    let precision = match inputs.precision {
+        PRECISION_F32 => "f32",
+        PRECISION_INT8 => "int8",
+        _ => "unknown",
+    };
+    let _ = writeln!(
+        out,
+        "CROSSWAY-FW 1 part={PART} flash={FLASH_BYTES} ram={RAM_BYTES} precision={precision}"
+    );
+
+    // Calibration: a loop of known instruction count against SysTick.
+    let t0 = now();
+    spin(inputs.calib_iters);
+    let t1 = now();
+    let _ = writeln!(
+        out,
+        "calib loop_instructions={} ticks={}",
+        2 * u64::from(inputs.calib_iters),
+        t1 - t0
+    );
+
+    match inputs.precision {
+        PRECISION_F32 => run_f32(&inputs, &mut out),
+        // The int8 path plugs in here: the core's quantized policy over the same inputs.
+        _ => fail(&mut out, "inputs", &"this firmware runs the f32 path only"),
+    }
+
+    let (low, top) = stack_bounds();
+    let _ = writeln!(
+        out,
+        "mem stack_used={} stack_total={}",
+        stack_used(),
+        top - low
+    );
+    let _ = writeln!(out, "done");
+    out.flush();
+    debug::exit(debug::EXIT_SUCCESS);
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
+
+/// Per-step timing from the sampler's observer (called after every scheduler step).
+struct StepTimer {
+    last: u64,
+    first: u64,
+    rest: u64,
+    rest_n: u32,
+}
+
+impl crossway_core::sampler::Observer for StepTimer {
+    fn on_step(&mut self, step: Step<'_>) {
+        let t = now();
+        let d = t - self.last;
+        if step.index == 0 {
+            self.first = d;
+        } else {
+            self.rest += d;
+            self.rest_n += 1;
+        }
+        self.last = now();
+    }
+}
+
+#[inline(never)]
+fn run_f32(inputs: &Inputs<'_>, out: &mut Out) {
+    let model = match Model::parse(&CROSSWAY_MODEL.0) {
+        Ok(m) => m,
+        Err(e) => fail(out, "model", &e),
+    };
+    let policy = match Policy::new(&model) {
+        Ok(p) => p,
+        Err(e) => fail(out, "policy", &e),
+    };
+    if policy.scratch_len() > SCRATCH_LEN || policy.cond_len() != COND_LEN {
+        fail(out, "buffers", &"generated sizes differ from the model's");
+    }
+    if inputs.frames_len != policy.n_obs() * policy.frame_len() {
+        fail(out, "inputs", &"frame bytes differ from the model's");
+    }
+    // SAFETY: the only references to these statics, taken once.
+    let (scratch, actions, cond, low_dim) = unsafe {
+        (
+            &mut *addr_of_mut!(SCRATCH),
+            &mut *addr_of_mut!(ACTIONS),
+            &mut *addr_of_mut!(COND),
+            &mut *addr_of_mut!(LOW_DIM),
+        )
+    };
+    let sampler = SamplerConfig {
+        kind: inputs.kind,
+        steps: inputs.steps,
+    };
+    for i in 0..inputs.count {
+        let (seed, ld, frames) = inputs.get(i);
+        for (v, b) in low_dim.iter_mut().zip(ld.chunks_exact(4)) {
+            *v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+        }
+        let obs = Observation {
+            frames,
+            low_dim: &low_dim[..],
+        };
+
+        // The encoder alone (act runs it again, inside the timed chunk).
+        let t0 = now();
+        let r = policy.encode(&obs, cond, scratch);
+        let t1 = now();
+        if let Err(e) = r {
+            fail(out, "encode", &e);
+        }
+
+        let mut rng = GaussianRng::new(seed);
+        let mut timer = StepTimer {
+            last: 0,
+            first: 0,
+            rest: 0,
+            rest_n: 0,
+        };
+        let t2 = now();
+        timer.last = t2;
+        let r = policy.act(&obs, sampler, &mut rng, &mut timer, actions, scratch);
+        let t3 = now();
+        if let Err(e) = r {
+            fail(out, "act", &e);
+        }
+        let _ = writeln!(
+            out,
+            "meas {i} encode={} act={} step0={} steps_rest={} steps_rest_n={}",
+            t1 - t0,
+            t3 - t2,
+            timer.first,
+            timer.rest,
+            timer.rest_n
+        );
+        let _ = write!(out, "out {i}");
+        for a in actions.iter() {
+            let _ = write!(out, " {:08x}", a.to_bits());
+        }
+        let _ = writeln!(out);
+    }
+}

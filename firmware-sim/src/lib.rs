@@ -1,0 +1,970 @@
+//! `crossway-firmware-sim`: builds the Cortex-M firmware in `firmware/` around a model file and
+//! test inputs, runs it under `qemu-system-arm` (`-icount shift=0`, semihosting), runs the same
+//! inputs through the host core, and reports parity, instructions and memory.
+//!
+//! Instruction counts come from QEMU's icount (one instruction = 1 ns of virtual time; the mps2
+//! SysTick counts the 25 MHz core clock, one tick per 40 instructions): they are instructions
+//! retired, not cycles. Milliseconds are an estimate at a stated clock and CPI.
+
+pub mod inputs;
+pub mod parts;
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::fs;
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, bail, Context, Result};
+use crossway_core::config::{EncoderConfig, PolicyConfig, ScheduleConfig, UnetConfig};
+use crossway_core::model_file::{self, Configs, Model, TensorData};
+use crossway_core::params::{for_each_model_tensor, Layer, Param};
+use crossway_core::policy::{Observation, Policy};
+use crossway_core::rng::GaussianRng;
+use crossway_core::sampler::SamplerConfig;
+use crossway_core::schedule::SchedulerKind;
+use object::{Object, ObjectSection, ObjectSymbol};
+
+pub use inputs::{Precision, TestInput};
+pub use parts::{Machine, Part};
+
+/// The f32 parity bound between firmware and host outputs.
+pub const PARITY_BOUND: f32 = 1e-5;
+/// The firmware's target triple.
+pub const TARGET: &str = "thumbv7em-none-eabihf";
+/// Stack the firmware must have left after its statics.
+pub const MIN_STACK: usize = 8 * 1024;
+
+/// What to build.
+#[derive(Clone, Debug)]
+pub struct BuildOptions {
+    pub model: PathBuf,
+    pub part: Part,
+    pub inputs: usize,
+    pub steps: u32,
+    pub kind: SchedulerKind,
+    pub precision: Precision,
+    /// Target directory of the firmware build (default: the workspace's `target/firmware`).
+    pub target_dir: Option<PathBuf>,
+}
+
+impl BuildOptions {
+    pub fn new(model: impl Into<PathBuf>) -> Self {
+        BuildOptions {
+            model: model.into(),
+            part: Part::default(),
+            inputs: 2,
+            steps: 10,
+            kind: SchedulerKind::Ddim,
+            precision: Precision::F32,
+            target_dir: None,
+        }
+    }
+}
+
+/// Static facts about the model, computed on the host with the core.
+#[derive(Clone, Debug)]
+pub struct ModelFacts {
+    pub file_len: usize,
+    pub n_obs: usize,
+    pub frame_len: usize,
+    pub low_dim_len: usize,
+    pub action_len: usize,
+    pub cond_len: usize,
+    pub scratch_len: usize,
+    /// MACs of one `Policy::encode` (all frames).
+    pub encoder_macs: u64,
+    /// MACs of one U-Net evaluation.
+    pub unet_macs: u64,
+    pub description: String,
+}
+
+/// A built firmware image and what went into it.
+#[derive(Clone, Debug)]
+pub struct Firmware {
+    pub elf: PathBuf,
+    pub options: BuildOptions,
+    pub facts: ModelFacts,
+    pub test_inputs: Vec<TestInput>,
+    pub sizes: Sizes,
+}
+
+/// Section sizes of the ELF (bytes).
+#[derive(Clone, Debug, Default)]
+pub struct Sizes {
+    /// Everything stored in flash: vector table, .text, .rodata, .data's load image.
+    pub flash_total: u64,
+    pub model: u64,
+    pub test_inputs: u64,
+    pub data: u64,
+    pub bss: u64,
+    pub scratch: u64,
+    pub sections: BTreeMap<String, u64>,
+}
+
+impl Sizes {
+    /// Flash for code and constants, without the model and the test inputs.
+    pub fn flash_code(&self) -> u64 {
+        self.flash_total - self.model - self.test_inputs
+    }
+    /// Static RAM: .data + .bss (+ .uninit).
+    pub fn static_ram(&self) -> u64 {
+        self.data + self.bss
+    }
+}
+
+fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("firmware-sim has a parent")
+        .to_path_buf()
+}
+
+/// Reads facts from a parsed model.
+pub fn model_facts(model: &Model<'_>) -> Result<ModelFacts> {
+    let policy = Policy::new(model).map_err(|e| anyhow!("{e}"))?;
+    let h = model.header();
+    let enc = h.encoder.as_ref().expect("Policy::new checked the encoder");
+    let frame_macs = enc.image.as_ref().map_or(0, |i| i.macs());
+    let description = match &enc.image {
+        Some(img) => format!(
+            "image {}x{} crop {}, {:?}, {} keypoints, {} features, low_dim {}; U-Net down_dims {:?}, k {}, horizon {}, action_dim {}",
+            img.frame_size, img.frame_size, img.crop_size, img.trunk, img.keypoints,
+            img.feature_dim, enc.low_dim, h.unet.down_dims.as_slice(), h.unet.kernel_size,
+            h.unet.horizon, h.unet.action_dim
+        ),
+        None => format!(
+            "low_dim {} (no image); U-Net down_dims {:?}, k {}, horizon {}, action_dim {}",
+            enc.low_dim,
+            h.unet.down_dims.as_slice(),
+            h.unet.kernel_size,
+            h.unet.horizon,
+            h.unet.action_dim
+        ),
+    };
+    Ok(ModelFacts {
+        file_len: model.file_len(),
+        n_obs: policy.n_obs(),
+        frame_len: policy.frame_len(),
+        low_dim_len: policy.n_obs() * enc.low_dim as usize,
+        action_len: h.unet.action_len(),
+        cond_len: policy.cond_len(),
+        scratch_len: policy.scratch_len(),
+        encoder_macs: policy.n_obs() as u64 * frame_macs,
+        unet_macs: h.unet.macs(),
+        description,
+    })
+}
+
+/// Writes `bytes` to `path` unless it already holds them (keeps the mtime, so no rebuild).
+fn write_if_changed(path: &Path, bytes: &[u8]) -> Result<()> {
+    if fs::read(path).ok().as_deref() == Some(bytes) {
+        return Ok(());
+    }
+    let tmp = path.with_extension(format!("tmp{}", std::process::id()));
+    fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+/// Checks before linking that the model and the buffers can fit the part at all.
+pub fn check_fits(facts: &ModelFacts, inputs_len: usize, part: &Part) -> Result<()> {
+    let flash_need = facts.file_len + inputs_len;
+    if flash_need > part.flash {
+        bail!(
+            "the model does not fit the {}: region FLASH is {} bytes ({} KiB), the model file alone \
+             is {} bytes and the test inputs {} bytes, before any code (overflow {} bytes); \
+             choose a larger --part or a smaller (or int8) model",
+            part.name,
+            part.flash,
+            part.flash / 1024,
+            facts.file_len,
+            inputs_len,
+            flash_need - part.flash
+        );
+    }
+    let ram_need =
+        4 * (facts.scratch_len + facts.action_len + facts.cond_len + facts.low_dim_len) + MIN_STACK;
+    if ram_need > part.ram {
+        bail!(
+            "the model does not fit the {}: region RAM is {} bytes ({} KiB, {}), the policy's \
+             scratch needs {} bytes plus buffers and {} bytes of stack ({} in all)",
+            part.name,
+            part.ram,
+            part.ram / 1024,
+            part.ram_note,
+            4 * facts.scratch_len,
+            MIN_STACK,
+            ram_need
+        );
+    }
+    Ok(())
+}
+
+/// Rephrases the linker's "will not fit in region" error.
+fn explain_link_error(stderr: &str, facts: &ModelFacts, part: &Part) -> Option<String> {
+    let line = stderr
+        .lines()
+        .find(|l| l.contains("will not fit in region"))?;
+    let quoted: Vec<&str> = line.split('\'').collect();
+    let section = quoted.get(1).copied().unwrap_or("?");
+    let region = quoted.get(3).copied().unwrap_or("?");
+    let over = line
+        .split("overflowed by ")
+        .nth(1)
+        .map(|s| s.trim().trim_end_matches(" bytes").to_string())
+        .unwrap_or_else(|| "?".into());
+    let size = if region == "FLASH" {
+        part.flash
+    } else {
+        part.ram
+    };
+    Some(format!(
+        "the firmware does not fit the {}: section {section} overflowed region {region} \
+         ({size} bytes) by {over} bytes (model file {} bytes, scratch {} bytes); choose a larger \
+         --part or a smaller model\nlinker: {}",
+        part.name,
+        facts.file_len,
+        4 * facts.scratch_len,
+        line.trim()
+    ))
+}
+
+/// Builds the firmware for `opts`: test inputs, embedded files, nested cargo build, sizes.
+pub fn build(opts: &BuildOptions) -> Result<Firmware> {
+    let bytes =
+        fs::read(&opts.model).with_context(|| format!("reading model {}", opts.model.display()))?;
+    let model = Model::parse(&bytes).map_err(|e| anyhow!("{}: {e}", opts.model.display()))?;
+    let facts = model_facts(&model)?;
+    let policy = Policy::new(&model).map_err(|e| anyhow!("{e}"))?;
+    if opts.precision != Precision::F32 {
+        bail!("only the f32 path is implemented in the firmware so far");
+    }
+    let test_inputs = inputs::synthetic(&policy, opts.inputs);
+    let blob = inputs::encode(
+        opts.precision,
+        opts.kind,
+        opts.steps,
+        facts.n_obs * facts.frame_len,
+        facts.low_dim_len,
+        &test_inputs,
+    );
+    check_fits(&facts, blob.len(), &opts.part)?;
+
+    // One build at a time in this process (the embedded files and the ELF have fixed paths);
+    // each result is copied to a path named by what went into it.
+    static BUILD_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = BUILD_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let root = workspace_root();
+    let target_dir = opts
+        .target_dir
+        .clone()
+        .unwrap_or_else(|| root.join("target").join("firmware"));
+    let embed = target_dir.join("embed");
+    fs::create_dir_all(&embed).with_context(|| format!("creating {}", embed.display()))?;
+    let model_path = embed.join("model.crwy");
+    let inputs_path = embed.join("inputs.bin");
+    write_if_changed(&model_path, &bytes)?;
+    write_if_changed(&inputs_path, &blob)?;
+
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut cmd = Command::new(cargo);
+    cmd.current_dir(root.join("firmware-sim").join("firmware"))
+        .args(["build", "--release", "--target", TARGET, "--target-dir"])
+        .arg(&target_dir);
+    // The outer cargo's environment (target dir, flags, jobserver) must not leak in.
+    for (k, _) in std::env::vars_os() {
+        let k = k.to_string_lossy().to_string();
+        if (k.starts_with("CARGO_") && k != "CARGO_HOME")
+            || matches!(
+                k.as_str(),
+                "RUSTFLAGS" | "RUSTDOCFLAGS" | "RUSTC" | "MAKEFLAGS" | "MFLAGS" | "DEBUG"
+            )
+        {
+            cmd.env_remove(&k);
+        }
+    }
+    cmd.env("CROSSWAY_FW_MODEL", &model_path)
+        .env("CROSSWAY_FW_INPUTS", &inputs_path)
+        .env("CROSSWAY_FW_SCRATCH_LEN", facts.scratch_len.to_string())
+        .env("CROSSWAY_FW_ACTION_LEN", facts.action_len.to_string())
+        .env("CROSSWAY_FW_COND_LEN", facts.cond_len.to_string())
+        .env("CROSSWAY_FW_LOW_DIM_LEN", facts.low_dim_len.to_string())
+        .env("CROSSWAY_FW_PART", opts.part.name)
+        .env("CROSSWAY_FW_FLASH", opts.part.flash.to_string())
+        .env("CROSSWAY_FW_RAM", opts.part.ram.to_string());
+    let output = cmd
+        .output()
+        .context("running cargo to build the firmware")?;
+    if !output.status.success() {
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        if let Some(msg) = explain_link_error(&stderr, &facts, &opts.part) {
+            bail!(msg);
+        }
+        if stderr.contains("may not be installed") || stderr.contains("can't find crate for `core`")
+        {
+            bail!("the {TARGET} target is missing: rustup target add {TARGET}\n{stderr}");
+        }
+        bail!("building the firmware failed:\n{stderr}");
+    }
+    let built = target_dir
+        .join(TARGET)
+        .join("release")
+        .join("crossway-firmware");
+    let key = fnv1a(&[
+        &bytes,
+        &blob,
+        opts.part.name.as_bytes(),
+        &opts.part.flash.to_le_bytes(),
+        &opts.part.ram.to_le_bytes(),
+    ]);
+    let elf = embed.join(format!("firmware-{key:016x}.elf"));
+    fs::copy(&built, &elf)
+        .with_context(|| format!("copying {} to {}", built.display(), elf.display()))?;
+    let mut sizes = elf_sizes(&elf)?;
+    sizes.scratch = 4 * facts.scratch_len as u64;
+    let stack = opts.part.ram as u64 - sizes.static_ram();
+    if stack < MIN_STACK as u64 {
+        bail!(
+            "the firmware does not fit the {}: region RAM ({} bytes) leaves {stack} bytes of stack \
+             after {} bytes of statics (scratch {} bytes); at least {MIN_STACK} needed",
+            opts.part.name,
+            opts.part.ram,
+            sizes.static_ram(),
+            sizes.scratch
+        );
+    }
+    Ok(Firmware {
+        elf,
+        options: opts.clone(),
+        facts,
+        test_inputs,
+        sizes,
+    })
+}
+
+/// FNV-1a (64-bit) over the concatenation of `parts`.
+fn fnv1a(parts: &[&[u8]]) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    for p in parts {
+        for &b in *p {
+            h = (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+    h
+}
+
+/// Section and symbol sizes of the firmware ELF.
+pub fn elf_sizes(path: &Path) -> Result<Sizes> {
+    let data = fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let file =
+        object::File::parse(&*data).with_context(|| format!("parsing {}", path.display()))?;
+    let mut s = Sizes::default();
+    for sec in file.sections() {
+        let name = sec.name().unwrap_or("").to_string();
+        let flags = match sec.flags() {
+            object::SectionFlags::Elf { sh_flags } => sh_flags,
+            _ => 0,
+        };
+        if flags & u64::from(object::elf::SHF_ALLOC) == 0 || sec.size() == 0 {
+            continue;
+        }
+        let size = sec.size();
+        let in_ram = sec.address() >= 0x2000_0000;
+        let has_bits = !matches!(sec.kind(), object::SectionKind::UninitializedData);
+        if in_ram {
+            if has_bits {
+                s.data += size;
+                s.flash_total += size; // its load image
+            } else {
+                s.bss += size;
+            }
+        } else {
+            s.flash_total += size;
+        }
+        *s.sections.entry(name).or_default() += size;
+    }
+    for sym in file.symbols() {
+        match sym.name().unwrap_or("") {
+            "CROSSWAY_MODEL" => s.model = sym.size(),
+            "CROSSWAY_INPUTS" => s.test_inputs = sym.size(),
+            _ => {}
+        }
+    }
+    Ok(s)
+}
+
+/// One input's measurements, in SysTick ticks.
+#[derive(Clone, Debug, Default)]
+pub struct InputTicks {
+    pub encode: u64,
+    pub act: u64,
+    pub step0: u64,
+    pub steps_rest: u64,
+    pub steps_rest_n: u64,
+}
+
+/// What one firmware run printed.
+#[derive(Clone, Debug, Default)]
+pub struct FirmwareOutput {
+    pub calib_instructions: u64,
+    pub calib_ticks: u64,
+    pub ticks: Vec<InputTicks>,
+    pub outputs: Vec<Vec<f32>>,
+    pub stack_used: u64,
+    pub stack_total: u64,
+    pub raw: String,
+}
+
+fn field(line: &str, key: &str) -> Result<u64> {
+    line.split_whitespace()
+        .find_map(|w| w.strip_prefix(key).and_then(|v| v.strip_prefix('=')))
+        .ok_or_else(|| anyhow!("no {key}= in firmware line {line:?}"))?
+        .parse()
+        .with_context(|| format!("{key} in firmware line {line:?}"))
+}
+
+/// Parses the firmware's semihosting output (protocol in `firmware/src/main.rs`).
+pub fn parse_output(raw: &str) -> Result<FirmwareOutput> {
+    let mut o = FirmwareOutput {
+        raw: raw.to_string(),
+        ..Default::default()
+    };
+    let mut done = false;
+    for line in raw.lines() {
+        let mut words = line.split_whitespace();
+        match words.next() {
+            Some("PANIC") => bail!("the firmware panicked: {line}\n--- output ---\n{raw}"),
+            Some("calib") => {
+                o.calib_instructions = field(line, "loop_instructions")?;
+                o.calib_ticks = field(line, "ticks")?;
+            }
+            Some("meas") => o.ticks.push(InputTicks {
+                encode: field(line, "encode")?,
+                act: field(line, "act")?,
+                step0: field(line, "step0")?,
+                steps_rest: field(line, "steps_rest")?,
+                steps_rest_n: field(line, "steps_rest_n")?,
+            }),
+            Some("out") => {
+                let _index = words.next();
+                let vals = words
+                    .map(|w| u32::from_str_radix(w, 16).map(f32::from_bits))
+                    .collect::<Result<Vec<_>, _>>()
+                    .with_context(|| format!("firmware output line {line:?}"))?;
+                o.outputs.push(vals);
+            }
+            Some("mem") => {
+                o.stack_used = field(line, "stack_used")?;
+                o.stack_total = field(line, "stack_total")?;
+            }
+            Some("done") => done = true,
+            _ => {}
+        }
+    }
+    if !done {
+        bail!("the firmware did not finish (no \"done\" line)\n--- output ---\n{raw}");
+    }
+    Ok(o)
+}
+
+/// Runs `elf` on `machine` under QEMU with a wall-clock `timeout`.
+pub fn run_qemu(elf: &Path, machine: Machine, timeout: Duration) -> Result<String> {
+    let mut child = Command::new("qemu-system-arm")
+        .args(["-machine", machine.name()])
+        .args(["-nographic", "-monitor", "none", "-serial", "null"])
+        .args(["-icount", "shift=0"])
+        .args(["-semihosting-config", "enable=on,target=native"])
+        .arg("-kernel")
+        .arg(elf)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .map_err(|e| {
+            if e.kind() == std::io::ErrorKind::NotFound {
+                anyhow!(
+                    "qemu-system-arm not found: install it (Debian/Ubuntu: \
+                     apt-get install -y qemu-system-arm)"
+                )
+            } else {
+                anyhow!("starting qemu-system-arm: {e}")
+            }
+        })?;
+    let mut stdout = child.stdout.take().unwrap();
+    let mut stderr = child.stderr.take().unwrap();
+    let out_t = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = stdout.read_to_string(&mut s);
+        s
+    });
+    let err_t = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = stderr.read_to_string(&mut s);
+        s
+    });
+    let start = Instant::now();
+    let status = loop {
+        if let Some(st) = child.try_wait()? {
+            break Some(st);
+        }
+        if start.elapsed() > timeout {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let out = out_t.join().unwrap_or_default();
+    let err = err_t.join().unwrap_or_default();
+    match status {
+        None => bail!(
+            "the firmware did not finish within {} s on {}\n--- output ---\n{out}{err}",
+            timeout.as_secs(),
+            machine.name()
+        ),
+        Some(st) if !st.success() => bail!(
+            "qemu-system-arm exited with {st} on {} (firmware failure)\n--- output ---\n{out}{err}",
+            machine.name()
+        ),
+        Some(_) => Ok(out),
+    }
+}
+
+/// Runs the same inputs through the host core (f32).
+pub fn host_outputs(fw: &Firmware) -> Result<Vec<Vec<f32>>> {
+    let bytes = fs::read(&fw.options.model)?;
+    let model = Model::parse(&bytes).map_err(|e| anyhow!("{e}"))?;
+    let policy = Policy::new(&model).map_err(|e| anyhow!("{e}"))?;
+    let mut scratch = vec![0.0; policy.scratch_len()];
+    let sampler = SamplerConfig {
+        kind: fw.options.kind,
+        steps: fw.options.steps,
+    };
+    fw.test_inputs
+        .iter()
+        .map(|inp| {
+            let mut actions = vec![0.0; fw.facts.action_len];
+            let obs = Observation {
+                frames: &inp.frames,
+                low_dim: &inp.low_dim,
+            };
+            policy
+                .act(
+                    &obs,
+                    sampler,
+                    &mut GaussianRng::new(inp.seed),
+                    &mut (),
+                    &mut actions,
+                    &mut scratch,
+                )
+                .map_err(|e| anyhow!("host policy: {e}"))?;
+            Ok(actions)
+        })
+        .collect()
+}
+
+/// A firmware run with its host comparison and derived figures.
+#[derive(Clone, Debug)]
+pub struct Report {
+    pub machine: Machine,
+    pub firmware: Firmware,
+    pub output: FirmwareOutput,
+    pub max_abs_diff: f32,
+    pub bit_identical: bool,
+    pub clock_mhz: f64,
+    pub cpi: f64,
+}
+
+impl Report {
+    pub fn parity_ok(&self) -> bool {
+        self.max_abs_diff <= PARITY_BOUND && self.max_abs_diff.is_finite()
+    }
+
+    /// Instructions per SysTick tick, measured by the calibration loop (the conversion uses the
+    /// nominal 40; [`run`] fails when the measurement is more than 1% off).
+    pub fn instructions_per_tick(&self) -> f64 {
+        self.output.calib_instructions as f64 / self.output.calib_ticks.max(1) as f64
+    }
+
+    /// Mean over inputs of `f` (ticks), in instructions.
+    fn mean(&self, f: impl Fn(&InputTicks) -> f64) -> f64 {
+        let t = &self.output.ticks;
+        t.iter().map(f).sum::<f64>() / t.len().max(1) as f64
+            * Machine::NOMINAL_INSTRUCTIONS_PER_TICK
+    }
+
+    /// Mean instructions per `Policy::encode` (all frames).
+    pub fn encoder_instructions(&self) -> f64 {
+        self.mean(|t| t.encode as f64)
+    }
+    /// Mean instructions per U-Net step: the observer's intervals after the first step (U-Net
+    /// forward, step embedding and the scheduler update); with one step, act minus encode.
+    pub fn unet_step_instructions(&self) -> f64 {
+        self.mean(|t| {
+            if t.steps_rest_n > 0 {
+                t.steps_rest as f64 / t.steps_rest_n as f64
+            } else {
+                t.act.saturating_sub(t.encode) as f64
+            }
+        })
+    }
+    /// Mean instructions per action chunk (one `Policy::act`).
+    pub fn chunk_instructions(&self) -> f64 {
+        self.mean(|t| t.act as f64)
+    }
+    pub fn chunk_macs(&self) -> u64 {
+        let f = &self.firmware.facts;
+        f.encoder_macs + u64::from(self.firmware.options.steps) * f.unet_macs
+    }
+    fn est_ms(&self, instructions: f64) -> f64 {
+        instructions * self.cpi / (self.clock_mhz * 1e3)
+    }
+
+    /// The human-readable report.
+    pub fn table(&self) -> String {
+        let fw = &self.firmware;
+        let (f, o, s) = (&fw.facts, &fw.options, &fw.sizes);
+        let mut t = String::new();
+        let kind = match o.kind {
+            SchedulerKind::Ddim => "DDIM",
+            SchedulerKind::Ddpm => "DDPM",
+        };
+        let _ = writeln!(
+            t,
+            "model    {} ({} bytes, f32): {}",
+            o.model.display(),
+            f.file_len,
+            f.description
+        );
+        let _ = writeln!(
+            t,
+            "run      QEMU {} ({}), -icount shift=0; part {} ({}, {} KiB flash, {} KiB {}); {kind}-{}, {} inputs",
+            self.machine.name(), self.machine.cpu(), o.part.name, o.part.core,
+            o.part.flash / 1024, o.part.ram / 1024, o.part.ram_note, o.steps, o.inputs
+        );
+        let _ = writeln!(
+            t,
+            "calib    {}-instruction loop = {} SysTick ticks: {:.4} instructions per tick (nominal {:.0}: 25 MHz SysTick, 1 ns per instruction; counts below use 40)",
+            self.output.calib_instructions,
+            self.output.calib_ticks,
+            self.instructions_per_tick(),
+            Machine::NOMINAL_INSTRUCTIONS_PER_TICK
+        );
+        let _ = writeln!(t);
+        let _ = writeln!(
+            t,
+            "| measure | instructions (QEMU icount) | MACs | MACs / instruction | estimate @ {} MHz, CPI {} |",
+            self.clock_mhz, self.cpi
+        );
+        let _ = writeln!(t, "|---|---:|---:|---:|---:|");
+        let rows = [
+            (
+                format!("encoder (Policy::encode, {} frames)", f.n_obs),
+                self.encoder_instructions(),
+                f.encoder_macs,
+            ),
+            (
+                "U-Net step (observer interval: forward + DDIM update)".to_string(),
+                self.unet_step_instructions(),
+                f.unet_macs,
+            ),
+            (
+                format!("action chunk (Policy::act, {kind}-{})", o.steps),
+                self.chunk_instructions(),
+                self.chunk_macs(),
+            ),
+        ];
+        for (name, ins, macs) in rows {
+            let _ = writeln!(
+                t,
+                "| {name} | {:.0} | {macs} | {:.3} | {:.3} ms |",
+                ins,
+                macs as f64 / ins.max(1.0),
+                self.est_ms(ins)
+            );
+        }
+        let _ = writeln!(t);
+        let _ = writeln!(t, "| memory | bytes |");
+        let _ = writeln!(t, "|---|---:|");
+        let _ = writeln!(
+            t,
+            "| flash: code + constants (without model and test inputs) | {} |",
+            s.flash_code()
+        );
+        let _ = writeln!(t, "| flash: model | {} |", s.model);
+        let _ = writeln!(
+            t,
+            "| flash: test inputs (simulation only) | {} |",
+            s.test_inputs
+        );
+        let _ = writeln!(
+            t,
+            "| flash: total of {} | {} |",
+            o.part.flash, s.flash_total
+        );
+        let _ = writeln!(
+            t,
+            "| RAM: static (.data {} + .bss {}) | {} |",
+            s.data,
+            s.bss,
+            s.static_ram()
+        );
+        let _ = writeln!(
+            t,
+            "| RAM: of which scratch (Policy::scratch_len) | {} |",
+            s.scratch
+        );
+        let _ = writeln!(
+            t,
+            "| RAM: stack high-water (of {} free) | {} |",
+            self.output.stack_total, self.output.stack_used
+        );
+        let _ = writeln!(t);
+        let n: usize = self.output.outputs.iter().map(Vec::len).sum();
+        let _ = writeln!(
+            t,
+            "parity   firmware f32 vs host f32 core, {} inputs, {n} values: max |diff| {:e}{} (bound {:e}): {}",
+            self.output.outputs.len(),
+            self.max_abs_diff,
+            if self.bit_identical { ", bit-identical" } else { "" },
+            PARITY_BOUND,
+            if self.parity_ok() { "PASS" } else { "FAIL" }
+        );
+        let _ = writeln!(
+            t,
+            "note     instructions are counted by QEMU icount (instructions retired, not cycles); ms are estimates at the stated clock and CPI"
+        );
+        t
+    }
+
+    pub fn to_json(&self) -> serde_json::Value {
+        let fw = &self.firmware;
+        let (f, o, s) = (&fw.facts, &fw.options, &fw.sizes);
+        serde_json::json!({
+            "machine": self.machine.name(),
+            "cpu": self.machine.cpu(),
+            "part": o.part.name,
+            "model": o.model.display().to_string(),
+            "model_bytes": f.file_len,
+            "precision": "f32",
+            "scheduler": format!("{:?}", o.kind),
+            "steps": o.steps,
+            "inputs": o.inputs,
+            "calibration": {
+                "loop_instructions": self.output.calib_instructions,
+                "ticks": self.output.calib_ticks,
+                "instructions_per_tick": self.instructions_per_tick(),
+            },
+            "instructions": {
+                "encoder": self.encoder_instructions(),
+                "unet_step": self.unet_step_instructions(),
+                "action_chunk": self.chunk_instructions(),
+            },
+            "macs": {
+                "encoder": f.encoder_macs,
+                "unet_step": f.unet_macs,
+                "action_chunk": self.chunk_macs(),
+            },
+            "estimate": {
+                "clock_mhz": self.clock_mhz,
+                "cpi": self.cpi,
+                "action_chunk_ms": self.est_ms(self.chunk_instructions()),
+            },
+            "memory": {
+                "flash_code": s.flash_code(),
+                "flash_model": s.model,
+                "flash_test_inputs": s.test_inputs,
+                "flash_total": s.flash_total,
+                "ram_static": s.static_ram(),
+                "ram_data": s.data,
+                "ram_bss": s.bss,
+                "scratch": s.scratch,
+                "stack_used": self.output.stack_used,
+                "stack_free": self.output.stack_total,
+                "sections": s.sections,
+            },
+            "parity": {
+                "max_abs_diff": self.max_abs_diff,
+                "bit_identical": self.bit_identical,
+                "bound": PARITY_BOUND,
+                "pass": self.parity_ok(),
+            },
+            "ticks": self.output.ticks.iter().map(|t| serde_json::json!({
+                "encode": t.encode, "act": t.act, "step0": t.step0,
+                "steps_rest": t.steps_rest, "steps_rest_n": t.steps_rest_n,
+            })).collect::<Vec<_>>(),
+        })
+    }
+}
+
+/// Runs a built firmware on `machine` and compares it with the host core.
+pub fn run(
+    fw: &Firmware,
+    machine: Machine,
+    timeout: Duration,
+    clock_mhz: Option<f64>,
+    cpi: f64,
+) -> Result<Report> {
+    let raw = run_qemu(&fw.elf, machine, timeout)?;
+    let output = parse_output(&raw)?;
+    let ipt = output.calib_instructions as f64 / output.calib_ticks.max(1) as f64;
+    if (ipt / Machine::NOMINAL_INSTRUCTIONS_PER_TICK - 1.0).abs() > 0.01 {
+        bail!(
+            "SysTick calibration on {}: {} instructions took {} ticks ({ipt:.3} per tick, \
+             expected {}): is QEMU running with -icount shift=0?",
+            machine.name(),
+            output.calib_instructions,
+            output.calib_ticks,
+            Machine::NOMINAL_INSTRUCTIONS_PER_TICK
+        );
+    }
+    let host = host_outputs(fw)?;
+    if output.outputs.len() != host.len() {
+        bail!(
+            "the firmware reported {} outputs, {} inputs were embedded\n{raw}",
+            output.outputs.len(),
+            host.len()
+        );
+    }
+    let mut max_abs_diff = 0.0f32;
+    let mut bit_identical = true;
+    for (a, b) in output.outputs.iter().zip(&host) {
+        if a.len() != b.len() {
+            bail!(
+                "the firmware reported {} action values, expected {}",
+                a.len(),
+                b.len()
+            );
+        }
+        for (x, y) in a.iter().zip(b) {
+            bit_identical &= x.to_bits() == y.to_bits();
+            let d = (x - y).abs();
+            max_abs_diff = if d.is_nan() {
+                f32::INFINITY
+            } else {
+                max_abs_diff.max(d)
+            };
+        }
+    }
+    Ok(Report {
+        machine,
+        firmware: fw.clone(),
+        output,
+        max_abs_diff,
+        bit_identical,
+        clock_mhz: clock_mhz.unwrap_or(f64::from(fw.options.part.clock_mhz)),
+        cpi,
+    })
+}
+
+/// A model file with random weights (PyTorch-style `±1/sqrt(fan_in)`, GroupNorm 1/0) for the
+/// given configurations, with fixed normalizers: for tests and size experiments.
+pub fn synthetic_model(
+    unet: &UnetConfig,
+    encoder: &EncoderConfig,
+    policy: &PolicyConfig,
+    seed: u64,
+) -> Result<Vec<u8>> {
+    let mut rng = GaussianRng::new(seed);
+    let mut tensors: Vec<(String, Vec<u32>, Vec<f32>)> = Vec::new();
+    let mut bound = 1.0f32;
+    for_each_model_tensor(unet, Some(encoder), &mut |name, shape| {
+        let dims = shape.dims().to_vec();
+        let n = shape.numel() as usize;
+        let mut uniform = |b: f32| -> Vec<f32> {
+            (0..n)
+                .map(|_| ((rng.next_u32() >> 8) as f32 / 16_777_216.0 * 2.0 - 1.0) * b)
+                .collect()
+        };
+        let data = match (name.layer, name.param) {
+            (Layer::ActionNormalizer, Param::Weight) => vec![0.01; n],
+            (Layer::ActionNormalizer, Param::Bias) => vec![-1.0; n],
+            (Layer::ObsNormalizer, Param::Weight) => vec![0.004; n],
+            (Layer::ObsNormalizer, Param::Bias) => vec![-1.0; n],
+            (
+                Layer::BlockConv { norm: true, .. }
+                | Layer::FinalBlock { norm: true }
+                | Layer::TrunkConv { norm: true, .. },
+                p,
+            ) => vec![if p == Param::Weight { 1.0 } else { 0.0 }; n],
+            (_, Param::Weight) => {
+                let fan_in: u32 = dims.iter().skip(1).product::<u32>().max(1);
+                bound = 1.0 / (fan_in as f32).sqrt();
+                uniform(bound)
+            }
+            (_, Param::Bias) => uniform(bound),
+        };
+        tensors.push((name.to_string(), dims, data));
+        Ok::<(), anyhow::Error>(())
+    })?;
+    let views: Vec<TensorData> = tensors
+        .iter()
+        .map(|(name, shape, data)| TensorData { name, shape, data })
+        .collect();
+    let schedule = ScheduleConfig::default();
+    let configs = Configs {
+        unet,
+        schedule: &schedule,
+        policy,
+        encoder: Some(encoder),
+    };
+    let len = model_file::encoded_len_of(&configs, &views).map_err(|e| anyhow!("{e}"))?;
+    let mut out = vec![0u8; len];
+    model_file::write_configs(&configs, &views, &mut out).map_err(|e| anyhow!("{e}"))?;
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_the_protocol() {
+        let raw = "CROSSWAY-FW 1 part=stm32h743 flash=1 ram=1 precision=f32\n\
+                   calib loop_instructions=20000000 ticks=500001\n\
+                   meas 0 encode=10 act=100 step0=40 steps_rest=50 steps_rest_n=2\n\
+                   out 0 3f800000 bf800000\n\
+                   mem stack_used=1024 stack_total=4096\n\
+                   done\n";
+        let o = parse_output(raw).unwrap();
+        assert_eq!(o.calib_ticks, 500_001);
+        assert_eq!(o.ticks[0].steps_rest_n, 2);
+        assert_eq!(o.outputs, vec![vec![1.0, -1.0]]);
+        assert_eq!((o.stack_used, o.stack_total), (1024, 4096));
+    }
+
+    #[test]
+    fn a_panic_or_a_missing_done_is_an_error() {
+        let e = parse_output("calib loop_instructions=2 ticks=1\nPANIC panic: boom\n").unwrap_err();
+        assert!(e.to_string().contains("panicked"), "{e}");
+        let e = parse_output("calib loop_instructions=2 ticks=1\n").unwrap_err();
+        assert!(e.to_string().contains("did not finish"), "{e}");
+    }
+
+    #[test]
+    fn input_blob_layout() {
+        let inp = TestInput {
+            seed: 7,
+            frames: vec![1, 2, 3],
+            low_dim: vec![0.5],
+        };
+        let b = inputs::encode(Precision::F32, SchedulerKind::Ddim, 4, 3, 1, &[inp]);
+        assert_eq!(&b[0..4], b"CWIN");
+        assert_eq!((b[4], b[5]), (1, 0));
+        assert_eq!(b.len(), 32 + 8 + 4 + 4);
+        assert_eq!(u64::from_le_bytes(b[32..40].try_into().unwrap()), 7);
+        assert_eq!(&b[44..47], &[1, 2, 3]);
+    }
+
+    #[test]
+    fn parts_and_machines_by_name() {
+        assert_eq!(Part::default().name, "stm32h743");
+        assert_eq!(Part::by_name("STM32F407").unwrap().ram, 128 * 1024);
+        assert!(Part::by_name("z80").is_err());
+        assert_eq!(Machine::by_name("mps2-an386").unwrap().cpu(), "Cortex-M4");
+        assert_eq!(Machine::NOMINAL_INSTRUCTIONS_PER_TICK, 40.0);
+    }
+}
