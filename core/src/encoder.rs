@@ -385,12 +385,6 @@ impl<'a> Encoder<'a> {
         let (top, left) = crop.unwrap_or((c, c));
         let mut k = F32EncoderKernels::new(img, self.image_params);
         encode_image(img, &mut k, frame, top, left, image, act, coords)?;
-        match k.remaining() {
-            0 => Ok(()),
-            left => Err(Error::Params {
-                expected: 0,
-                got: left,
-            }),
-        }
+        crate::error::check_consumed(k.remaining())
     }
 }

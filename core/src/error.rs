@@ -126,6 +126,18 @@ pub(crate) fn check_scratch(got: usize, needed: usize) -> Result<(), Error> {
     }
 }
 
+/// A forward pass must read its parameters to the end: a leftover means the graph and the
+/// stored layout diverged.
+pub(crate) fn check_consumed(left: usize) -> Result<(), Error> {
+    match left {
+        0 => Ok(()),
+        left => Err(Error::Params {
+            expected: 0,
+            got: left,
+        }),
+    }
+}
+
 impl From<ConfigError> for Error {
     fn from(e: ConfigError) -> Self {
         Error::Config(e)

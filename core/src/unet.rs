@@ -685,13 +685,6 @@ impl<'a> Unet<'a> {
             act,
             cond,
         )?;
-        // The graph and the tensor list come from one definition; a leftover means they diverged.
-        match k.remaining() {
-            0 => Ok(()),
-            left => Err(Error::Params {
-                expected: 0,
-                got: left,
-            }),
-        }
+        crate::error::check_consumed(k.remaining())
     }
 }

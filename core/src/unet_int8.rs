@@ -474,13 +474,7 @@ impl<'a> Int8Unet<'a> {
             act,
             cond,
         )?;
-        match k.remaining() {
-            0 => Ok(()),
-            left => Err(Error::Params {
-                expected: 0,
-                got: left,
-            }),
-        }
+        crate::error::check_consumed(k.remaining())
     }
 }
 

@@ -100,6 +100,38 @@ pub fn conv1d(
     });
 }
 
+/// Walks a transposed convolution's taps: input `s` of channel `i` reaches output
+/// `t = s * stride + kk - padding` of channel `o` through weight `(i, o, kk)`, whose index is
+/// passed first. Shared by the f32 and the int8 kernels.
+#[inline(always)]
+pub(crate) fn for_each_transposed_tap(
+    spec: Conv1dSpec,
+    len_in: usize,
+    mut f: impl FnMut(usize, usize, usize, usize, usize),
+) {
+    let len_out = spec.transposed_out_len(len_in);
+    let Conv1dSpec {
+        c_in,
+        c_out,
+        kernel,
+        stride,
+        padding,
+    } = spec;
+    for i in 0..c_in {
+        for o in 0..c_out {
+            for kk in 0..kernel {
+                let wi = (i * c_out + o) * kernel + kk;
+                for s in 0..len_in {
+                    let t = s * stride + kk;
+                    if t >= padding && t - padding < len_out {
+                        f(wi, i, o, s, t - padding);
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// `y (c_out, out_len) = conv_transpose1d(x (c_in, len_in)) + bias`. Weights `(c_in, c_out, kernel)`.
 pub fn conv_transpose1d(
     spec: Conv1dSpec,
@@ -110,30 +142,10 @@ pub fn conv_transpose1d(
     y: &mut [f32],
 ) {
     let len_out = spec.transposed_out_len(len_in);
-    let Conv1dSpec {
-        c_in,
-        c_out,
-        kernel,
-        stride,
-        padding,
-    } = spec;
-    for o in 0..c_out {
+    for o in 0..spec.c_out {
         y[o * len_out..(o + 1) * len_out].fill(b.get(o));
     }
-    for i in 0..c_in {
-        let xi = &x[i * len_in..(i + 1) * len_in];
-        for o in 0..c_out {
-            let yo = &mut y[o * len_out..(o + 1) * len_out];
-            for kk in 0..kernel {
-                let wv = w.get((i * c_out + o) * kernel + kk);
-                // Input s writes output t = s * stride + kk - padding.
-                for (s, &xv) in xi.iter().enumerate() {
-                    let t = s * stride + kk;
-                    if t >= padding && t - padding < len_out {
-                        yo[t - padding] += wv * xv;
-                    }
-                }
-            }
-        }
-    }
+    for_each_transposed_tap(spec, len_in, |wi, i, o, s, t| {
+        y[o * len_out + t] += w.get(wi) * x[i * len_in + s];
+    });
 }

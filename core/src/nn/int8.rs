@@ -6,7 +6,7 @@
 //! point; the accumulator of output channel `o` is `bias[o] + sum w (x - zp_x)`, whose real value
 //! is `acc * s_x * s_w[o]`.
 
-use super::conv::{for_each_tap, Conv1dSpec};
+use super::conv::{for_each_tap, for_each_transposed_tap, Conv1dSpec};
 use super::F32Slice;
 use crate::quant::requantize;
 
@@ -101,31 +101,12 @@ pub fn conv_transpose1d_s8(
     acc: &mut [i32],
 ) {
     let len_out = spec.transposed_out_len(len_in);
-    let Conv1dSpec {
-        c_in,
-        c_out,
-        kernel,
-        stride,
-        padding,
-    } = spec;
-    for o in 0..c_out {
+    for o in 0..spec.c_out {
         acc[o * len_out..(o + 1) * len_out].fill(bias.get(o));
     }
-    for i in 0..c_in {
-        let xi = &x[i * len_in..(i + 1) * len_in];
-        for o in 0..c_out {
-            let ao = &mut acc[o * len_out..(o + 1) * len_out];
-            for kk in 0..kernel {
-                let wv = w.get((i * c_out + o) * kernel + kk);
-                for (s, &xv) in xi.iter().enumerate() {
-                    let t = s * stride + kk;
-                    if t >= padding && t - padding < len_out {
-                        ao[t - padding] += wv * (xv as i32 - zp_x);
-                    }
-                }
-            }
-        }
-    }
+    for_each_transposed_tap(spec, len_in, |wi, i, o, s, t| {
+        acc[o * len_out + t] += w.get(wi) * (x[i * len_in + s] as i32 - zp_x);
+    });
 }
 
 /// `acc = bias + W (x - zp_x)`, weights `(out, in)` int8 (a Linear layer).

@@ -179,12 +179,28 @@ pub fn run(
             if model.header().unet_weights == WeightFormat::Int8 {
                 let policy = Int8Policy::new(&model).with_context(no_encoder)?;
                 let (frames, low) = observation(&input, policy.n_obs(), policy.encoder().config())?;
-                return sample_int8(&model, &policy, &frames, &low, steps, scheduler, seed);
+                return sample_policy(
+                    &model,
+                    AnyPolicy::Int8(&policy),
+                    &frames,
+                    &low,
+                    steps,
+                    scheduler,
+                    seed,
+                    trace_path,
+                );
             }
             let policy = Policy::new(&model).with_context(no_encoder)?;
             let (frames, low) = observation(&input, policy.n_obs(), policy.encoder().config())?;
             return sample_policy(
-                &model, &policy, &frames, &low, steps, scheduler, seed, trace_path,
+                &model,
+                AnyPolicy::F32(&policy),
+                &frames,
+                &low,
+                steps,
+                scheduler,
+                seed,
+                trace_path,
             );
         }
     };
@@ -263,55 +279,16 @@ impl Observer for Recorder<'_> {
     }
 }
 
-/// An int8 model's policy on one observation (no trace: the int8 path has no f32 steps to show).
-fn sample_int8(
-    model: &Model<'_>,
-    policy: &Int8Policy<'_>,
-    frames: &[u8],
-    low: &[f32],
-    steps: u32,
-    scheduler: SchedulerArg,
-    seed: u64,
-) -> Result<()> {
-    if let Some(i) = low.iter().position(|v| !v.is_finite()) {
-        bail!("low-dim observation value {i} is not finite");
-    }
-    let (kind, name) = kind_of(scheduler);
-    let n = model.header().unet.action_len();
-    let mut unnorm = vec![0.0; n];
-    let need = policy.scratch_len();
-    let (mut f, mut b, mut w) = (
-        vec![0.0; need.f32],
-        vec![0i8; need.i8],
-        vec![0i32; need.i32],
-    );
-    let obs = Observation {
-        frames,
-        low_dim: low,
-    };
-    policy.act(
-        &obs,
-        SamplerConfig { kind, steps },
-        &mut GaussianRng::new(seed),
-        &mut (),
-        &mut unnorm,
-        &mut f,
-        &mut b,
-        &mut w,
-    )?;
-    let mut actions = unnorm.clone();
-    model.action_normalizer().normalize(&mut actions);
-    let trace = Trace {
-        scheduler: name,
-        steps: Vec::new(),
-    };
-    report(model, name, steps, seed, &actions, &unnorm, None, &trace)
+/// The policy of an f32 or an int8 model.
+enum AnyPolicy<'p, 'a> {
+    F32(&'p Policy<'a>),
+    Int8(&'p Int8Policy<'a>),
 }
 
 #[allow(clippy::too_many_arguments)]
 fn sample_policy(
     model: &Model<'_>,
-    policy: &Policy<'_>,
+    policy: AnyPolicy<'_, '_>,
     frames: &[u8],
     low: &[f32],
     steps: u32,
@@ -325,7 +302,6 @@ fn sample_policy(
     let (kind, name) = kind_of(scheduler);
     let n = model.header().unet.action_len();
     let mut unnorm = vec![0.0; n];
-    let mut scratch = vec![0.0; policy.scratch_len()];
     let mut trace = Trace {
         scheduler: name,
         steps: Vec::new(),
@@ -335,14 +311,39 @@ fn sample_policy(
         frames,
         low_dim: low,
     };
-    policy.act(
-        &obs,
-        SamplerConfig { kind, steps },
-        &mut GaussianRng::new(seed),
-        &mut recorder,
-        &mut unnorm,
-        &mut scratch,
-    )?;
+    let sampler = SamplerConfig { kind, steps };
+    let mut rng = GaussianRng::new(seed);
+    match policy {
+        AnyPolicy::F32(p) => {
+            let mut scratch = vec![0.0; p.scratch_len()];
+            p.act(
+                &obs,
+                sampler,
+                &mut rng,
+                &mut recorder,
+                &mut unnorm,
+                &mut scratch,
+            )?
+        }
+        AnyPolicy::Int8(p) => {
+            let need = p.scratch_len();
+            let (mut f, mut b, mut w) = (
+                vec![0.0; need.f32],
+                vec![0i8; need.i8],
+                vec![0i32; need.i32],
+            );
+            p.act(
+                &obs,
+                sampler,
+                &mut rng,
+                &mut recorder,
+                &mut unnorm,
+                &mut f,
+                &mut b,
+                &mut w,
+            )?
+        }
+    }
     let mut actions = unnorm.clone();
     let norm = model.action_normalizer();
     norm.normalize(&mut actions);
