@@ -9,7 +9,8 @@
 //!   shift per channel, TFLite's double rounding);
 //! - Mish is a 256-entry int8 table per block;
 //! - GroupNorm, the FiLM modulation, residual sums and skip concatenation read the int32
-//!   accumulators or int8 tensors as f32 (one multiply each), compute in f32 and quantize: they
+//!   accumulators or int8 tensors as f32 (one multiply each, no f32 copy of the tensor),
+//!   compute in f32 and quantize: they
 //!   need per-group statistics or sums of tensors on different scales, cost O(C L) against the
 //!   convolutions' O(C² k L), and stay exact enough in f32 where a fixed-point version would
 //!   need extra rescaling passes;
@@ -31,8 +32,8 @@
 use crate::config::UnetConfig;
 use crate::error::{check_scratch, Error};
 use crate::nn::{
-    self, apply_table, conv1d_s8, conv_transpose1d_s8, dequantize_channels, linear_s8,
-    requantize_channels, Conv1dSpec, F32Slice, I32Slice, I8Slice,
+    self, apply_table, conv1d_s8, conv_transpose1d_s8, dequantize_channels, group_norm_acc,
+    linear_s8, requantize_channels, Conv1dSpec, F32Slice, I32Slice, I8Slice,
 };
 use crate::params::{for_each_unet_layer, Layer};
 use crate::quant::QParams;
@@ -115,8 +116,6 @@ pub fn int8_blob_len(cfg: &UnetConfig) -> usize {
 pub struct Int8Scratch<'s> {
     /// int32 accumulators, [`UnetConfig::max_activation_len`] values.
     pub acc: &'s mut [i32],
-    /// f32 staging for GroupNorm and sums, [`UnetConfig::max_activation_len`] values.
-    pub real: &'s mut [f32],
     /// The quantized FiLM condition, [`UnetConfig::cond_dim`] values.
     pub cond: &'s mut [i8],
 }
@@ -203,12 +202,10 @@ impl UnetKernels for Int8Kernels<'_, '_> {
         let beta = self.blob.f32s(c_out)?;
         let table = self.blob.i8s(TABLE_LEN)?;
         let n = c_out * len;
-        let (acc, real) = (&mut self.s.acc[..n], &mut self.s.real[..n]);
+        let acc = &mut self.s.acc[..n];
         conv1d_s8(spec, &x[..c_in * len], len, xq.zero_point, w, bias, acc);
-        dequantize_channels(acc, len, scale, real);
-        nn::group_norm_act(real, c_out, len, groups, gamma, beta, |v| v);
         let y = &mut y[..n];
-        quantize_into(pre, real, y);
+        group_norm_acc(acc, scale, c_out, len, groups, gamma, beta, |v| v, pre, y);
         apply_table(y, table);
         Ok(out)
     }
@@ -277,11 +274,10 @@ impl UnetKernels for Int8Kernels<'_, '_> {
         let w = self.blob.i8s(c_out * c_in)?;
         let bias = self.blob.i32s(c_out)?;
         let scale = self.blob.f32s(c_out)?;
-        let (acc, real) = (&mut self.s.acc[..n], &mut self.s.real[..n]);
+        let acc = &mut self.s.acc[..n];
         conv1d_s8(spec, &x[..c_in * len], len, xq.zero_point, w, bias, acc);
-        dequantize_channels(acc, len, scale, real);
-        for (yv, &r) in y.iter_mut().zip(real.iter()) {
-            *yv = out.quantize(yq.dequantize(*yv) + r);
+        for (i, (yv, &a)) in y.iter_mut().zip(acc.iter()).enumerate() {
+            *yv = out.quantize(yq.dequantize(*yv) + a as f32 * scale.get(i / len));
         }
         Ok(out)
     }
@@ -401,7 +397,7 @@ pub struct Int8ScratchLen {
     pub act: usize,
     /// int32 accumulators.
     pub acc: usize,
-    /// f32: the condition buffers plus the GroupNorm staging.
+    /// f32: the condition buffers ([`UnetConfig::cond_scratch_len`]).
     pub real: usize,
     /// int8 FiLM condition.
     pub cond: usize,
@@ -431,7 +427,7 @@ impl<'a> Int8Unet<'a> {
         Int8ScratchLen {
             act: self.cfg.activation_scratch_len(),
             acc: m,
-            real: m + self.cfg.cond_scratch_len(),
+            real: self.cfg.cond_scratch_len(),
             cond: self.cfg.cond_dim(),
         }
     }
@@ -454,16 +450,7 @@ impl<'a> Int8Unet<'a> {
         check_scratch(acc.len(), need.acc)?;
         check_scratch(real.len(), need.real)?;
         check_scratch(cond8.len(), need.cond)?;
-        let m = self.cfg.max_activation_len();
-        let (staging, cond) = real.split_at_mut(m);
-        let mut k = Int8Kernels::new(
-            self.blob,
-            Int8Scratch {
-                acc,
-                real: staging,
-                cond: cond8,
-            },
-        );
+        let mut k = Int8Kernels::new(self.blob, Int8Scratch { acc, cond: cond8 });
         forward(
             &self.cfg,
             &mut k,
@@ -472,7 +459,7 @@ impl<'a> Int8Unet<'a> {
             global_cond,
             eps,
             act,
-            cond,
+            real,
         )?;
         crate::error::check_consumed(k.remaining())
     }

@@ -19,6 +19,44 @@ pub(crate) fn valid_range(
     (lo, hi.max(lo))
 }
 
+/// Walks a square 2-D convolution's taps row by row: for weight index `wi` of `(o, i, ky, kx)`
+/// and each output row, `f(wi, y_start, x_start, n)` adds `w[wi] * x[x_start + j * stride]` to
+/// `y[y_start + j]` for `j < n` (only in-bounds inputs: zero padding adds nothing). Output
+/// channel `o` is visited in full before `o + 1`. Shared by the f32 and the int8 kernels.
+#[inline(always)]
+pub(crate) fn for_each_tap_row(
+    g: Conv2dGeom,
+    s_in: usize,
+    mut f: impl FnMut(usize, usize, usize, usize),
+) {
+    let s_out = g.out_size(s_in);
+    let (plane_in, plane_out, k) = (s_in * s_in, s_out * s_out, g.kernel);
+    for o in 0..g.c_out {
+        for i in 0..g.c_in {
+            for ky in 0..k {
+                let (oy_lo, oy_hi) = valid_range(ky, g.stride, g.padding, s_in, s_out);
+                for kx in 0..k {
+                    let wi = ((o * g.c_in + i) * k + ky) * k + kx;
+                    let (ox_lo, ox_hi) = valid_range(kx, g.stride, g.padding, s_in, s_out);
+                    if ox_lo >= ox_hi {
+                        continue;
+                    }
+                    for oy in oy_lo..oy_hi {
+                        let iy = oy * g.stride + ky - g.padding;
+                        let ix = ox_lo * g.stride + kx - g.padding;
+                        f(
+                            wi,
+                            o * plane_out + oy * s_out + ox_lo,
+                            i * plane_in + iy * s_in + ix,
+                            ox_hi - ox_lo,
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// `y (c_out, s_out, s_out) = conv2d(x (c_in, s_in, s_in)) + bias` on square maps.
 /// Weights `(c_out, c_in, k, k)`; zero padding.
 pub fn conv2d(
@@ -30,42 +68,30 @@ pub fn conv2d(
     y: &mut [f32],
 ) {
     let s_out = g.out_size(s_in);
-    let plane_in = s_in * s_in;
     let plane_out = s_out * s_out;
-    let k = g.kernel;
     for o in 0..g.c_out {
-        let yo = &mut y[o * plane_out..(o + 1) * plane_out];
-        yo.fill(bias.map_or(0.0, |b| b.get(o)));
-        for i in 0..g.c_in {
-            let xi = &x[i * plane_in..(i + 1) * plane_in];
-            for ky in 0..k {
-                let (oy_lo, oy_hi) = valid_range(ky, g.stride, g.padding, s_in, s_out);
-                for kx in 0..k {
-                    let wv = w.get(((o * g.c_in + i) * k + ky) * k + kx);
-                    let (ox_lo, ox_hi) = valid_range(kx, g.stride, g.padding, s_in, s_out);
-                    for oy in oy_lo..oy_hi {
-                        let iy = oy * g.stride + ky - g.padding;
-                        let row_in = &xi[iy * s_in..(iy + 1) * s_in];
-                        let row_out = &mut yo[oy * s_out..(oy + 1) * s_out];
-                        for ox in ox_lo..ox_hi {
-                            row_out[ox] += wv * row_in[ox * g.stride + kx - g.padding];
-                        }
-                    }
-                }
-            }
-        }
+        y[o * plane_out..(o + 1) * plane_out].fill(bias.map_or(0.0, |b| b.get(o)));
     }
+    let stride = g.stride;
+    for_each_tap_row(g, s_in, |wi, ys, xs, n| {
+        let wv = w.get(wi);
+        for (j, yv) in y[ys..ys + n].iter_mut().enumerate() {
+            *yv += wv * x[xs + j * stride];
+        }
+    });
 }
 
-/// `MaxPool2d(3, stride 2, padding 1)` on `channels` square maps of side `s_in`.
-pub fn max_pool_3s2(x: &[f32], channels: usize, s_in: usize, y: &mut [f32]) {
+/// `MaxPool2d(3, stride 2, padding 1)` on `channels` square maps of side `s_in` (f32, or int8
+/// codes: the maximum commutes with a monotonic quantization).
+pub fn max_pool_3s2<T: Copy + PartialOrd>(x: &[T], channels: usize, s_in: usize, y: &mut [T]) {
     let s_out = (s_in + 2 - 3) / 2 + 1;
     for c in 0..channels {
         let xc = &x[c * s_in * s_in..(c + 1) * s_in * s_in];
         let yc = &mut y[c * s_out * s_out..(c + 1) * s_out * s_out];
         for oy in 0..s_out {
             for ox in 0..s_out {
-                let mut m = f32::NEG_INFINITY;
+                // The centre tap (2 oy, 2 ox) is always inside; padding never wins a max.
+                let mut m = xc[(oy * 2).min(s_in - 1) * s_in + (ox * 2).min(s_in - 1)];
                 for ky in 0..3 {
                     let iy = (oy * 2 + ky).wrapping_sub(1);
                     if iy >= s_in {
@@ -73,8 +99,8 @@ pub fn max_pool_3s2(x: &[f32], channels: usize, s_in: usize, y: &mut [f32]) {
                     }
                     for kx in 0..3 {
                         let ix = (ox * 2 + kx).wrapping_sub(1);
-                        if ix < s_in {
-                            m = m.max(xc[iy * s_in + ix]);
+                        if ix < s_in && xc[iy * s_in + ix] > m {
+                            m = xc[iy * s_in + ix];
                         }
                     }
                 }

@@ -7,8 +7,11 @@
 //! is `acc * s_x * s_w[o]`.
 
 use super::conv::{for_each_tap, for_each_transposed_tap, Conv1dSpec};
+use super::conv2d::for_each_tap_row;
 use super::F32Slice;
+use crate::config::Conv2dGeom;
 use crate::quant::requantize;
+use crate::quant::QParams;
 
 /// A view of int8 values in a byte slice (weights in flash).
 #[derive(Clone, Copy, Debug)]
@@ -118,6 +121,90 @@ pub fn linear_s8(x: &[i8], zp_x: i32, w: I8Slice<'_>, bias: I32Slice<'_>, acc: &
             s += w.get(o * n + i) * (xv as i32 - zp_x);
         }
         *a = s;
+    }
+}
+
+/// `acc (c_out, s_out, s_out) = bias + conv2d(x - zp_x)` on square maps, weights
+/// `(c_out, c_in, k, k)` int8.
+pub fn conv2d_s8(
+    g: Conv2dGeom,
+    x: &[i8],
+    s_in: usize,
+    zp_x: i32,
+    w: I8Slice<'_>,
+    bias: I32Slice<'_>,
+    acc: &mut [i32],
+) {
+    let s_out = g.out_size(s_in);
+    let plane = s_out * s_out;
+    for o in 0..g.c_out {
+        acc[o * plane..(o + 1) * plane].fill(bias.get(o));
+    }
+    let stride = g.stride;
+    for_each_tap_row(g, s_in, |wi, ys, xs, n| {
+        let wv = w.get(wi);
+        for (j, a) in acc[ys..ys + n].iter_mut().enumerate() {
+            *a += wv * (x[xs + j * stride] as i32 - zp_x);
+        }
+    });
+}
+
+/// GroupNorm (PyTorch semantics, as [`super::group_norm_act`]) over the real values of
+/// channel-major accumulators (`acc * scale[c]`), then `act`, quantized to `outq` into `out`.
+#[allow(clippy::too_many_arguments)]
+pub fn group_norm_acc(
+    acc: &[i32],
+    scale: F32Slice<'_>,
+    channels: usize,
+    len: usize,
+    groups: usize,
+    gamma: F32Slice<'_>,
+    beta: F32Slice<'_>,
+    act: impl Fn(f32) -> f32,
+    outq: QParams,
+    out: &mut [i8],
+) {
+    let per_group = channels / groups;
+    let n = (per_group * len) as f32;
+    for g in 0..groups {
+        let span = g * per_group * len..(g + 1) * per_group * len;
+        let real = |i: usize| acc[i] as f32 * scale.get(i / len);
+        let mean = span.clone().map(real).sum::<f32>() / n;
+        let var = span
+            .clone()
+            .map(|i| (real(i) - mean) * (real(i) - mean))
+            .sum::<f32>()
+            / n;
+        let inv = 1.0 / libm::sqrtf(var + 1e-5);
+        for ci in 0..per_group {
+            let c = g * per_group + ci;
+            let a = gamma.get(c) * inv;
+            let b = beta.get(c) - mean * a;
+            for i in c * len..(c + 1) * len {
+                out[i] = outq.quantize(act(real(i) * a + b));
+            }
+        }
+    }
+}
+
+/// Spatial softmax of `k` int8 maps of side `s` (encoded `q`): the weights
+/// `exp((x - max) s_x)` come from `table[max_code - code]` (256 entries, `exp(-d s_x)`), then
+/// the expected `(x, y)` on a `[-1, 1]` grid, as [`super::spatial_softmax`].
+pub fn spatial_softmax_s8(x: &[i8], k: usize, s: usize, table: F32Slice<'_>, out: &mut [f32]) {
+    let step = if s > 1 { 2.0 / (s - 1) as f32 } else { 0.0 };
+    let pos = |i: usize| if s > 1 { -1.0 + step * i as f32 } else { 0.0 };
+    for (kk, xy) in out.chunks_exact_mut(2).enumerate().take(k) {
+        let map = &x[kk * s * s..(kk + 1) * s * s];
+        let m = map.iter().copied().max().unwrap_or(0) as i32;
+        let (mut sum, mut ex, mut ey) = (0.0f32, 0.0f32, 0.0f32);
+        for (i, &v) in map.iter().enumerate() {
+            let e = table.get((m - v as i32) as usize);
+            sum += e;
+            ex += e * pos(i % s);
+            ey += e * pos(i / s);
+        }
+        xy[0] = ex / sum;
+        xy[1] = ey / sum;
     }
 }
 
