@@ -16,6 +16,9 @@ use crate::unet::ParamStream;
 /// Activations are channel-major `(channels, side, side)`.
 pub trait EncoderKernels {
     type Act: Copy;
+    /// Encoding of one activation tensor (`()` in f32), passed in and returned like the
+    /// U-Net's ([`crate::unet::UnetKernels::Q`]).
+    type Q: Copy + Default;
     /// Rewinds the parameter stream to the first trunk layer.
     fn rewind(&mut self);
     /// Copies the `crop x crop` window at `(top, left)` of a `u8` HWC frame of side
@@ -29,27 +32,44 @@ pub trait EncoderKernels {
         top: usize,
         left: usize,
         x: &mut [Self::Act],
-    );
+    ) -> Result<Self::Q, Error>;
     /// `Conv2d -> GroupNorm(C / 16) -> ReLU (if relu)`; the conv has a bias when `bias`.
+    #[allow(clippy::too_many_arguments)]
     fn conv_norm(
         &mut self,
         x: &[Self::Act],
+        xq: Self::Q,
         g: Conv2dGeom,
         s_in: usize,
         y: &mut [Self::Act],
         bias: bool,
         relu: bool,
-    ) -> Result<(), Error>;
+    ) -> Result<Self::Q, Error>;
     /// `MaxPool2d(3, stride 2, padding 1)`.
-    fn max_pool(&mut self, x: &[Self::Act], channels: usize, s_in: usize, y: &mut [Self::Act]);
+    fn max_pool(
+        &mut self,
+        x: &[Self::Act],
+        xq: Self::Q,
+        channels: usize,
+        s_in: usize,
+        y: &mut [Self::Act],
+    ) -> Self::Q;
     /// `y = ReLU(y + shortcut)` over the first `n` elements.
-    fn add_relu(&mut self, y: &mut [Self::Act], shortcut: &[Self::Act], n: usize);
+    fn add_relu(
+        &mut self,
+        y: &mut [Self::Act],
+        yq: Self::Q,
+        shortcut: &[Self::Act],
+        sq: Self::Q,
+        n: usize,
+    ) -> Result<Self::Q, Error>;
     /// `Conv2d(C, K, 1)` into `maps`, spatial softmax into `coords` (`2 K`), then
     /// `ReLU(Linear(2 K, feature_dim))` into `out`.
     #[allow(clippy::too_many_arguments)]
     fn head(
         &mut self,
         x: &[Self::Act],
+        xq: Self::Q,
         channels: usize,
         side: usize,
         maps: &mut [Self::Act],
@@ -97,7 +117,7 @@ pub fn encode_image<K: EncoderKernels>(
     let m = img.max_activation_len();
     let (mut x, rest) = act.split_at_mut(m);
     let (mut y, rest) = rest.split_at_mut(m);
-    k.load_crop(frame, fs, crop, top, left, &mut x[..3 * crop * crop]);
+    let mut xq = k.load_crop(frame, fs, crop, top, left, &mut x[..3 * crop * crop])?;
     let mut side = crop;
     let mut ch = 3;
     let maps = match &img.trunk {
@@ -114,7 +134,7 @@ pub fn encode_image<K: EncoderKernels>(
                     stride: s as usize,
                     padding: *kernel_size as usize / 2,
                 };
-                k.conv_norm(x, g, side, y, true, true)?;
+                xq = k.conv_norm(x, xq, g, side, y, true, true)?;
                 core::mem::swap(&mut x, &mut y);
                 side = g.out_size(side);
                 ch = g.c_out;
@@ -130,9 +150,9 @@ pub fn encode_image<K: EncoderKernels>(
                 stride: 2,
                 padding: 3,
             };
-            k.conv_norm(x, stem, side, y, false, true)?;
+            let yq = k.conv_norm(x, xq, stem, side, y, false, true)?;
             side = stem.out_size(side);
-            k.max_pool(y, 64, side, x);
+            xq = k.max_pool(y, yq, 64, side, x);
             side = resnet_pool_out(side);
             ch = 64;
             for &(w, stride) in RESNET18_STAGES.iter() {
@@ -147,13 +167,13 @@ pub fn encode_image<K: EncoderKernels>(
                         padding: 1,
                     };
                     let out_side = g1.out_size(side);
-                    k.conv_norm(x, g1, side, h, false, true)?;
+                    let hq = k.conv_norm(x, xq, g1, side, h, false, true)?;
                     let g2 = Conv2dGeom {
                         c_in: w,
                         stride: 1,
                         ..g1
                     };
-                    k.conv_norm(h, g2, out_side, y, false, false)?;
+                    let yq = k.conv_norm(h, hq, g2, out_side, y, false, false)?;
                     let n = w * out_side * out_side;
                     if s != 1 || ch != w {
                         let gd = Conv2dGeom {
@@ -161,10 +181,10 @@ pub fn encode_image<K: EncoderKernels>(
                             padding: 0,
                             ..g1
                         };
-                        k.conv_norm(x, gd, side, h, false, false)?;
-                        k.add_relu(y, h, n);
+                        let dq = k.conv_norm(x, xq, gd, side, h, false, false)?;
+                        xq = k.add_relu(y, yq, h, dq, n)?;
                     } else {
-                        k.add_relu(y, x, n);
+                        xq = k.add_relu(y, yq, x, xq, n)?;
                     }
                     core::mem::swap(&mut x, &mut y);
                     side = out_side;
@@ -174,7 +194,7 @@ pub fn encode_image<K: EncoderKernels>(
             maps
         }
     };
-    k.head(x, ch, side, maps, coords, out)
+    k.head(x, xq, ch, side, maps, coords, out)
 }
 
 /// Activation elements [`encode_image`] needs (trunk buffers and keypoint maps).
@@ -187,33 +207,91 @@ pub fn image_act_scratch_len(img: &ImageEncoderConfig) -> usize {
     bufs * img.max_activation_len() + img.keypoints as usize * s * s
 }
 
-/// The f32 encoder kernel set over weights read in place.
+/// What the f32 encoder kernels computed at one quantization site, with the layer's
+/// parameters and its inputs' ids (`Q`, assigned by the observer), in forward order (see
+/// [`crate::unet::Site`]).
 #[derive(Clone, Copy, Debug)]
-pub struct F32EncoderKernels<'a> {
+pub enum EncoderSite<'e, Q> {
+    /// The cropped, scaled frame.
+    Crop { out: &'e [f32] },
+    /// A trunk conv with its GroupNorm (and ReLU): the block's output.
+    ConvNorm {
+        input: Q,
+        geom: Conv2dGeom,
+        w: F32Slice<'e>,
+        b: Option<F32Slice<'e>>,
+        gamma: F32Slice<'e>,
+        beta: F32Slice<'e>,
+        out: &'e [f32],
+    },
+    /// A max pool (its output is encoded like its input).
+    Pool { input: Q },
+    /// A residual `ReLU(y + shortcut)`.
+    AddRelu { y: Q, shortcut: Q, out: &'e [f32] },
+    /// The keypoint conv (its maps before the softmax) and the Linear after the softmax.
+    Head {
+        input: Q,
+        w: F32Slice<'e>,
+        b: F32Slice<'e>,
+        maps: &'e [f32],
+        fc_w: F32Slice<'e>,
+        fc_b: F32Slice<'e>,
+    },
+}
+
+/// Receives every [`EncoderSite`] of an f32 encoder pass, in order.
+pub trait EncoderObserver {
+    const ACTIVE: bool = true;
+    type Q: Copy + Default;
+    fn site(&mut self, site: EncoderSite<'_, Self::Q>) -> Self::Q;
+}
+
+impl EncoderObserver for () {
+    const ACTIVE: bool = false;
+    type Q = ();
+    #[inline(always)]
+    fn site(&mut self, _: EncoderSite<'_, ()>) {}
+}
+
+/// The f32 encoder kernel set over weights read in place, optionally reporting its sites.
+#[derive(Debug)]
+pub struct F32EncoderKernels<'a, O: EncoderObserver = ()> {
     params: ParamStream<'a>,
     start: ParamStream<'a>,
     keypoints: usize,
     feature_dim: usize,
+    observer: O,
 }
 
 impl<'a> F32EncoderKernels<'a> {
     pub fn new(img: &ImageEncoderConfig, params: F32Slice<'a>) -> Self {
+        F32EncoderKernels::with_observer(img, params, ())
+    }
+}
+
+impl<'a, O: EncoderObserver> F32EncoderKernels<'a, O> {
+    pub fn with_observer(img: &ImageEncoderConfig, params: F32Slice<'a>, observer: O) -> Self {
         let s = ParamStream::new(params);
         F32EncoderKernels {
             params: s,
             start: s,
             keypoints: img.keypoints as usize,
             feature_dim: img.feature_dim as usize,
+            observer,
         }
     }
     /// Parameters the last pass left unread.
     pub fn remaining(&self) -> usize {
         self.params.remaining()
     }
+    pub fn into_observer(self) -> O {
+        self.observer
+    }
 }
 
-impl EncoderKernels for F32EncoderKernels<'_> {
+impl<O: EncoderObserver> EncoderKernels for F32EncoderKernels<'_, O> {
     type Act = f32;
+    type Q = O::Q;
 
     fn rewind(&mut self) {
         self.params = self.start;
@@ -227,7 +305,7 @@ impl EncoderKernels for F32EncoderKernels<'_> {
         top: usize,
         left: usize,
         x: &mut [f32],
-    ) {
+    ) -> Result<O::Q, Error> {
         for c in 0..3 {
             for yy in 0..crop {
                 let row = &frame[((top + yy) * frame_size + left) * 3..];
@@ -237,17 +315,19 @@ impl EncoderKernels for F32EncoderKernels<'_> {
                 }
             }
         }
+        Ok(self.observer.site(EncoderSite::Crop { out: x }))
     }
 
     fn conv_norm(
         &mut self,
         x: &[f32],
+        xq: O::Q,
         g: Conv2dGeom,
         s_in: usize,
         y: &mut [f32],
         bias: bool,
         relu: bool,
-    ) -> Result<(), Error> {
+    ) -> Result<O::Q, Error> {
         let w = self.params.take(g.c_out * g.c_in * g.kernel * g.kernel)?;
         let b = if bias {
             Some(self.params.take(g.c_out)?)
@@ -266,22 +346,51 @@ impl EncoderKernels for F32EncoderKernels<'_> {
         } else {
             nn::group_norm_act(y, g.c_out, plane, groups, gamma, beta, |v| v);
         }
-        Ok(())
+        Ok(self.observer.site(EncoderSite::ConvNorm {
+            input: xq,
+            geom: g,
+            w,
+            b,
+            gamma,
+            beta,
+            out: y,
+        }))
     }
 
-    fn max_pool(&mut self, x: &[f32], channels: usize, s_in: usize, y: &mut [f32]) {
+    fn max_pool(
+        &mut self,
+        x: &[f32],
+        xq: O::Q,
+        channels: usize,
+        s_in: usize,
+        y: &mut [f32],
+    ) -> O::Q {
         nn::max_pool_3s2(x, channels, s_in, y);
+        self.observer.site(EncoderSite::Pool { input: xq })
     }
 
-    fn add_relu(&mut self, y: &mut [f32], shortcut: &[f32], n: usize) {
+    fn add_relu(
+        &mut self,
+        y: &mut [f32],
+        yq: O::Q,
+        shortcut: &[f32],
+        sq: O::Q,
+        n: usize,
+    ) -> Result<O::Q, Error> {
         for (v, &s) in y[..n].iter_mut().zip(&shortcut[..n]) {
             *v = (*v + s).max(0.0);
         }
+        Ok(self.observer.site(EncoderSite::AddRelu {
+            y: yq,
+            shortcut: sq,
+            out: &y[..n],
+        }))
     }
 
     fn head(
         &mut self,
         x: &[f32],
+        xq: O::Q,
         channels: usize,
         side: usize,
         maps: &mut [f32],
@@ -301,12 +410,20 @@ impl EncoderKernels for F32EncoderKernels<'_> {
         let maps = &mut maps[..k * side * side];
         nn::conv2d(g, &x[..channels * side * side], side, w, Some(b), maps);
         nn::spatial_softmax(maps, k, side, coords);
-        let w = self.params.take(self.feature_dim * 2 * k)?;
-        let b = self.params.take(self.feature_dim)?;
-        nn::linear(coords, w, b, out);
+        let fc_w = self.params.take(self.feature_dim * 2 * k)?;
+        let fc_b = self.params.take(self.feature_dim)?;
+        nn::linear(coords, fc_w, fc_b, out);
         for v in out.iter_mut() {
             *v = v.max(0.0);
         }
+        self.observer.site(EncoderSite::Head {
+            input: xq,
+            w,
+            b,
+            maps,
+            fc_w,
+            fc_b,
+        });
         Ok(())
     }
 }
@@ -344,6 +461,20 @@ impl<'a> Encoder<'a> {
 
     pub fn config(&self) -> &EncoderConfig {
         &self.cfg
+    }
+
+    /// An encoder without parameters, never run (the f32 slot of an int8 policy).
+    pub(crate) fn empty(cfg: EncoderConfig) -> Self {
+        Encoder {
+            cfg,
+            obs_normalizer: None,
+            image_params: F32Slice::from_words(&[]),
+        }
+    }
+
+    /// The image encoder's parameters in forward order (after the low-dim normalizer).
+    pub fn image_params(&self) -> F32Slice<'a> {
+        self.image_params
     }
 
     /// The low-dim observation normalizer, if the policy has low-dim state.

@@ -60,6 +60,7 @@
 pub mod config;
 pub mod crc;
 pub mod encoder;
+pub mod encoder_int8;
 pub mod error;
 pub mod model_file;
 pub mod nn;

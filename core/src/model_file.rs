@@ -15,8 +15,10 @@
 //! ```
 //! The table must list exactly the tensors of [`crate::params::for_each_model_tensor`] for the
 //! header's configuration, in that order, contiguous from the start of the data section. In an
-//! int8 model (`unet_weights = Int8`) the U-Net's f32 tensors are replaced by one `I8` entry,
-//! `unet.int8`, the parameter blob of [`crate::unet_int8`].
+//! int8 model the U-Net's f32 tensors (`unet_weights = Int8`) are replaced by one `I8` entry,
+//! `unet.int8`, the parameter blob of [`crate::unet_int8`], and the image encoder's
+//! (`encoder_weights = Int8`) by `obs_encoder.int8` ([`crate::encoder_int8`]) after the f32
+//! low-dim normalizer.
 //! Bytes after `L` are ignored (flash past the end of the image).
 
 use core::fmt::Write as _;
@@ -30,7 +32,8 @@ use crate::error::{Error, ModelFileError};
 use crate::nn::F32Slice;
 use crate::normalizer::Normalizer;
 use crate::params::{
-    for_each_encoder_tensor, for_each_model_tensor, for_each_policy_tensor, Shape,
+    for_each_encoder_tensor, for_each_policy_tensor, for_each_unet_tensor, Layer, Param, Shape,
+    TensorName,
 };
 use crate::schedule::Schedule;
 use crate::unet::Unet;
@@ -41,6 +44,8 @@ pub const MAGIC: [u8; 4] = *b"CRWY";
 pub const FORMAT_VERSION: u16 = 3;
 /// Name of the int8 U-Net's parameter blob in the tensor table.
 pub const INT8_UNET_TENSOR: &str = "unet.int8";
+/// Name of the int8 image encoder's parameter blob.
+pub const INT8_ENCODER_TENSOR: &str = "obs_encoder.int8";
 /// Bytes of the fixed prelude before the postcard header.
 pub const PRELUDE_LEN: usize = 24;
 /// Alignment of the data section within the file.
@@ -59,6 +64,8 @@ pub struct Header {
     pub tensor_count: u32,
     /// How the U-Net's weights are stored.
     pub unet_weights: WeightFormat,
+    /// How the image encoder's weights are stored.
+    pub encoder_weights: WeightFormat,
 }
 
 /// Number format of the U-Net's stored weights.
@@ -191,6 +198,7 @@ impl<'a> Model<'a> {
                 encoder: None,
                 tensor_count: h.tensor_count,
                 unet_weights: WeightFormat::F32,
+                encoder_weights: WeightFormat::F32,
             };
             (header, t)
         } else if version == 2 {
@@ -203,6 +211,7 @@ impl<'a> Model<'a> {
                 encoder: h.encoder,
                 tensor_count: h.tensor_count,
                 unet_weights: WeightFormat::F32,
+                encoder_weights: WeightFormat::F32,
             };
             (header, t)
         } else {
@@ -258,18 +267,37 @@ impl<'a> Model<'a> {
             Ok(())
         };
         let h = &self.header;
-        match h.unet_weights {
-            WeightFormat::F32 => {
-                for_each_model_tensor(&h.unet, h.encoder.as_ref(), &mut |name, shape: Shape| {
-                    check(&name, DType::F32, shape)
-                })?
-            }
-            WeightFormat::Int8 => {
-                for_each_policy_tensor(&h.unet, h.encoder.as_ref(), &mut |name, shape: Shape| {
+        match (&h.encoder, h.encoder_weights) {
+            (Some(enc), WeightFormat::Int8) => {
+                for_each_policy_tensor(&h.unet, None, &mut |name, shape| {
                     check(&name, DType::F32, shape)
                 })?;
-                let n = crate::unet_int8::int8_blob_len(&h.unet) as u32;
-                check(&INT8_UNET_TENSOR, DType::I8, Shape::of([n as usize]))?;
+                let d = enc.low_dim as usize;
+                if d > 0 {
+                    for param in [Param::Weight, Param::Bias] {
+                        let name = TensorName {
+                            layer: Layer::ObsNormalizer,
+                            param,
+                        };
+                        check(&name, DType::F32, Shape::of([d]))?;
+                    }
+                }
+                if let Some(img) = &enc.image {
+                    let n = crate::encoder_int8::encoder_int8_blob_len(img);
+                    check(&INT8_ENCODER_TENSOR, DType::I8, Shape::of([n]))?;
+                }
+            }
+            (enc, _) => for_each_policy_tensor(&h.unet, enc.as_ref(), &mut |name, shape| {
+                check(&name, DType::F32, shape)
+            })?,
+        }
+        match h.unet_weights {
+            WeightFormat::F32 => {
+                for_each_unet_tensor(&h.unet, &mut |name, shape| check(&name, DType::F32, shape))?
+            }
+            WeightFormat::Int8 => {
+                let n = crate::unet_int8::int8_blob_len(&h.unet);
+                check(&INT8_UNET_TENSOR, DType::I8, Shape::of([n]))?;
             }
         }
         if index != self.header.tensor_count {
@@ -334,13 +362,49 @@ impl<'a> Model<'a> {
         n as usize
     }
 
-    /// The f32 observation encoder, if the model has one.
+    /// Bytes of the encoder's part of the data (after the action normalizer).
+    fn encoder_bytes(&self) -> usize {
+        match (&self.header.encoder, self.header.encoder_weights) {
+            (Some(enc), WeightFormat::Int8) => {
+                8 * enc.low_dim as usize
+                    + enc
+                        .image
+                        .as_ref()
+                        .map_or(0, crate::encoder_int8::encoder_int8_blob_len)
+            }
+            _ => 4 * self.encoder_len(),
+        }
+    }
+
+    /// The f32 observation encoder, if the model has one (an error if it is stored in int8).
     pub fn encoder(&self) -> Result<Option<Encoder<'a>>, Error> {
         let Some(enc) = &self.header.encoder else {
             return Ok(None);
         };
+        if self.header.encoder_weights != WeightFormat::F32 {
+            return Err(Error::WeightFormat {
+                stored: self.header.encoder_weights,
+            });
+        }
         let a = self.header.unet.action_dim as usize;
         Encoder::new(enc.clone(), self.f32s(2 * a, self.encoder_len())).map(Some)
+    }
+
+    /// The int8 observation encoder, if the model has one stored in int8.
+    pub fn int8_encoder(&self) -> Result<Option<crate::encoder_int8::Int8Encoder<'a>>, Error> {
+        let Some(enc) = &self.header.encoder else {
+            return Ok(None);
+        };
+        if self.header.encoder_weights != WeightFormat::Int8 {
+            return Err(Error::WeightFormat {
+                stored: self.header.encoder_weights,
+            });
+        }
+        let a = self.header.unet.action_dim as usize;
+        let d = enc.low_dim as usize;
+        let start = 8 * a;
+        let blob = &self.data[start + 8 * d..start + self.encoder_bytes()];
+        crate::encoder_int8::Int8Encoder::new(enc.clone(), self.f32s(2 * a, 2 * d), blob).map(Some)
     }
 
     /// The f32 U-Net over the parameters in the file (an error for an int8 model).
@@ -351,9 +415,11 @@ impl<'a> Model<'a> {
             });
         }
         let a = self.header.unet.action_dim as usize;
-        let start = 2 * a + self.encoder_len();
-        let n = self.data.len() / 4 - start;
-        Unet::new(self.header.unet.clone(), self.f32s(start, n))
+        let start = 8 * a + self.encoder_bytes();
+        Unet::new(
+            self.header.unet.clone(),
+            F32Slice::from_words(&self.data[start..]),
+        )
     }
 
     /// The int8 U-Net over the blob in the file (an error for an f32 model).
@@ -364,7 +430,7 @@ impl<'a> Model<'a> {
             });
         }
         let a = self.header.unet.action_dim as usize;
-        let start = 4 * (2 * a + self.encoder_len());
+        let start = 8 * a + self.encoder_bytes();
         crate::unet_int8::Int8Unet::new(self.header.unet.clone(), &self.data[start..])
     }
 
@@ -410,10 +476,15 @@ impl core::fmt::Display for WriteError {
 
 impl core::error::Error for WriteError {}
 
-fn blob_entry<'a>(blob: &[u8], index: usize, offset: usize) -> Result<TensorEntry<'a>, WriteError> {
+fn blob_entry<'a>(
+    name: &'a str,
+    blob: &[u8],
+    index: usize,
+    offset: usize,
+) -> Result<TensorEntry<'a>, WriteError> {
     let len = u32::try_from(blob.len()).map_err(|_| WriteError::TooLarge)?;
     Ok(TensorEntry {
-        name: INT8_UNET_TENSOR,
+        name,
         dtype: DType::I8,
         shape: heapless::Vec::from_slice(&[len]).map_err(|_| WriteError::BadTensor { index })?,
         offset: u32::try_from(offset).map_err(|_| WriteError::TooLarge)?,
@@ -445,7 +516,7 @@ fn entry_of<'a>(
 fn encode(
     header: &Header,
     tensors: &[TensorData<'_>],
-    blob: Option<&[u8]>,
+    blobs: &[(&str, &[u8])],
     out: &mut [u8],
     measure_only: bool,
 ) -> Result<usize, WriteError> {
@@ -466,8 +537,8 @@ fn encode(
         let b = postcard::to_slice(&e, &mut buf).map_err(|_| WriteError::BadTensor { index: i })?;
         put(b, &mut pos, out);
     }
-    if let Some(blob) = blob {
-        let e = blob_entry(blob, tensors.len(), offset)?;
+    for (i, (name, blob)) in blobs.iter().enumerate() {
+        let e = blob_entry(name, blob, tensors.len() + i, offset)?;
         offset += blob.len();
         let b = postcard::to_slice(&e, &mut buf).map_err(|_| WriteError::TooLarge)?;
         put(b, &mut pos, out);
@@ -489,8 +560,9 @@ fn encode(
             at += 4;
         }
     }
-    if let Some(blob) = blob {
+    for (_, blob) in blobs {
         out[at..at + blob.len()].copy_from_slice(blob);
+        at += blob.len();
     }
     out[0..4].copy_from_slice(&MAGIC);
     out[4..6].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
@@ -515,7 +587,12 @@ pub struct Configs<'c> {
 }
 
 impl Configs<'_> {
-    fn header(&self, n: usize, unet_weights: WeightFormat) -> Header {
+    fn header(
+        &self,
+        n: usize,
+        unet_weights: WeightFormat,
+        encoder_weights: WeightFormat,
+    ) -> Header {
         Header {
             unet: self.unet.clone(),
             schedule: self.schedule.clone(),
@@ -523,6 +600,7 @@ impl Configs<'_> {
             encoder: self.encoder.cloned(),
             tensor_count: n as u32,
             unet_weights,
+            encoder_weights,
         }
     }
 }
@@ -549,9 +627,9 @@ pub fn encoded_len_of(
     tensors: &[TensorData<'_>],
 ) -> Result<usize, WriteError> {
     encode(
-        &configs.header(tensors.len(), WeightFormat::F32),
+        &configs.header(tensors.len(), WeightFormat::F32, WeightFormat::F32),
         tensors,
-        None,
+        &[],
         &mut [],
         true,
     )
@@ -581,46 +659,83 @@ pub fn write_configs(
     tensors: &[TensorData<'_>],
     out: &mut [u8],
 ) -> Result<usize, WriteError> {
-    let header = configs.header(tensors.len(), WeightFormat::F32);
-    write_header(&header, tensors, None, out)
+    let header = configs.header(tensors.len(), WeightFormat::F32, WeightFormat::F32);
+    write_header(&header, tensors, &[], out)
 }
 
 fn write_header(
     header: &Header,
     tensors: &[TensorData<'_>],
-    blob: Option<&[u8]>,
+    blobs: &[(&str, &[u8])],
     out: &mut [u8],
 ) -> Result<usize, WriteError> {
-    let needed = encode(header, tensors, blob, &mut [], true)?;
+    let needed = encode(header, tensors, blobs, &mut [], true)?;
     if out.len() < needed {
         return Err(WriteError::BufferTooSmall {
             needed,
             got: out.len(),
         });
     }
-    let n = encode(header, tensors, blob, out, false)?;
+    let n = encode(header, tensors, blobs, out, false)?;
     Model::parse(&out[..n]).map_err(WriteError::Invalid)?;
     Ok(n)
+}
+
+/// The int8 blobs of a model: the U-Net's, and the image encoder's when it is int8 too.
+#[derive(Clone, Copy, Debug)]
+pub struct Int8Parts<'a> {
+    pub encoder: Option<&'a [u8]>,
+    pub unet: &'a [u8],
+}
+
+impl<'a> Int8Parts<'a> {
+    fn blobs(&self) -> heapless::Vec<(&'static str, &'a [u8]), 2> {
+        let mut v = heapless::Vec::new();
+        if let Some(e) = self.encoder {
+            let _ = v.push((INT8_ENCODER_TENSOR, e));
+        }
+        let _ = v.push((INT8_UNET_TENSOR, self.unet));
+        v
+    }
+    fn header(&self, configs: &Configs<'_>, f32_tensors: usize) -> Header {
+        let enc = if self.encoder.is_some() {
+            WeightFormat::Int8
+        } else {
+            WeightFormat::F32
+        };
+        let blobs = 1 + usize::from(self.encoder.is_some());
+        configs.header(f32_tensors + blobs, WeightFormat::Int8, enc)
+    }
 }
 
 /// Bytes [`write_int8`] needs.
 pub fn encoded_len_int8(
     configs: &Configs<'_>,
     tensors: &[TensorData<'_>],
-    blob: &[u8],
+    parts: Int8Parts<'_>,
 ) -> Result<usize, WriteError> {
-    let header = configs.header(tensors.len() + 1, WeightFormat::Int8);
-    encode(&header, tensors, Some(blob), &mut [], true)
+    encode(
+        &parts.header(configs, tensors.len()),
+        tensors,
+        &parts.blobs(),
+        &mut [],
+        true,
+    )
 }
 
-/// Writes an int8 model: `tensors` are the f32 ones before the U-Net (action normalizer and
-/// encoder, see [`crate::params::for_each_policy_tensor`]), `blob` the int8 U-Net.
+/// Writes an int8 model: `tensors` are the f32 ones the file keeps, in order (the action
+/// normalizer, then the encoder's f32 tensors, or only its low-dim normalizer when
+/// `parts.encoder` holds the int8 image encoder), followed by the blobs.
 pub fn write_int8(
     configs: &Configs<'_>,
     tensors: &[TensorData<'_>],
-    blob: &[u8],
+    parts: Int8Parts<'_>,
     out: &mut [u8],
 ) -> Result<usize, WriteError> {
-    let header = configs.header(tensors.len() + 1, WeightFormat::Int8);
-    write_header(&header, tensors, Some(blob), out)
+    write_header(
+        &parts.header(configs, tensors.len()),
+        tensors,
+        &parts.blobs(),
+        out,
+    )
 }

@@ -414,6 +414,14 @@ pub fn for_each_model_tensor<E>(
     f: &mut impl FnMut(TensorName, Shape) -> Result<(), E>,
 ) -> Result<(), E> {
     for_each_policy_tensor(cfg, encoder, f)?;
+    for_each_unet_tensor(cfg, f)
+}
+
+/// The U-Net's tensors in forward order (weight, then bias, of each layer).
+pub fn for_each_unet_tensor<E>(
+    cfg: &UnetConfig,
+    f: &mut impl FnMut(TensorName, Shape) -> Result<(), E>,
+) -> Result<(), E> {
     for_each_unet_layer(cfg, &mut |layer, w, b| pair(f, layer, w, b))
 }
 

@@ -1,9 +1,12 @@
 //! The whole policy as a controller runs it: observation -> encoder -> condition -> denoising
 //! loop -> unnormalized actions, with all memory in one caller-provided scratch slice.
 
+use crate::config::EncoderConfig;
 use crate::encoder::Encoder;
+use crate::encoder_int8::Int8Encoder;
 use crate::error::{check_len as check, check_scratch, Error};
 use crate::model_file::Model;
+use crate::model_file::WeightFormat;
 use crate::normalizer::Normalizer;
 use crate::rng::NoiseSource;
 use crate::sampler::{sample, sampler_scratch_len, Denoiser, Observer, SamplerConfig};
@@ -152,10 +155,29 @@ impl<'a> Policy<'a> {
     }
 }
 
-/// The policy of an int8 model: the f32 encoder, then the int8 U-Net
+/// The encoder of an int8 model: int8, or f32 when only the U-Net was quantized.
+#[derive(Clone, Debug)]
+pub enum Int8PolicyEncoder<'a> {
+    F32(Encoder<'a>),
+    Int8(Int8Encoder<'a>),
+}
+
+impl Int8PolicyEncoder<'_> {
+    pub fn config(&self) -> &EncoderConfig {
+        match self {
+            Int8PolicyEncoder::F32(e) => e.config(),
+            Int8PolicyEncoder::Int8(e) => e.config(),
+        }
+    }
+}
+
+/// The policy of an int8 model: the encoder (int8, or f32), then the int8 U-Net
 /// ([`crate::unet_int8`]) in the denoising loop.
 #[derive(Clone, Debug)]
 pub struct Int8Policy<'a> {
+    encoder: Int8PolicyEncoder<'a>,
+    /// Policy's schedule, normalizer and loop; its f32 encoder and U-Net slots are not run
+    /// when the encoder is int8.
     f32_parts: Policy<'a>,
     unet: Int8Unet<'a>,
 }
@@ -163,11 +185,11 @@ pub struct Int8Policy<'a> {
 /// Scratch of [`Int8Policy::act`], by element type.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Int8PolicyScratchLen {
-    /// f32: the condition, the sampler, the encoder (or the U-Net's f32 staging).
+    /// f32: the condition, the sampler, the encoder's f32 buffers, the U-Net's condition buffers.
     pub f32: usize,
-    /// The U-Net's int8 activations and quantized condition.
+    /// int8 activations of the encoder or the U-Net (they never run at once).
     pub i8: usize,
-    /// The U-Net's int32 accumulators.
+    /// int32 accumulators.
     pub i32: usize,
 }
 
@@ -180,21 +202,38 @@ impl Int8PolicyScratchLen {
 impl<'a> Int8Policy<'a> {
     /// The policy of an int8 model file (an error for an f32 one or one without an encoder).
     pub fn new(model: &Model<'a>) -> Result<Self, Error> {
-        let encoder = model.encoder()?.ok_or(Error::NoEncoder)?;
         let unet = model.int8_unet()?;
-        // The f32 parts share Policy's code; its U-Net slot is never run.
+        let header = model.header();
+        let cfg = header.encoder.clone().ok_or(Error::NoEncoder)?;
+        let encoder = match header.encoder_weights {
+            WeightFormat::F32 => Int8PolicyEncoder::F32(model.encoder()?.ok_or(Error::NoEncoder)?),
+            WeightFormat::Int8 => {
+                Int8PolicyEncoder::Int8(model.int8_encoder()?.ok_or(Error::NoEncoder)?)
+            }
+        };
         let f32_parts = Policy {
-            encoder,
+            encoder: match &encoder {
+                Int8PolicyEncoder::F32(e) => e.clone(),
+                Int8PolicyEncoder::Int8(_) => Encoder::empty(cfg),
+            },
             unet: Unet::empty(unet.config().clone()),
             schedule: model.schedule()?,
             action_normalizer: model.action_normalizer(),
-            n_obs: model.header().policy.n_obs_steps as usize,
+            n_obs: header.policy.n_obs_steps as usize,
         };
-        Ok(Int8Policy { f32_parts, unet })
+        Ok(Int8Policy {
+            encoder,
+            f32_parts,
+            unet,
+        })
     }
 
-    pub fn encoder(&self) -> &Encoder<'a> {
-        &self.f32_parts.encoder
+    pub fn encoder(&self) -> &Int8PolicyEncoder<'a> {
+        &self.encoder
+    }
+    /// The encoder's configuration.
+    pub fn encoder_config(&self) -> &EncoderConfig {
+        self.f32_parts.encoder.config()
     }
     pub fn unet(&self) -> &Int8Unet<'a> {
         &self.unet
@@ -213,13 +252,55 @@ impl<'a> Int8Policy<'a> {
     pub fn scratch_len(&self) -> Int8PolicyScratchLen {
         let u = self.unet.scratch_len();
         let cfg = self.unet.config();
-        Int8PolicyScratchLen {
-            f32: self.cond_len()
-                + sampler_scratch_len(cfg.action_len())
-                + self.f32_parts.encoder.scratch_len().max(u.real),
-            i8: u.act + u.cond,
-            i32: u.acc,
+        let head = self.cond_len() + sampler_scratch_len(cfg.action_len());
+        match &self.encoder {
+            Int8PolicyEncoder::F32(e) => Int8PolicyScratchLen {
+                f32: head + e.scratch_len().max(u.real),
+                i8: u.act + u.cond,
+                i32: u.acc,
+            },
+            Int8PolicyEncoder::Int8(e) => {
+                let en = e.scratch_len();
+                Int8PolicyScratchLen {
+                    f32: head + en.coords.max(u.real),
+                    i8: en.act.max(u.act + u.cond),
+                    i32: en.acc.max(u.acc),
+                }
+            }
         }
+    }
+
+    /// Encodes the observation into the U-Net condition `cond`, frame-major.
+    pub fn encode(
+        &self,
+        obs: &Observation<'_>,
+        cond: &mut [f32],
+        f32_scratch: &mut [f32],
+        i8_scratch: &mut [i8],
+        i32_scratch: &mut [i32],
+    ) -> Result<(), Error> {
+        let enc = match &self.encoder {
+            Int8PolicyEncoder::F32(_) => return self.f32_parts.encode(obs, cond, f32_scratch),
+            Int8PolicyEncoder::Int8(e) => e,
+        };
+        let (fl, dl) = (self.frame_len(), enc.config().low_dim as usize);
+        let n = self.n_obs();
+        check("observation frames", obs.frames.len(), n * fl)?;
+        check("observation low-dim states", obs.low_dim.len(), n * dl)?;
+        check("condition", cond.len(), self.cond_len())?;
+        let ff = enc.config().frame_features();
+        for i in 0..n {
+            enc.encode_frame(
+                &obs.frames[i * fl..(i + 1) * fl],
+                &obs.low_dim[i * dl..(i + 1) * dl],
+                None,
+                &mut cond[i * ff..(i + 1) * ff],
+                i8_scratch,
+                i32_scratch,
+                f32_scratch,
+            )?;
+        }
+        Ok(())
     }
 
     /// Predicts an action sequence `(horizon, action_dim)` in the dataset's units.
@@ -242,14 +323,14 @@ impl<'a> Int8Policy<'a> {
         let p = &self.f32_parts;
         let (cond, rest) = f32_scratch.split_at_mut(p.cond_len());
         let (samp, net) = rest.split_at_mut(sampler_scratch_len(self.unet.config().action_len()));
-        p.encode(obs, cond, net)?;
+        self.encode(obs, cond, net, i8_scratch, i32_scratch)?;
         let u = self.unet.scratch_len();
-        let (act, cond8) = i8_scratch.split_at_mut(u.act);
+        let (act, rest8) = i8_scratch.split_at_mut(u.act);
         let mut buffers = Int8Buffers {
             act,
             acc: i32_scratch,
             real: &mut net[..u.real],
-            cond: cond8,
+            cond: &mut rest8[..u.cond],
         };
         p.denoise(
             &self.unet.denoiser(),

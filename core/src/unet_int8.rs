@@ -44,14 +44,20 @@ pub const Q_LEN: usize = 8;
 /// Entries of a Mish table.
 pub const TABLE_LEN: usize = 256;
 
-/// A cursor over the int8 parameter blob.
+/// A cursor over an int8 parameter blob.
 #[derive(Clone, Copy, Debug)]
-struct Blob<'a> {
+pub(crate) struct Blob<'a> {
     bytes: &'a [u8],
-    pos: usize,
+    pub(crate) pos: usize,
 }
 
 impl<'a> Blob<'a> {
+    pub(crate) fn new(bytes: &'a [u8]) -> Self {
+        Blob { bytes, pos: 0 }
+    }
+    pub(crate) fn remaining(&self) -> usize {
+        self.bytes.len() - self.pos
+    }
     fn bytes(&mut self, n: usize) -> Result<&'a [u8], Error> {
         let left = self.bytes.len() - self.pos;
         if n > left {
@@ -64,16 +70,16 @@ impl<'a> Blob<'a> {
         self.pos += n;
         Ok(b)
     }
-    fn i8s(&mut self, n: usize) -> Result<I8Slice<'a>, Error> {
+    pub(crate) fn i8s(&mut self, n: usize) -> Result<I8Slice<'a>, Error> {
         Ok(I8Slice::new(self.bytes(n)?))
     }
-    fn i32s(&mut self, n: usize) -> Result<I32Slice<'a>, Error> {
+    pub(crate) fn i32s(&mut self, n: usize) -> Result<I32Slice<'a>, Error> {
         Ok(I32Slice::new(self.bytes(4 * n)?).expect("a multiple of 4"))
     }
-    fn f32s(&mut self, n: usize) -> Result<F32Slice<'a>, Error> {
+    pub(crate) fn f32s(&mut self, n: usize) -> Result<F32Slice<'a>, Error> {
         Ok(F32Slice::new(self.bytes(4 * n)?).expect("a multiple of 4"))
     }
-    fn q(&mut self) -> Result<QParams, Error> {
+    pub(crate) fn q(&mut self) -> Result<QParams, Error> {
         let b = self.bytes(Q_LEN)?;
         Ok(QParams {
             scale: f32::from_le_bytes([b[0], b[1], b[2], b[3]]),

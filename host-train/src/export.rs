@@ -41,8 +41,8 @@ pub fn export_run(run_dir: &Path) -> Result<Vec<u8>> {
     export_model(&CoreConfigs { unet, encoder }, &policy, &norms, values)
 }
 
-/// The int8 model file of a run: its f32 export, quantized with activation ranges calibrated
-/// on `calib` windows of the run's training data.
+/// The int8 model file of a run: its f32 export with the encoder and the U-Net quantized,
+/// activation ranges calibrated on `calib` windows of the run's training data.
 pub fn export_run_int8(run_dir: &Path, calib: usize) -> Result<Vec<u8>> {
     let f32_bytes = export_run(run_dir)?;
     let run = RunDir(run_dir.to_path_buf());
@@ -59,8 +59,8 @@ pub fn export_run_int8(run_dir: &Path, calib: usize) -> Result<Vec<u8>> {
         .map_err(|e| anyhow::anyhow!("the f32 export: {e}"))?;
     let policy = crossway_core::policy::Policy::new(&model)
         .map_err(|e| anyhow::anyhow!("the f32 export: {e}"))?;
-    let conds = crate::quantize::dataset_conds(&policy, &buf, &cfg.data.low_dim, calib)?;
-    crate::quantize::quantize_model(&f32_bytes, &conds)
+    let windows = crate::quantize::dataset_windows(&policy, &buf, &cfg.data.low_dim, calib)?;
+    crate::quantize::quantize_policy(&f32_bytes, &windows)
 }
 
 /// Builds a model file from trained tensors (in [`trainable_specs`] order) and normalizers.

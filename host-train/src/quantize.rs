@@ -143,7 +143,7 @@ pub fn calibrate(
 impl SiteObserver for &mut Calibration {
     type Q = u32;
     fn site(&mut self, site: Site<'_, u32>) -> u32 {
-        (**self).site(site)
+        SiteObserver::site(&mut **self, site)
     }
 }
 
@@ -356,14 +356,21 @@ pub fn calibration_sampler(steps: u32) -> SamplerConfig {
     }
 }
 
-/// U-Net conditions of `n` observation windows spread evenly over a replay buffer, encoded by
-/// the f32 policy of the model (frames before an episode's start repeat its first frame).
-pub fn dataset_conds(
+/// One observation window: `n_obs` u8 HWC frames back to back and their raw low-dim states.
+#[derive(Clone, Debug)]
+pub struct Window {
+    pub frames: Vec<u8>,
+    pub low_dim: Vec<f32>,
+}
+
+/// `n` observation windows spread evenly over a replay buffer, shaped for `policy` (frames
+/// before an episode's start repeat its first frame).
+pub fn dataset_windows(
     policy: &crossway_core::policy::Policy<'_>,
     buf: &crate::data::ReplayBuffer,
     low_dim: &[crate::data::LowDimKey],
     n: usize,
-) -> Result<Vec<Vec<f32>>> {
+) -> Result<Vec<Window>> {
     let d = policy.encoder().config().low_dim as usize;
     let n_obs = policy.n_obs();
     let rows = buf.action.rows();
@@ -379,12 +386,14 @@ pub fn dataset_conds(
         buf.path.display()
     );
     let mut out = Vec::with_capacity(n);
-    let mut scratch = vec![0.0; policy.scratch_len()];
     for i in 0..n {
         let r = (i * rows) / n + rows / (2 * n);
         let e = buf.episode_ends.partition_point(|&end| end <= r);
         let start = if e == 0 { 0 } else { buf.episode_ends[e - 1] };
-        let (mut frames, mut low) = (Vec::new(), Vec::new());
+        let mut w = Window {
+            frames: Vec::new(),
+            low_dim: Vec::new(),
+        };
         for j in 0..n_obs {
             let rr = (r + j + 1).saturating_sub(n_obs).max(start);
             let mut row = Vec::new();
@@ -398,51 +407,123 @@ pub fn dataset_conds(
                 buf.path.display(),
                 row.len()
             );
-            low.extend_from_slice(&row[..d]);
+            w.low_dim.extend_from_slice(&row[..d]);
             if let Some(img) = images.filter(|_| policy.frame_len() > 0) {
-                frames.extend_from_slice(img.row(rr));
+                w.frames.extend_from_slice(img.row(rr));
             }
         }
-        let mut c = vec![0.0; policy.cond_len()];
-        policy
-            .encode(
-                &crossway_core::policy::Observation {
-                    frames: &frames,
-                    low_dim: &low,
-                },
-                &mut c,
-                &mut scratch,
-            )
-            .map_err(|e| anyhow::anyhow!("encoding calibration window {i}: {e}"))?;
-        out.push(c);
+        out.push(w);
     }
     Ok(out)
 }
 
-/// The int8 model file of an f32 one: the same normalizers and f32 encoder, the U-Net
-/// quantized with activation ranges calibrated on `conds` over every denoising step (DDIM
-/// through all training timesteps).
+/// The U-Net conditions of `windows` under the f32 `policy`.
+pub fn window_conds(
+    policy: &crossway_core::policy::Policy<'_>,
+    windows: &[Window],
+) -> Result<Vec<Vec<f32>>> {
+    let mut scratch = vec![0.0; policy.scratch_len()];
+    windows
+        .iter()
+        .enumerate()
+        .map(|(i, w)| {
+            let mut c = vec![0.0; policy.cond_len()];
+            policy
+                .encode(
+                    &crossway_core::policy::Observation {
+                        frames: &w.frames,
+                        low_dim: &w.low_dim,
+                    },
+                    &mut c,
+                    &mut scratch,
+                )
+                .map_err(|e| anyhow::anyhow!("encoding calibration window {i}: {e}"))?;
+            Ok(c)
+        })
+        .collect()
+}
+
+/// The int8 model file of an f32 one with only the U-Net quantized (the encoder stays f32),
+/// activation ranges calibrated on the U-Net conditions `conds` over every denoising step
+/// (DDIM through all training timesteps).
 pub fn quantize_model(f32_model: &[u8], conds: &[Vec<f32>]) -> Result<Vec<u8>> {
-    use crossway_core::model_file::{self, Configs, Model, TensorData, WeightFormat};
-    let model = Model::parse(f32_model).map_err(|e| anyhow::anyhow!("the f32 model: {e}"))?;
+    let model = parse_f32(f32_model)?;
+    let unet_blob = unet_blob_for(&model, conds)?;
+    write_quantized(&model, &unet_blob, None)
+}
+
+/// The int8 model file of an f32 one, encoder and U-Net quantized: the encoder calibrated on
+/// every frame of `windows`, the U-Net on their conditions over every denoising step.
+pub fn quantize_policy(f32_model: &[u8], windows: &[Window]) -> Result<Vec<u8>> {
+    let model = parse_f32(f32_model)?;
+    let policy = crossway_core::policy::Policy::new(&model)
+        .map_err(|e| anyhow::anyhow!("the f32 model has no policy: {e}"))?;
+    let conds = window_conds(&policy, windows)?;
+    let unet_blob = unet_blob_for(&model, &conds)?;
+    let enc = policy.encoder();
+    let Some(img) = enc.config().image.clone() else {
+        return write_quantized(&model, &unet_blob, None);
+    };
+    let frames: Vec<&[u8]> = windows
+        .iter()
+        .flat_map(|w| w.frames.chunks(policy.frame_len()))
+        .collect();
+    let cal = calibrate_encoder(&img, enc.image_params(), &frames)?;
+    let enc_blob = encoder_blob(&img, enc.image_params(), &cal, frames[0])?;
+    write_quantized(&model, &unet_blob, Some(&enc_blob))
+}
+
+fn parse_f32(bytes: &[u8]) -> Result<crossway_core::model_file::Model<'_>> {
+    use crossway_core::model_file::{Model, WeightFormat};
+    let model = Model::parse(bytes).map_err(|e| anyhow::anyhow!("the f32 model: {e}"))?;
     let h = model.header();
     ensure!(
-        h.unet_weights == WeightFormat::F32,
+        h.unet_weights == WeightFormat::F32 && h.encoder_weights == WeightFormat::F32,
         "the model is already quantized"
     );
+    Ok(model)
+}
+
+fn unet_blob_for(
+    model: &crossway_core::model_file::Model<'_>,
+    conds: &[Vec<f32>],
+) -> Result<Vec<u8>> {
+    let h = model.header();
     let unet = model.unet().map_err(|e| anyhow::anyhow!("{e}"))?;
     let schedule = model.schedule().map_err(|e| anyhow::anyhow!("{e}"))?;
     let all_steps = calibration_sampler(h.schedule.num_train_timesteps);
     let cal = calibrate(&h.unet, unet.params(), &schedule, conds, all_steps, 0)?;
-    let blob = int8_blob(&h.unet, unet.params(), &cal)?;
-    // The f32 tensors before the U-Net, copied as they are.
-    let mut prefix = 0;
-    crossway_core::params::for_each_policy_tensor(&h.unet, h.encoder.as_ref(), &mut |_, _| {
-        prefix += 1;
-        Ok::<(), ()>(())
-    })
+    int8_blob(&h.unet, unet.params(), &cal)
+}
+
+/// Writes the int8 file: the f32 tensors it keeps (action normalizer, then the f32 encoder, or
+/// only the low-dim normalizer beside an int8 encoder blob), then the blobs.
+fn write_quantized(
+    model: &crossway_core::model_file::Model<'_>,
+    unet_blob: &[u8],
+    encoder_blob: Option<&[u8]>,
+) -> Result<Vec<u8>> {
+    use crossway_core::model_file::{self, Configs, Int8Parts, TensorData};
+    use crossway_core::params::{Layer, TensorName};
+    let h = model.header();
+    let mut keep = Vec::new();
+    crossway_core::params::for_each_policy_tensor(
+        &h.unet,
+        h.encoder.as_ref(),
+        &mut |name: TensorName, _| {
+            let kept = encoder_blob.is_none()
+                || matches!(name.layer, Layer::ActionNormalizer | Layer::ObsNormalizer);
+            keep.push(kept);
+            Ok::<(), ()>(())
+        },
+    )
     .ok();
-    let entries: Vec<_> = model.tensors().take(prefix).collect();
+    let entries: Vec<_> = model
+        .tensors()
+        .zip(&keep)
+        .filter(|(_, &k)| k)
+        .map(|(e, _)| e)
+        .collect();
     let values: Vec<Vec<f32>> = entries
         .iter()
         .map(|e| {
@@ -468,7 +549,179 @@ pub fn quantize_model(f32_model: &[u8], conds: &[Vec<f32>]) -> Result<Vec<u8>> {
         policy: &h.policy,
         encoder: h.encoder.as_ref(),
     };
-    let mut out = vec![0u8; model_file::encoded_len_int8(&configs, &tensors, &blob)?];
-    model_file::write_int8(&configs, &tensors, &blob, &mut out)?;
+    let parts = Int8Parts {
+        encoder: encoder_blob,
+        unet: unet_blob,
+    };
+    let mut out = vec![0u8; model_file::encoded_len_int8(&configs, &tensors, parts)?];
+    model_file::write_int8(&configs, &tensors, parts, &mut out)?;
     Ok(out)
+}
+
+// ---------------------------------------------------------------------------------------------
+// The image encoder.
+
+use crossway_core::config::ImageEncoderConfig;
+use crossway_core::encoder::{
+    encode_image, image_act_scratch_len, EncoderObserver, EncoderSite, F32EncoderKernels,
+};
+
+impl EncoderObserver for Calibration {
+    type Q = u32;
+    fn site(&mut self, site: EncoderSite<'_, u32>) -> u32 {
+        match site {
+            EncoderSite::Crop { out } => {
+                self.next = 0;
+                self.id(out)
+            }
+            EncoderSite::ConvNorm { out, .. } | EncoderSite::AddRelu { out, .. } => self.id(out),
+            EncoderSite::Pool { input } => input,
+            EncoderSite::Head { maps, .. } => self.id(maps),
+        }
+    }
+}
+
+impl EncoderObserver for &mut Calibration {
+    type Q = u32;
+    fn site(&mut self, site: EncoderSite<'_, u32>) -> u32 {
+        EncoderObserver::site(&mut **self, site)
+    }
+}
+
+/// Runs the f32 image encoder over `frames` (centre crops) recording every site's range.
+pub fn calibrate_encoder(
+    img: &ImageEncoderConfig,
+    params: F32Slice<'_>,
+    frames: &[&[u8]],
+) -> Result<Calibration> {
+    let mut cal = Calibration::default();
+    let mut act = vec![0.0; image_act_scratch_len(img)];
+    let mut coords = vec![0.0; 2 * img.keypoints as usize];
+    let mut out = vec![0.0; img.feature_dim as usize];
+    let c =
+        crossway_core::encoder::centre_crop_offset(img.frame_size as usize, img.crop_size as usize);
+    for (i, f) in frames.iter().enumerate() {
+        let mut k = F32EncoderKernels::with_observer(img, params, &mut cal);
+        encode_image(img, &mut k, f, c, c, &mut out, &mut act, &mut coords)
+            .map_err(|e| anyhow::anyhow!("calibrating the encoder on frame {i}: {e}"))?;
+    }
+    ensure!(!cal.ranges.is_empty(), "encoder calibration saw no frame");
+    Ok(cal)
+}
+
+struct EncoderEmitter<'c> {
+    cal: &'c Calibration,
+    ids: Calibration,
+    out: Vec<u8>,
+}
+
+impl EncoderObserver for EncoderEmitter<'_> {
+    type Q = u32;
+    fn site(&mut self, site: EncoderSite<'_, u32>) -> u32 {
+        let cal = self.cal;
+        match site {
+            EncoderSite::Crop { out } => {
+                self.ids.next = 0;
+                let id = self.ids.id(out);
+                put_q(&mut self.out, cal.q(id));
+                id
+            }
+            EncoderSite::ConvNorm {
+                input,
+                geom,
+                w,
+                b,
+                gamma,
+                beta,
+                out,
+            } => {
+                let id = self.ids.id(out);
+                put_q(&mut self.out, cal.q(id));
+                let xq = cal.q(input);
+                let per = geom.c_in * geom.kernel * geom.kernel;
+                let (q, sw) = quantize_weights(w, geom.c_out, per, |o, j| o * per + j);
+                self.out.extend_from_slice(&q);
+                let bias = |o: usize| b.map_or(0.0, |b| b.get(o));
+                put_i32s(
+                    &mut self.out,
+                    (0..geom.c_out).map(|o| bias_i32(bias(o), xq.scale * sw[o])),
+                );
+                put_f32s(&mut self.out, sw.iter().map(|s| xq.scale * s));
+                put_f32s(&mut self.out, gamma.iter().chain(beta.iter()));
+                id
+            }
+            EncoderSite::Pool { input } => input,
+            EncoderSite::AddRelu { out, .. } => {
+                let id = self.ids.id(out);
+                put_q(&mut self.out, cal.q(id));
+                id
+            }
+            EncoderSite::Head {
+                input,
+                w,
+                b,
+                maps,
+                fc_w,
+                fc_b,
+            } => {
+                let id = self.ids.id(maps);
+                let (xq, mq) = (cal.q(input), cal.q(id));
+                put_q(&mut self.out, mq);
+                let k = b.len();
+                let per = w.len() / k;
+                let (q, sw) = quantize_weights(w, k, per, |o, j| o * per + j);
+                self.out.extend_from_slice(&q);
+                put_i32s(
+                    &mut self.out,
+                    (0..k).map(|o| bias_i32(b.get(o), xq.scale * sw[o])),
+                );
+                let m: Vec<(i32, i32)> = sw
+                    .iter()
+                    .map(|s| quantize_multiplier(xq.scale as f64 * *s as f64 / mq.scale as f64))
+                    .collect();
+                put_i32s(&mut self.out, m.iter().map(|p| p.0));
+                put_i32s(&mut self.out, m.iter().map(|p| p.1));
+                // exp((q - q_max) s) for q_max - q = d.
+                put_f32s(
+                    &mut self.out,
+                    (0..256).map(|d| (-(d as f32) * mq.scale).exp()),
+                );
+                put_f32s(&mut self.out, fc_w.iter().chain(fc_b.iter()));
+                id
+            }
+        }
+    }
+}
+
+/// The int8 image-encoder blob, written by one f32 pass over `frame`.
+pub fn encoder_blob(
+    img: &ImageEncoderConfig,
+    params: F32Slice<'_>,
+    cal: &Calibration,
+    frame: &[u8],
+) -> Result<Vec<u8>> {
+    let mut k = F32EncoderKernels::with_observer(
+        img,
+        params,
+        EncoderEmitter {
+            cal,
+            ids: Calibration::default(),
+            out: Vec::new(),
+        },
+    );
+    let mut act = vec![0.0; image_act_scratch_len(img)];
+    let mut coords = vec![0.0; 2 * img.keypoints as usize];
+    let mut out = vec![0.0; img.feature_dim as usize];
+    let c =
+        crossway_core::encoder::centre_crop_offset(img.frame_size as usize, img.crop_size as usize);
+    encode_image(img, &mut k, frame, c, c, &mut out, &mut act, &mut coords)
+        .map_err(|e| anyhow::anyhow!("quantizing the encoder: {e}"))?;
+    let blob = k.into_observer().out;
+    let want = crossway_core::encoder_int8::encoder_int8_blob_len(img);
+    ensure!(
+        blob.len() == want,
+        "int8 encoder blob of {} bytes, the layout needs {want}",
+        blob.len()
+    );
+    Ok(blob)
 }

@@ -186,3 +186,113 @@ fn int8_unet_tracks_f32_over_ddim_trajectories() {
         assert!(worst < 0.2, "DDIM-{steps}: max error {worst}");
     }
 }
+
+/// Observation windows of the starts of Push-T episodes `seeds` (both frames the first one).
+fn windows(seeds: std::ops::Range<u32>) -> Vec<crossway_train::quantize::Window> {
+    seeds
+        .map(|s| {
+            let env = PushT::from_seed(s);
+            let f = render_observation_with_contacts(env.agent(), &env.block(), &[], 96);
+            let a = env.agent().map(|v| v as f32);
+            crossway_train::quantize::Window {
+                frames: [f.clone(), f].concat(),
+                low_dim: vec![a[0], a[1], a[0], a[1]],
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn int8_policy_tracks_f32_from_pixels_to_actions() {
+    use crossway_core::policy::{Int8Policy, Int8PolicyEncoder};
+    let bytes = model_bytes();
+    let model = Model::parse(&bytes).unwrap();
+    let policy = Policy::new(&model).unwrap();
+    let q_bytes = crossway_train::quantize::quantize_policy(&bytes, &windows(0..24)).unwrap();
+    let q_model = Model::parse(&q_bytes).unwrap();
+    let q = Int8Policy::new(&q_model).unwrap();
+    assert!(matches!(q.encoder(), Int8PolicyEncoder::Int8(_)));
+    let need = q.scratch_len();
+    println!(
+        "int8 policy: file {} bytes (f32 {}), scratch {} bytes (f32 policy {})",
+        q_bytes.len(),
+        bytes.len(),
+        need.bytes(),
+        4 * policy.scratch_len()
+    );
+    let (mut f, mut b, mut w) = (
+        vec![0f32; need.f32],
+        vec![0i8; need.i8],
+        vec![0i32; need.i32],
+    );
+    let mut fs = vec![0f32; policy.scratch_len()];
+    let held_out = windows(100000..100016);
+    // The encoder alone: the U-Net condition features.
+    let (mut c_worst, mut c_sum, mut c_n) = (0f32, 0f64, 0usize);
+    for wdw in &held_out {
+        let obs = Observation {
+            frames: &wdw.frames,
+            low_dim: &wdw.low_dim,
+        };
+        let (mut cf, mut cq) = (vec![0.0; policy.cond_len()], vec![0.0; policy.cond_len()]);
+        policy.encode(&obs, &mut cf, &mut fs).unwrap();
+        q.encode(&obs, &mut cq, &mut f, &mut b, &mut w).unwrap();
+        for (x, y) in cf.iter().zip(&cq) {
+            c_worst = c_worst.max((x - y).abs());
+            c_sum += (x - y).abs() as f64;
+            c_n += 1;
+        }
+    }
+    println!(
+        "int8 vs f32 encoder features: mean {:.4}, max {:.4}",
+        c_sum / c_n as f64,
+        c_worst
+    );
+    // The whole policy, DDIM-10, identical noise; actions compared in normalized units.
+    let sampler = SamplerConfig {
+        kind: SchedulerKind::Ddim,
+        steps: 10,
+    };
+    let norm = model.action_normalizer();
+    let (mut worst, mut sum, mut n) = (0f32, 0f64, 0usize);
+    for (i, wdw) in held_out.iter().enumerate() {
+        let obs = Observation {
+            frames: &wdw.frames,
+            low_dim: &wdw.low_dim,
+        };
+        let len = model.header().unet.action_len();
+        let (mut af, mut aq) = (vec![0.0; len], vec![0.0; len]);
+        policy
+            .act(
+                &obs,
+                sampler,
+                &mut GaussianRng::new(i as u64),
+                &mut (),
+                &mut af,
+                &mut fs,
+            )
+            .unwrap();
+        q.act(
+            &obs,
+            sampler,
+            &mut GaussianRng::new(i as u64),
+            &mut (),
+            &mut aq,
+            &mut f,
+            &mut b,
+            &mut w,
+        )
+        .unwrap();
+        norm.normalize(&mut af);
+        norm.normalize(&mut aq);
+        for (x, y) in af.iter().zip(&aq) {
+            worst = worst.max((x - y).abs());
+            sum += (x - y).abs() as f64;
+            n += 1;
+        }
+    }
+    let mean = sum / n as f64;
+    println!("int8 vs f32 policy, DDIM-10 actions (normalized units), 16 held-out observations: mean {mean:.4}, max {worst:.4}");
+    assert!(mean < 0.03, "mean error {mean}");
+    assert!(worst < 0.3, "max error {worst}");
+}

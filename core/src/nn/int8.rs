@@ -180,8 +180,8 @@ pub fn group_norm_acc(
             let c = g * per_group + ci;
             let a = gamma.get(c) * inv;
             let b = beta.get(c) - mean * a;
-            for i in c * len..(c + 1) * len {
-                out[i] = outq.quantize(act(real(i) * a + b));
+            for (i, o) in out[c * len..(c + 1) * len].iter_mut().enumerate() {
+                *o = outq.quantize(act(real(c * len + i) * a + b));
             }
         }
     }

@@ -111,9 +111,9 @@ impl Controller for RandomController {
 
 /// The core's policy of a model file, f32 or int8.
 enum CorePolicy<'a> {
-    F32(Policy<'a>),
+    F32(Box<Policy<'a>>),
     Int8 {
-        policy: Int8Policy<'a>,
+        policy: Box<Int8Policy<'a>>,
         i8s: Vec<i8>,
         i32s: Vec<i32>,
     },
@@ -140,14 +140,14 @@ impl<'a> PolicyController<'a> {
             WeightFormat::F32 => {
                 let p = Policy::new(model).map_err(err)?;
                 let (enc, n) = (p.encoder().config().clone(), p.scratch_len());
-                (CorePolicy::F32(p), enc, n)
+                (CorePolicy::F32(Box::new(p)), enc, n)
             }
             WeightFormat::Int8 => {
                 let p = Int8Policy::new(model).map_err(err)?;
                 let need = p.scratch_len();
                 let enc = p.encoder().config().clone();
                 let policy = CorePolicy::Int8 {
-                    policy: p,
+                    policy: Box::new(p),
                     i8s: vec![0; need.i8],
                     i32s: vec![0; need.i32],
                 };

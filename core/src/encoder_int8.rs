@@ -1,0 +1,327 @@
+//! The int8 image encoder: the graph of [`crate::encoder::encode_image`] over an int8 kernel
+//! set, like [`crate::unet_int8`] for the U-Net.
+//!
+//! Integer: every trunk conv and the keypoint conv (int8 weights per output channel, int8
+//! activations per tensor, int32 accumulators from an int32 bias), the max pool (on int8 codes),
+//! the keypoint maps' requantization (Q31 multiplier and shift) and the spatial softmax's
+//! exponent (a 256-entry table of `exp(-d s)` indexed by the distance to the map's maximum
+//! code). In f32: GroupNorm and ReLU, read straight from the accumulators, the residual sums of
+//! ResNet blocks, the softmax's weighted sums and the final `Linear(2 K, features)` (a few
+//! thousand MACs). The low-dim state is normalized in f32 as in the f32 encoder.
+//!
+//! Blob records, in forward order (`q` = an activation's `QParams`):
+//! - the crop: `q`;
+//! - a trunk conv with its norm: `q` of the output, i8 weight `(o, i, k, k)`, i32 bias (0 for
+//!   bias-free convs), f32 dequantization scale `s_x s_w`, f32 gamma, f32 beta;
+//! - a ResNet block's residual sum: `q`;
+//! - the head: `q` of the keypoint maps, i8 weight `(K, C)`, i32 bias, i32 multiplier, i32
+//!   shift per keypoint, f32 exp table [256], f32 fc weight `(F, 2 K)`, f32 fc bias.
+
+use crate::config::{Conv2dGeom, EncoderConfig, ImageEncoderConfig, Trunk, TRUNK_GROUP_CHANNELS};
+use crate::encoder::{centre_crop_offset, encode_image, image_act_scratch_len, EncoderKernels};
+use crate::error::{check_consumed, check_len as check, check_scratch, Error};
+use crate::nn::{
+    self, conv2d_s8, group_norm_acc, max_pool_3s2, requantize_channels, spatial_softmax_s8,
+    F32Slice,
+};
+use crate::normalizer::Normalizer;
+use crate::params::for_each_trunk_conv;
+use crate::quant::QParams;
+use crate::unet_int8::{Blob, Q_LEN, TABLE_LEN};
+
+/// Bytes of the int8 image-encoder blob for `img` (the layout in the module docs).
+pub fn encoder_int8_blob_len(img: &ImageEncoderConfig) -> usize {
+    let mut n = Q_LEN;
+    for_each_trunk_conv(img, &mut |_, g, _| {
+        n += Q_LEN + g.c_out * g.c_in * g.kernel * g.kernel + 16 * g.c_out;
+        Ok::<(), ()>(())
+    })
+    .ok();
+    if let Trunk::ResNet18 = img.trunk {
+        n += Q_LEN * 8;
+    }
+    let (c, _) = img.trunk_output();
+    let (k, f) = (img.keypoints as usize, img.feature_dim as usize);
+    n + Q_LEN + k * c + 12 * k + 4 * TABLE_LEN + 4 * (f * 2 * k + f)
+}
+
+/// Elements of scratch one [`Int8Encoder::encode_frame`] needs, by type.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Int8EncoderScratchLen {
+    /// int8 trunk activations and keypoint maps.
+    pub act: usize,
+    /// int32 accumulators (the largest conv output).
+    pub acc: usize,
+    /// f32 keypoint coordinates.
+    pub coords: usize,
+}
+
+/// The int8 kernel set over an encoder blob read in place.
+pub struct Int8EncoderKernels<'a, 's> {
+    blob: Blob<'a>,
+    acc: &'s mut [i32],
+    keypoints: usize,
+    feature_dim: usize,
+}
+
+impl EncoderKernels for Int8EncoderKernels<'_, '_> {
+    type Act = i8;
+    type Q = QParams;
+
+    fn rewind(&mut self) {
+        self.blob.pos = 0;
+    }
+
+    fn load_crop(
+        &mut self,
+        frame: &[u8],
+        frame_size: usize,
+        crop: usize,
+        top: usize,
+        left: usize,
+        x: &mut [i8],
+    ) -> Result<QParams, Error> {
+        let q = self.blob.q()?;
+        // One table from pixel value to code: the same real value as the f32 path, quantized.
+        let codes: [i8; 256] = core::array::from_fn(|p| q.quantize(p as f32 / 255.0 * 2.0 - 1.0));
+        for c in 0..3 {
+            for yy in 0..crop {
+                let row = &frame[((top + yy) * frame_size + left) * 3..];
+                let dst = &mut x[(c * crop + yy) * crop..(c * crop + yy + 1) * crop];
+                for (xx, d) in dst.iter_mut().enumerate() {
+                    *d = codes[row[xx * 3 + c] as usize];
+                }
+            }
+        }
+        Ok(q)
+    }
+
+    fn conv_norm(
+        &mut self,
+        x: &[i8],
+        xq: QParams,
+        g: Conv2dGeom,
+        s_in: usize,
+        y: &mut [i8],
+        _bias: bool,
+        relu: bool,
+    ) -> Result<QParams, Error> {
+        let out = self.blob.q()?;
+        let w = self.blob.i8s(g.c_out * g.c_in * g.kernel * g.kernel)?;
+        let bias = self.blob.i32s(g.c_out)?;
+        let scale = self.blob.f32s(g.c_out)?;
+        let gamma = self.blob.f32s(g.c_out)?;
+        let beta = self.blob.f32s(g.c_out)?;
+        let s_out = g.out_size(s_in);
+        let plane = s_out * s_out;
+        let n = g.c_out * plane;
+        let acc = &mut self.acc[..n];
+        conv2d_s8(
+            g,
+            &x[..g.c_in * s_in * s_in],
+            s_in,
+            xq.zero_point,
+            w,
+            bias,
+            acc,
+        );
+        let groups = g.c_out / TRUNK_GROUP_CHANNELS as usize;
+        let y = &mut y[..n];
+        if relu {
+            group_norm_acc(
+                acc,
+                scale,
+                g.c_out,
+                plane,
+                groups,
+                gamma,
+                beta,
+                nn::relu,
+                out,
+                y,
+            );
+        } else {
+            group_norm_acc(
+                acc,
+                scale,
+                g.c_out,
+                plane,
+                groups,
+                gamma,
+                beta,
+                |v| v,
+                out,
+                y,
+            );
+        }
+        Ok(out)
+    }
+
+    fn max_pool(
+        &mut self,
+        x: &[i8],
+        xq: QParams,
+        channels: usize,
+        s_in: usize,
+        y: &mut [i8],
+    ) -> QParams {
+        max_pool_3s2(x, channels, s_in, y);
+        xq
+    }
+
+    fn add_relu(
+        &mut self,
+        y: &mut [i8],
+        yq: QParams,
+        shortcut: &[i8],
+        sq: QParams,
+        n: usize,
+    ) -> Result<QParams, Error> {
+        let out = self.blob.q()?;
+        for (v, &s) in y[..n].iter_mut().zip(&shortcut[..n]) {
+            *v = out.quantize((yq.dequantize(*v) + sq.dequantize(s)).max(0.0));
+        }
+        Ok(out)
+    }
+
+    fn head(
+        &mut self,
+        x: &[i8],
+        xq: QParams,
+        channels: usize,
+        side: usize,
+        maps: &mut [i8],
+        coords: &mut [f32],
+        out: &mut [f32],
+    ) -> Result<(), Error> {
+        let k = self.keypoints;
+        let mq = self.blob.q()?;
+        let w = self.blob.i8s(k * channels)?;
+        let bias = self.blob.i32s(k)?;
+        let mult = self.blob.i32s(k)?;
+        let shift = self.blob.i32s(k)?;
+        let table = self.blob.f32s(TABLE_LEN)?;
+        let fc_w = self.blob.f32s(self.feature_dim * 2 * k)?;
+        let fc_b = self.blob.f32s(self.feature_dim)?;
+        let g = Conv2dGeom {
+            c_in: channels,
+            c_out: k,
+            kernel: 1,
+            stride: 1,
+            padding: 0,
+        };
+        let plane = side * side;
+        let acc = &mut self.acc[..k * plane];
+        conv2d_s8(g, &x[..channels * plane], side, xq.zero_point, w, bias, acc);
+        let maps = &mut maps[..k * plane];
+        requantize_channels(acc, plane, mult, shift, mq.zero_point, maps);
+        spatial_softmax_s8(maps, k, side, table, coords);
+        nn::linear(coords, fc_w, fc_b, out);
+        for v in out.iter_mut() {
+            *v = v.max(0.0);
+        }
+        Ok(())
+    }
+}
+
+/// The int8 observation encoder: configuration, the f32 low-dim normalizer and the image blob.
+#[derive(Clone, Debug)]
+pub struct Int8Encoder<'a> {
+    cfg: EncoderConfig,
+    obs_normalizer: Option<Normalizer<'a>>,
+    blob: &'a [u8],
+}
+
+impl<'a> Int8Encoder<'a> {
+    /// `obs_normalizer` holds `scale` then `offset` (2 `low_dim` values); `blob` the image
+    /// encoder's int8 parameters (empty without an image).
+    pub fn new(
+        cfg: EncoderConfig,
+        obs_normalizer: F32Slice<'a>,
+        blob: &'a [u8],
+    ) -> Result<Self, Error> {
+        let d = cfg.low_dim as usize;
+        check("observation normalizer", obs_normalizer.len(), 2 * d)?;
+        let expected = cfg.image.as_ref().map_or(0, encoder_int8_blob_len);
+        check("int8 encoder parameters", blob.len(), expected)?;
+        let obs_normalizer = (d > 0).then(|| {
+            Normalizer::from_parts(obs_normalizer.slice(0, d), obs_normalizer.slice(d, d))
+        });
+        Ok(Int8Encoder {
+            cfg,
+            obs_normalizer,
+            blob,
+        })
+    }
+
+    pub fn config(&self) -> &EncoderConfig {
+        &self.cfg
+    }
+
+    pub fn scratch_len(&self) -> Int8EncoderScratchLen {
+        match &self.cfg.image {
+            None => Int8EncoderScratchLen {
+                act: 0,
+                acc: 0,
+                coords: 0,
+            },
+            Some(img) => {
+                let (_, s) = img.trunk_output();
+                let k = img.keypoints as usize;
+                Int8EncoderScratchLen {
+                    act: image_act_scratch_len(img),
+                    acc: img.max_activation_len().max(k * s * s),
+                    coords: 2 * k,
+                }
+            }
+        }
+    }
+
+    /// Encodes one frame like [`crate::encoder::Encoder::encode_frame`].
+    #[allow(clippy::too_many_arguments)]
+    pub fn encode_frame(
+        &self,
+        frame: &[u8],
+        low_dim: &[f32],
+        crop: Option<(usize, usize)>,
+        out: &mut [f32],
+        act: &mut [i8],
+        acc: &mut [i32],
+        coords: &mut [f32],
+    ) -> Result<(), Error> {
+        let d = self.cfg.low_dim as usize;
+        check("low-dim observation", low_dim.len(), d)?;
+        check("frame features", out.len(), self.cfg.frame_features())?;
+        let (state, image) = out.split_at_mut(d);
+        state.copy_from_slice(low_dim);
+        if let Some(n) = &self.obs_normalizer {
+            n.normalize(state);
+        }
+        let Some(img) = &self.cfg.image else {
+            return Ok(());
+        };
+        let need = self.scratch_len();
+        check_scratch(act.len(), need.act)?;
+        check_scratch(acc.len(), need.acc)?;
+        check_scratch(coords.len(), need.coords)?;
+        let c = centre_crop_offset(img.frame_size as usize, img.crop_size as usize);
+        let (top, left) = crop.unwrap_or((c, c));
+        let mut k = Int8EncoderKernels {
+            blob: Blob::new(self.blob),
+            acc,
+            keypoints: img.keypoints as usize,
+            feature_dim: img.feature_dim as usize,
+        };
+        encode_image(
+            img,
+            &mut k,
+            frame,
+            top,
+            left,
+            image,
+            &mut act[..need.act],
+            &mut coords[..need.coords],
+        )?;
+        check_consumed(k.blob.remaining())
+    }
+}
