@@ -499,4 +499,137 @@ mod tests {
             assert_eq!(v, o.quantize(real));
         }
     }
+
+    #[test]
+    fn conv2d_s8_is_the_integer_convolution() {
+        let mut seed = 5;
+        for (c_in, c_out, k, stride, padding, side) in
+            [(3, 4, 3, 2, 1, 9), (2, 3, 1, 1, 0, 5), (4, 2, 3, 1, 1, 6)]
+        {
+            let g = Conv2dGeom {
+                c_in,
+                c_out,
+                kernel: k,
+                stride,
+                padding,
+            };
+            let so = g.out_size(side);
+            let x: [i8; 400] = core::array::from_fn(|_| lcg(&mut seed) as i8);
+            let w: [i8; 144] = core::array::from_fn(|_| (lcg(&mut seed) % 255) as i8);
+            let b = [17, -300, 5_000, -1];
+            let zp = -7;
+            let mut bb = [0u8; 16];
+            bytes_i32(&b, &mut bb);
+            let mut acc = [0i32; 400];
+            conv2d_s8(
+                g,
+                &x,
+                side,
+                zp,
+                I8Slice::new(&w.map(|v| v as u8)),
+                I32Slice::new(&bb).unwrap(),
+                &mut acc,
+            );
+            for o in 0..c_out {
+                for oy in 0..so {
+                    for ox in 0..so {
+                        let mut sum = b[o] as i64;
+                        for i in 0..c_in {
+                            for ky in 0..k {
+                                for kx in 0..k {
+                                    let iy = (oy * stride + ky) as i64 - padding as i64;
+                                    let ix = (ox * stride + kx) as i64 - padding as i64;
+                                    if (0..side as i64).contains(&iy)
+                                        && (0..side as i64).contains(&ix)
+                                    {
+                                        sum += w[((o * c_in + i) * k + ky) * k + kx] as i64
+                                            * (x[i * side * side + iy as usize * side + ix as usize]
+                                                as i64
+                                                - zp as i64);
+                                    }
+                                }
+                            }
+                        }
+                        assert_eq!(
+                            acc[o * so * so + oy * so + ox] as i64,
+                            sum,
+                            "o {o} ({oy}, {ox})"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn group_norm_from_accumulators_equals_the_f32_group_norm() {
+        let mut seed = 9;
+        let (c, len, groups) = (8, 12, 2);
+        let acc: [i32; 96] = core::array::from_fn(|_| lcg(&mut seed) as i32 % 20_000 - 10_000);
+        let f32_bytes = |v: &[f32], out: &mut [u8]| {
+            for (o, x) in out.chunks_exact_mut(4).zip(v) {
+                o.copy_from_slice(&x.to_le_bytes());
+            }
+        };
+        let (mut sb, mut gb, mut bb) = ([0u8; 32], [0u8; 32], [0u8; 32]);
+        f32_bytes(&[1e-3, 2e-3, 5e-4, 1e-3, 3e-3, 1e-4, 2e-3, 1e-3], &mut sb);
+        f32_bytes(&[1.0, 0.5, 2.0, 1.5, 0.7, 1.1, 0.9, 1.3], &mut gb);
+        f32_bytes(&[0.1, -0.2, 0.0, 0.3, -0.1, 0.2, 0.05, -0.3], &mut bb);
+        let (scale, gamma, beta) = (
+            F32Slice::new(&sb).unwrap(),
+            F32Slice::new(&gb).unwrap(),
+            F32Slice::new(&bb).unwrap(),
+        );
+        let mut real = [0f32; 96];
+        dequantize_channels(&acc, len, scale, &mut real);
+        crate::nn::group_norm_act(&mut real, c, len, groups, gamma, beta, crate::nn::relu);
+        let q = QParams::from_range(0.0, 4.0);
+        let mut out = [0i8; 96];
+        group_norm_acc(
+            &acc,
+            scale,
+            c,
+            len,
+            groups,
+            gamma,
+            beta,
+            crate::nn::relu,
+            q,
+            &mut out,
+        );
+        for (o, r) in out.iter().zip(&real) {
+            assert_eq!(*o, q.quantize(*r));
+        }
+    }
+
+    #[test]
+    fn int8_spatial_softmax_tracks_the_f32_one() {
+        let mut seed = 21;
+        let (k, s) = (3, 7);
+        let q = QParams::from_range(-4.0, 6.0);
+        let maps: [i8; 147] = core::array::from_fn(|_| lcg(&mut seed) as i8);
+        let real: [f32; 147] = maps.map(|v| q.dequantize(v));
+        let mut table = [0u8; 1024];
+        for (d, o) in table.chunks_exact_mut(4).enumerate() {
+            o.copy_from_slice(&libm::expf(-(d as f32) * q.scale).to_le_bytes());
+        }
+        let (mut a, mut b) = ([0f32; 6], [0f32; 6]);
+        crate::nn::spatial_softmax(&real, k, s, &mut a);
+        spatial_softmax_s8(&maps, k, s, F32Slice::new(&table).unwrap(), &mut b);
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 1e-5, "{x} vs {y}");
+        }
+    }
+
+    #[test]
+    fn max_pool_on_codes_is_the_max_of_the_values() {
+        let mut seed = 4;
+        let q = QParams::from_range(-1.0, 3.0);
+        let x: [i8; 50] = core::array::from_fn(|_| lcg(&mut seed) as i8);
+        let xr: [f32; 50] = x.map(|v| q.dequantize(v));
+        let (mut y, mut yr) = ([0i8; 18], [0f32; 18]);
+        crate::nn::max_pool_3s2(&x, 2, 5, &mut y);
+        crate::nn::max_pool_3s2(&xr, 2, 5, &mut yr);
+        assert_eq!(y.map(|v| q.dequantize(v)), yr);
+    }
 }
