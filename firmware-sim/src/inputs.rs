@@ -4,7 +4,7 @@
 //! offset  size  field (little-endian)
 //!      0     4  magic "CWIN"
 //!      4     1  version = 1
-//!      5     1  precision: 0 = f32 (1 = int8, reserved for the quantized path)
+//!      5     1  precision: 0 = f32 (`Policy`), 1 = int8 (`Int8Policy`)
 //!      6     2  reserved, 0
 //!      8     4  number of inputs N
 //!     12     4  sampler steps K
@@ -15,16 +15,25 @@
 //!     32        N records: noise seed (u64), low-dim values (f32), frames (u8 HWC), padded to 4
 //! ```
 
-use crossway_core::policy::Policy;
 use crossway_core::rng::GaussianRng;
 use crossway_core::schedule::SchedulerKind;
 
 /// Which inference path the firmware runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Precision {
+    /// `Policy`: the f32 encoder and U-Net.
     F32 = 0,
-    /// Not implemented yet: the core's int8 path (the header byte is reserved).
+    /// `Int8Policy`: a model file whose U-Net weights are int8 (`WeightFormat::Int8`).
     Int8 = 1,
+}
+
+impl Precision {
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F32 => "f32",
+            Precision::Int8 => "int8",
+        }
+    }
 }
 
 /// Iterations of the firmware's 2-instruction calibration loop.
@@ -40,13 +49,11 @@ pub struct TestInput {
     pub low_dim: Vec<f32>,
 }
 
-/// `n` deterministic synthetic observations for `policy` (structured pixels with noise, low-dim
-/// values in a Push-T-like pixel range), noise seeds `0..n`.
-pub fn synthetic(policy: &Policy<'_>, n: usize) -> Vec<TestInput> {
-    let n_obs = policy.n_obs();
-    let frame_len = policy.frame_len();
+/// `n` deterministic synthetic observations of `n_obs` frames of `frame_len` bytes (square u8
+/// HWC RGB: structured pixels with noise) and `n_obs * low_dim` low-dim values (in a Push-T-like
+/// pixel range), noise seeds `0..n`.
+pub fn synthetic(n_obs: usize, frame_len: usize, low_dim: usize, n: usize) -> Vec<TestInput> {
     let side = ((frame_len / 3) as f64).sqrt() as usize;
-    let low_dim = policy.encoder().config().low_dim as usize;
     (0..n)
         .map(|i| {
             let mut rng = GaussianRng::new(0x5EED_0000 + i as u64);

@@ -2,6 +2,11 @@
 //! test inputs, runs it under `qemu-system-arm` (`-icount shift=0`, semihosting), runs the same
 //! inputs through the host core, and reports parity, instructions and memory.
 //!
+//! Both model formats: an f32 model runs `Policy` (parity with the host within
+//! [`PARITY_BOUND`]), an int8 one (`unet_weights = Int8`) runs `Int8Policy` (parity with the
+//! host's `Int8Policy` bit for bit; given the f32 model it was quantized from, the int8-vs-f32
+//! action error is reported too).
+//!
 //! Instruction counts come from QEMU's icount (one instruction = 1 ns of virtual time; the mps2
 //! SysTick counts the 25 MHz core clock, one tick per 40 instructions): they are instructions
 //! retired, not cycles. Milliseconds are an estimate at a stated clock and CPI.
@@ -19,9 +24,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
 use crossway_core::config::{EncoderConfig, PolicyConfig, ScheduleConfig, UnetConfig};
-use crossway_core::model_file::{self, Configs, Model, TensorData};
+use crossway_core::model_file::{self, Configs, Model, TensorData, WeightFormat};
 use crossway_core::params::{for_each_model_tensor, Layer, Param};
-use crossway_core::policy::{Observation, Policy};
+use crossway_core::policy::{Int8Policy, Observation, Policy};
 use crossway_core::rng::GaussianRng;
 use crossway_core::sampler::SamplerConfig;
 use crossway_core::schedule::SchedulerKind;
@@ -30,7 +35,7 @@ use object::{Object, ObjectSection, ObjectSymbol};
 pub use inputs::{Precision, TestInput};
 pub use parts::{Machine, Part};
 
-/// The f32 parity bound between firmware and host outputs.
+/// The f32 parity bound between firmware and host outputs (the int8 path must be bit-identical).
 pub const PARITY_BOUND: f32 = 1e-5;
 /// The firmware's target triple.
 pub const TARGET: &str = "thumbv7em-none-eabihf";
@@ -45,7 +50,9 @@ pub struct BuildOptions {
     pub inputs: usize,
     pub steps: u32,
     pub kind: SchedulerKind,
-    pub precision: Precision,
+    /// For an int8 model: the f32 model it was quantized from, run on the host for the
+    /// int8-vs-f32 accuracy figure (optional; ignored for an f32 model).
+    pub f32_reference: Option<PathBuf>,
     /// Target directory of the firmware build (default: the workspace's `target/firmware`).
     pub target_dir: Option<PathBuf>,
 }
@@ -58,22 +65,40 @@ impl BuildOptions {
             inputs: 2,
             steps: 10,
             kind: SchedulerKind::Ddim,
-            precision: Precision::F32,
+            f32_reference: None,
             target_dir: None,
         }
+    }
+}
+
+/// Elements of the policy's scratch by type (the firmware's three static buffers; i8 and i32
+/// are 0 for an f32 model).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ScratchLen {
+    pub f32: usize,
+    pub i8: usize,
+    pub i32: usize,
+}
+
+impl ScratchLen {
+    pub fn bytes(&self) -> usize {
+        4 * self.f32 + self.i8 + 4 * self.i32
     }
 }
 
 /// Static facts about the model, computed on the host with the core.
 #[derive(Clone, Debug)]
 pub struct ModelFacts {
+    /// From the model file's `unet_weights`: which policy the firmware runs.
+    pub precision: Precision,
     pub file_len: usize,
     pub n_obs: usize,
     pub frame_len: usize,
     pub low_dim_len: usize,
     pub action_len: usize,
     pub cond_len: usize,
-    pub scratch_len: usize,
+    /// `Policy::scratch_len()` (f32 only) or `Int8Policy::scratch_len()`.
+    pub scratch: ScratchLen,
     /// MACs of one `Policy::encode` (all frames).
     pub encoder_macs: u64,
     /// MACs of one U-Net evaluation.
@@ -100,6 +125,10 @@ pub struct Sizes {
     pub test_inputs: u64,
     pub data: u64,
     pub bss: u64,
+    /// Bytes of the three scratch buffers (f32, i8, i32) and their sum.
+    pub scratch_f32: u64,
+    pub scratch_i8: u64,
+    pub scratch_i32: u64,
     pub scratch: u64,
     pub sections: BTreeMap<String, u64>,
 }
@@ -124,20 +153,52 @@ fn workspace_root() -> PathBuf {
 
 /// Reads facts from a parsed model.
 pub fn model_facts(model: &Model<'_>) -> Result<ModelFacts> {
-    let policy = Policy::new(model).map_err(|e| anyhow!("{e}"))?;
     let h = model.header();
-    let enc = h.encoder.as_ref().expect("Policy::new checked the encoder");
+    let (precision, n_obs, frame_len, cond_len, scratch) = match h.unet_weights {
+        WeightFormat::F32 => {
+            let p = Policy::new(model).map_err(|e| anyhow!("{e}"))?;
+            let scratch = ScratchLen {
+                f32: p.scratch_len(),
+                ..ScratchLen::default()
+            };
+            (
+                Precision::F32,
+                p.n_obs(),
+                p.frame_len(),
+                p.cond_len(),
+                scratch,
+            )
+        }
+        WeightFormat::Int8 => {
+            let p = Int8Policy::new(model).map_err(|e| anyhow!("{e}"))?;
+            let s = p.scratch_len();
+            let scratch = ScratchLen {
+                f32: s.f32,
+                i8: s.i8,
+                i32: s.i32,
+            };
+            (
+                Precision::Int8,
+                p.n_obs(),
+                p.frame_len(),
+                p.cond_len(),
+                scratch,
+            )
+        }
+    };
+    let enc = h.encoder.as_ref().expect("the policy checked the encoder");
     let frame_macs = enc.image.as_ref().map_or(0, |i| i.macs());
     let description = match &enc.image {
         Some(img) => format!(
-            "image {}x{} crop {}, {:?}, {} keypoints, {} features, low_dim {}; U-Net down_dims {:?}, k {}, horizon {}, action_dim {}",
+            "image {}x{} crop {}, {:?}, {} keypoints, {} features, low_dim {}; U-Net ({}) down_dims {:?}, k {}, horizon {}, action_dim {}",
             img.frame_size, img.frame_size, img.crop_size, img.trunk, img.keypoints,
-            img.feature_dim, enc.low_dim, h.unet.down_dims.as_slice(), h.unet.kernel_size,
-            h.unet.horizon, h.unet.action_dim
+            img.feature_dim, enc.low_dim, precision.name(), h.unet.down_dims.as_slice(),
+            h.unet.kernel_size, h.unet.horizon, h.unet.action_dim
         ),
         None => format!(
-            "low_dim {} (no image); U-Net down_dims {:?}, k {}, horizon {}, action_dim {}",
+            "low_dim {} (no image); U-Net ({}) down_dims {:?}, k {}, horizon {}, action_dim {}",
             enc.low_dim,
+            precision.name(),
             h.unet.down_dims.as_slice(),
             h.unet.kernel_size,
             h.unet.horizon,
@@ -145,14 +206,15 @@ pub fn model_facts(model: &Model<'_>) -> Result<ModelFacts> {
         ),
     };
     Ok(ModelFacts {
+        precision,
         file_len: model.file_len(),
-        n_obs: policy.n_obs(),
-        frame_len: policy.frame_len(),
-        low_dim_len: policy.n_obs() * enc.low_dim as usize,
+        n_obs,
+        frame_len,
+        low_dim_len: n_obs * enc.low_dim as usize,
         action_len: h.unet.action_len(),
-        cond_len: policy.cond_len(),
-        scratch_len: policy.scratch_len(),
-        encoder_macs: policy.n_obs() as u64 * frame_macs,
+        cond_len,
+        scratch,
+        encoder_macs: n_obs as u64 * frame_macs,
         unet_macs: h.unet.macs(),
         description,
     })
@@ -185,8 +247,9 @@ pub fn check_fits(facts: &ModelFacts, inputs_len: usize, part: &Part) -> Result<
             flash_need - part.flash
         );
     }
-    let ram_need =
-        4 * (facts.scratch_len + facts.action_len + facts.cond_len + facts.low_dim_len) + MIN_STACK;
+    let ram_need = facts.scratch.bytes()
+        + 4 * (facts.action_len + facts.cond_len + facts.low_dim_len)
+        + MIN_STACK;
     if ram_need > part.ram {
         bail!(
             "the model does not fit the {}: region RAM is {} bytes ({} KiB, {}), the policy's \
@@ -195,7 +258,7 @@ pub fn check_fits(facts: &ModelFacts, inputs_len: usize, part: &Part) -> Result<
             part.ram,
             part.ram / 1024,
             part.ram_note,
-            4 * facts.scratch_len,
+            facts.scratch.bytes(),
             MIN_STACK,
             ram_need
         );
@@ -227,7 +290,7 @@ fn explain_link_error(stderr: &str, facts: &ModelFacts, part: &Part) -> Option<S
          --part or a smaller model\nlinker: {}",
         part.name,
         facts.file_len,
-        4 * facts.scratch_len,
+        facts.scratch.bytes(),
         line.trim()
     ))
 }
@@ -238,13 +301,22 @@ pub fn build(opts: &BuildOptions) -> Result<Firmware> {
         fs::read(&opts.model).with_context(|| format!("reading model {}", opts.model.display()))?;
     let model = Model::parse(&bytes).map_err(|e| anyhow!("{}: {e}", opts.model.display()))?;
     let facts = model_facts(&model)?;
-    let policy = Policy::new(&model).map_err(|e| anyhow!("{e}"))?;
-    if opts.precision != Precision::F32 {
-        bail!("only the f32 path is implemented in the firmware so far");
+    if let (Precision::Int8, Some(reference)) = (facts.precision, &opts.f32_reference) {
+        check_reference(&facts, reference)?;
     }
-    let test_inputs = inputs::synthetic(&policy, opts.inputs);
+    let enc = model
+        .header()
+        .encoder
+        .as_ref()
+        .expect("checked by model_facts");
+    let test_inputs = inputs::synthetic(
+        facts.n_obs,
+        facts.frame_len,
+        enc.low_dim as usize,
+        opts.inputs,
+    );
     let blob = inputs::encode(
-        opts.precision,
+        facts.precision,
         opts.kind,
         opts.steps,
         facts.n_obs * facts.frame_len,
@@ -288,7 +360,10 @@ pub fn build(opts: &BuildOptions) -> Result<Firmware> {
     }
     cmd.env("CROSSWAY_FW_MODEL", &model_path)
         .env("CROSSWAY_FW_INPUTS", &inputs_path)
-        .env("CROSSWAY_FW_SCRATCH_LEN", facts.scratch_len.to_string())
+        .env("CROSSWAY_FW_PRECISION", (facts.precision as u8).to_string())
+        .env("CROSSWAY_FW_SCRATCH_LEN", facts.scratch.f32.to_string())
+        .env("CROSSWAY_FW_SCRATCH_I8_LEN", facts.scratch.i8.to_string())
+        .env("CROSSWAY_FW_SCRATCH_I32_LEN", facts.scratch.i32.to_string())
         .env("CROSSWAY_FW_ACTION_LEN", facts.action_len.to_string())
         .env("CROSSWAY_FW_COND_LEN", facts.cond_len.to_string())
         .env("CROSSWAY_FW_LOW_DIM_LEN", facts.low_dim_len.to_string())
@@ -324,7 +399,10 @@ pub fn build(opts: &BuildOptions) -> Result<Firmware> {
     fs::copy(&built, &elf)
         .with_context(|| format!("copying {} to {}", built.display(), elf.display()))?;
     let mut sizes = elf_sizes(&elf)?;
-    sizes.scratch = 4 * facts.scratch_len as u64;
+    sizes.scratch_f32 = 4 * facts.scratch.f32 as u64;
+    sizes.scratch_i8 = facts.scratch.i8 as u64;
+    sizes.scratch_i32 = 4 * facts.scratch.i32 as u64;
+    sizes.scratch = facts.scratch.bytes() as u64;
     let stack = opts.part.ram as u64 - sizes.static_ram();
     if stack < MIN_STACK as u64 {
         bail!(
@@ -343,6 +421,41 @@ pub fn build(opts: &BuildOptions) -> Result<Firmware> {
         test_inputs,
         sizes,
     })
+}
+
+/// Checks that `reference` is an f32 model with the int8 model's shapes (the model it was
+/// quantized from, or one like it).
+fn check_reference(facts: &ModelFacts, reference: &Path) -> Result<()> {
+    let bytes = fs::read(reference)
+        .with_context(|| format!("reading the f32 model {}", reference.display()))?;
+    let model = Model::parse(&bytes).map_err(|e| anyhow!("{}: {e}", reference.display()))?;
+    let r = model_facts(&model).with_context(|| reference.display().to_string())?;
+    if r.precision != Precision::F32 {
+        bail!(
+            "--f32-model {}: not an f32 model (its U-Net weights are {})",
+            reference.display(),
+            r.precision.name()
+        );
+    }
+    let shape = |f: &ModelFacts| {
+        (
+            f.n_obs,
+            f.frame_len,
+            f.low_dim_len,
+            f.action_len,
+            f.cond_len,
+        )
+    };
+    if shape(&r) != shape(facts) {
+        bail!(
+            "--f32-model {}: (n_obs, frame bytes, low-dim, action, condition) lengths {:?} differ \
+             from the int8 model's {:?}",
+            reference.display(),
+            shape(&r),
+            shape(facts)
+        );
+    }
+    Ok(())
 }
 
 /// FNV-1a (64-bit) over the concatenation of `parts`.
@@ -399,7 +512,9 @@ pub fn elf_sizes(path: &Path) -> Result<Sizes> {
 /// One input's measurements, in SysTick ticks.
 #[derive(Clone, Debug, Default)]
 pub struct InputTicks {
-    pub encode: u64,
+    /// One encoder call (`Policy::encode` / `Int8Policy::encode`) timed on its own; a firmware
+    /// without it (none now) has the encoder derived from `step0`.
+    pub encode: Option<u64>,
     pub act: u64,
     pub step0: u64,
     pub steps_rest: u64,
@@ -442,7 +557,11 @@ pub fn parse_output(raw: &str) -> Result<FirmwareOutput> {
                 o.calib_ticks = field(line, "ticks")?;
             }
             Some("meas") => o.ticks.push(InputTicks {
-                encode: field(line, "encode")?,
+                encode: if line.contains(" encode=") {
+                    Some(field(line, "encode")?)
+                } else {
+                    None
+                },
                 act: field(line, "act")?,
                 step0: field(line, "step0")?,
                 steps_rest: field(line, "steps_rest")?,
@@ -533,37 +652,119 @@ pub fn run_qemu(elf: &Path, machine: Machine, timeout: Duration) -> Result<Strin
     }
 }
 
-/// Runs the same inputs through the host core (f32).
+/// Runs the same inputs through the host core: `Policy` for an f32 model, `Int8Policy` for an
+/// int8 one (the same code and integer arithmetic as the firmware).
 pub fn host_outputs(fw: &Firmware) -> Result<Vec<Vec<f32>>> {
-    let bytes = fs::read(&fw.options.model)?;
-    let model = Model::parse(&bytes).map_err(|e| anyhow!("{e}"))?;
-    let policy = Policy::new(&model).map_err(|e| anyhow!("{e}"))?;
-    let mut scratch = vec![0.0; policy.scratch_len()];
+    host_policy_outputs(&fw.options.model, fw)
+}
+
+/// The host core's actions for the firmware's inputs and seeds, from the model at `path`.
+fn host_policy_outputs(path: &Path, fw: &Firmware) -> Result<Vec<Vec<f32>>> {
+    let bytes = fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let model = Model::parse(&bytes).map_err(|e| anyhow!("{}: {e}", path.display()))?;
     let sampler = SamplerConfig {
         kind: fw.options.kind,
         steps: fw.options.steps,
     };
-    fw.test_inputs
-        .iter()
-        .map(|inp| {
-            let mut actions = vec![0.0; fw.facts.action_len];
-            let obs = Observation {
-                frames: &inp.frames,
-                low_dim: &inp.low_dim,
+    fn obs(inp: &TestInput) -> Observation<'_> {
+        Observation {
+            frames: &inp.frames,
+            low_dim: &inp.low_dim,
+        }
+    }
+    let n = fw.facts.action_len;
+    match model.header().unet_weights {
+        WeightFormat::F32 => {
+            let policy = Policy::new(&model).map_err(|e| anyhow!("{e}"))?;
+            let mut scratch = vec![0.0; policy.scratch_len()];
+            fw.test_inputs
+                .iter()
+                .map(|inp| {
+                    let mut actions = vec![0.0; n];
+                    policy
+                        .act(
+                            &obs(inp),
+                            sampler,
+                            &mut GaussianRng::new(inp.seed),
+                            &mut (),
+                            &mut actions,
+                            &mut scratch,
+                        )
+                        .map_err(|e| anyhow!("host policy: {e}"))?;
+                    Ok(actions)
+                })
+                .collect()
+        }
+        WeightFormat::Int8 => {
+            let policy = Int8Policy::new(&model).map_err(|e| anyhow!("{e}"))?;
+            let need = policy.scratch_len();
+            let (mut f, mut q, mut acc) = (
+                vec![0f32; need.f32],
+                vec![0i8; need.i8],
+                vec![0i32; need.i32],
+            );
+            fw.test_inputs
+                .iter()
+                .map(|inp| {
+                    let mut actions = vec![0.0; n];
+                    policy
+                        .act(
+                            &obs(inp),
+                            sampler,
+                            &mut GaussianRng::new(inp.seed),
+                            &mut (),
+                            &mut actions,
+                            &mut f,
+                            &mut q,
+                            &mut acc,
+                        )
+                        .map_err(|e| anyhow!("host int8 policy: {e}"))?;
+                    Ok(actions)
+                })
+                .collect()
+        }
+    }
+}
+
+/// The int8 policy's error against the f32 policy on the same inputs and noise, in normalized
+/// action units (the model's action normalizer applied to both).
+#[derive(Clone, Debug)]
+pub struct Accuracy {
+    /// The f32 model (run on the host).
+    pub reference: PathBuf,
+    pub values: usize,
+    pub max_abs: f32,
+    pub mean_abs: f64,
+}
+
+/// Compares the int8 firmware's `outputs` with the host f32 policy of `reference`.
+pub fn int8_accuracy(fw: &Firmware, outputs: &[Vec<f32>], reference: &Path) -> Result<Accuracy> {
+    let f32_out = host_policy_outputs(reference, fw)?;
+    let bytes = fs::read(&fw.options.model)?;
+    let model = Model::parse(&bytes).map_err(|e| anyhow!("{e}"))?;
+    let norm = model.action_normalizer();
+    let (mut max_abs, mut sum, mut values) = (0f32, 0f64, 0usize);
+    for (q, f) in outputs.iter().zip(&f32_out) {
+        let (mut q, mut f) = (q.clone(), f.clone());
+        norm.normalize(&mut q);
+        norm.normalize(&mut f);
+        for (a, b) in q.iter().zip(&f) {
+            let d = (a - b).abs();
+            max_abs = if d.is_nan() {
+                f32::INFINITY
+            } else {
+                max_abs.max(d)
             };
-            policy
-                .act(
-                    &obs,
-                    sampler,
-                    &mut GaussianRng::new(inp.seed),
-                    &mut (),
-                    &mut actions,
-                    &mut scratch,
-                )
-                .map_err(|e| anyhow!("host policy: {e}"))?;
-            Ok(actions)
-        })
-        .collect()
+            sum += f64::from(d);
+            values += 1;
+        }
+    }
+    Ok(Accuracy {
+        reference: reference.to_path_buf(),
+        values,
+        max_abs,
+        mean_abs: sum / values.max(1) as f64,
+    })
 }
 
 /// A firmware run with its host comparison and derived figures.
@@ -572,15 +773,26 @@ pub struct Report {
     pub machine: Machine,
     pub firmware: Firmware,
     pub output: FirmwareOutput,
+    /// Firmware vs the host core of the same precision.
     pub max_abs_diff: f32,
     pub bit_identical: bool,
+    /// int8 vs f32 (an int8 model with [`BuildOptions::f32_reference`]).
+    pub accuracy: Option<Accuracy>,
     pub clock_mhz: f64,
     pub cpi: f64,
 }
 
 impl Report {
+    pub fn precision(&self) -> Precision {
+        self.firmware.facts.precision
+    }
+
+    /// f32: within [`PARITY_BOUND`]; int8: bit-identical (the same integer arithmetic).
     pub fn parity_ok(&self) -> bool {
-        self.max_abs_diff <= PARITY_BOUND && self.max_abs_diff.is_finite()
+        match self.precision() {
+            Precision::F32 => self.max_abs_diff <= PARITY_BOUND && self.max_abs_diff.is_finite(),
+            Precision::Int8 => self.bit_identical,
+        }
     }
 
     /// Instructions per SysTick tick, measured by the calibration loop (the conversion uses the
@@ -596,22 +808,46 @@ impl Report {
             * Machine::NOMINAL_INSTRUCTIONS_PER_TICK
     }
 
-    /// Mean instructions per `Policy::encode` (all frames).
+    /// Ticks of one U-Net step of input `t`: the mean observer interval after the first step.
+    fn step_ticks(t: &InputTicks) -> f64 {
+        if t.steps_rest_n > 0 {
+            t.steps_rest as f64 / t.steps_rest_n as f64
+        } else {
+            // One step: act minus the encoder.
+            t.act.saturating_sub(t.encode.unwrap_or(0)) as f64
+        }
+    }
+
+    /// Ticks of the encoder of input `t`: measured on its own, or (a `meas` line without
+    /// `encode=`) the first observer interval (encoder, initial noise, first step) minus one
+    /// later step.
+    fn encoder_ticks(t: &InputTicks) -> f64 {
+        match t.encode {
+            Some(e) => e as f64,
+            None => t.step0 as f64 - Self::step_ticks(t),
+        }
+    }
+
+    /// Whether the encoder figure is derived (`step0` minus one step) rather than timed alone.
+    pub fn encoder_derived(&self) -> bool {
+        self.output.ticks.iter().any(|t| t.encode.is_none())
+    }
+
+    /// Mean instructions per encoder call (all frames).
     pub fn encoder_instructions(&self) -> f64 {
-        self.mean(|t| t.encode as f64)
+        self.mean(Self::encoder_ticks)
     }
     /// Mean instructions per U-Net step: the observer's intervals after the first step (U-Net
     /// forward, step embedding and the scheduler update); with one step, act minus encode.
     pub fn unet_step_instructions(&self) -> f64 {
-        self.mean(|t| {
-            if t.steps_rest_n > 0 {
-                t.steps_rest as f64 / t.steps_rest_n as f64
-            } else {
-                t.act.saturating_sub(t.encode) as f64
-            }
-        })
+        self.mean(Self::step_ticks)
     }
-    /// Mean instructions per action chunk (one `Policy::act`).
+    /// Mean instructions of the first observer interval minus one later step: the derived
+    /// encoder figure (a check against the timed one).
+    pub fn encoder_instructions_derived(&self) -> f64 {
+        self.mean(|t| t.step0 as f64 - Self::step_ticks(t))
+    }
+    /// Mean instructions per action chunk (one `act`).
     pub fn chunk_instructions(&self) -> f64 {
         self.mean(|t| t.act as f64)
     }
@@ -627,23 +863,32 @@ impl Report {
     pub fn table(&self) -> String {
         let fw = &self.firmware;
         let (f, o, s) = (&fw.facts, &fw.options, &fw.sizes);
+        let p = f.precision;
         let mut t = String::new();
         let kind = match o.kind {
             SchedulerKind::Ddim => "DDIM",
             SchedulerKind::Ddpm => "DDPM",
         };
+        let policy = match p {
+            Precision::F32 => "Policy",
+            Precision::Int8 => "Int8Policy",
+        };
         let _ = writeln!(
             t,
-            "model    {} ({} bytes, f32): {}",
+            "model    {} ({} bytes, {}): {}",
             o.model.display(),
             f.file_len,
+            match p {
+                Precision::F32 => "f32",
+                Precision::Int8 => "int8: unet_weights = Int8",
+            },
             f.description
         );
         let _ = writeln!(
             t,
-            "run      QEMU {} ({}), -icount shift=0; part {} ({}, {} KiB flash, {} KiB {}); {kind}-{}, {} inputs",
+            "run      QEMU {} ({}), -icount shift=0; part {} ({}, {} KiB flash, {} KiB {}); precision {}; {kind}-{}, {} inputs",
             self.machine.name(), self.machine.cpu(), o.part.name, o.part.core,
-            o.part.flash / 1024, o.part.ram / 1024, o.part.ram_note, o.steps, o.inputs
+            o.part.flash / 1024, o.part.ram / 1024, o.part.ram_note, p.name(), o.steps, o.inputs
         );
         let _ = writeln!(
             t,
@@ -656,23 +901,30 @@ impl Report {
         let _ = writeln!(t);
         let _ = writeln!(
             t,
-            "| measure | instructions (QEMU icount) | MACs | MACs / instruction | estimate @ {} MHz, CPI {} |",
-            self.clock_mhz, self.cpi
+            "| measure ({}) | instructions (QEMU icount) | MACs | MACs / instruction | estimate @ {} MHz, CPI {} |",
+            p.name(), self.clock_mhz, self.cpi
         );
         let _ = writeln!(t, "|---|---:|---:|---:|---:|");
+        let encoder = if self.encoder_derived() {
+            format!(
+                "encoder ({} frames; first observer interval minus one U-Net step)",
+                f.n_obs
+            )
+        } else {
+            format!("encoder ({policy}::encode, {} frames)", f.n_obs)
+        };
         let rows = [
+            (encoder, self.encoder_instructions(), f.encoder_macs),
             (
-                format!("encoder (Policy::encode, {} frames)", f.n_obs),
-                self.encoder_instructions(),
-                f.encoder_macs,
-            ),
-            (
-                "U-Net step (observer interval: forward + DDIM update)".to_string(),
+                format!(
+                    "U-Net step ({}: observer interval: forward + DDIM update)",
+                    p.name()
+                ),
                 self.unet_step_instructions(),
                 f.unet_macs,
             ),
             (
-                format!("action chunk (Policy::act, {kind}-{})", o.steps),
+                format!("action chunk ({policy}::act, {kind}-{})", o.steps),
                 self.chunk_instructions(),
                 self.chunk_macs(),
             ),
@@ -694,7 +946,15 @@ impl Report {
             "| flash: code + constants (without model and test inputs) | {} |",
             s.flash_code()
         );
-        let _ = writeln!(t, "| flash: model | {} |", s.model);
+        let _ = writeln!(
+            t,
+            "| flash: model ({}) | {} |",
+            match p {
+                Precision::F32 => "f32",
+                Precision::Int8 => "int8: unet_weights = Int8",
+            },
+            s.model
+        );
         let _ = writeln!(
             t,
             "| flash: test inputs (simulation only) | {} |",
@@ -714,9 +974,16 @@ impl Report {
         );
         let _ = writeln!(
             t,
-            "| RAM: of which scratch (Policy::scratch_len) | {} |",
+            "| RAM: of which scratch ({policy}::scratch_len), all | {} |",
             s.scratch
         );
+        for (ty, n, bytes) in [
+            ("f32", f.scratch.f32, s.scratch_f32),
+            ("i8", f.scratch.i8, s.scratch_i8),
+            ("i32", f.scratch.i32, s.scratch_i32),
+        ] {
+            let _ = writeln!(t, "| RAM: scratch {ty} ({n} elements) | {bytes} |");
+        }
         let _ = writeln!(
             t,
             "| RAM: stack high-water (of {} free) | {} |",
@@ -724,15 +991,30 @@ impl Report {
         );
         let _ = writeln!(t);
         let n: usize = self.output.outputs.iter().map(Vec::len).sum();
+        let bound = match p {
+            Precision::F32 => format!("bound {PARITY_BOUND:e}"),
+            Precision::Int8 => "int8 requires bit-identical".to_string(),
+        };
         let _ = writeln!(
             t,
-            "parity   firmware f32 vs host f32 core, {} inputs, {n} values: max |diff| {:e}{} (bound {:e}): {}",
+            "parity   firmware {} vs host {} core ({policy}), {} inputs, {n} values: max |diff| {:e}{} ({bound}): {}",
+            p.name(),
+            p.name(),
             self.output.outputs.len(),
             self.max_abs_diff,
             if self.bit_identical { ", bit-identical" } else { "" },
-            PARITY_BOUND,
             if self.parity_ok() { "PASS" } else { "FAIL" }
         );
+        if let Some(a) = &self.accuracy {
+            let _ = writeln!(
+                t,
+                "accuracy int8 (firmware) vs f32 (host Policy on {}), same inputs and noise, {} values, normalized action units: max |diff| {:.5}, mean |diff| {:.5}",
+                a.reference.display(),
+                a.values,
+                a.max_abs,
+                a.mean_abs
+            );
+        }
         let _ = writeln!(
             t,
             "note     instructions are counted by QEMU icount (instructions retired, not cycles); ms are estimates at the stated clock and CPI"
@@ -749,7 +1031,7 @@ impl Report {
             "part": o.part.name,
             "model": o.model.display().to_string(),
             "model_bytes": f.file_len,
-            "precision": "f32",
+            "precision": f.precision.name(),
             "scheduler": format!("{:?}", o.kind),
             "steps": o.steps,
             "inputs": o.inputs,
@@ -760,6 +1042,7 @@ impl Report {
             },
             "instructions": {
                 "encoder": self.encoder_instructions(),
+                "encoder_derived": self.encoder_derived(),
                 "unet_step": self.unet_step_instructions(),
                 "action_chunk": self.chunk_instructions(),
             },
@@ -782,6 +1065,9 @@ impl Report {
                 "ram_data": s.data,
                 "ram_bss": s.bss,
                 "scratch": s.scratch,
+                "scratch_f32": s.scratch_f32,
+                "scratch_i8": s.scratch_i8,
+                "scratch_i32": s.scratch_i32,
                 "stack_used": self.output.stack_used,
                 "stack_free": self.output.stack_total,
                 "sections": s.sections,
@@ -789,9 +1075,18 @@ impl Report {
             "parity": {
                 "max_abs_diff": self.max_abs_diff,
                 "bit_identical": self.bit_identical,
-                "bound": PARITY_BOUND,
+                "bound": match f.precision {
+                    Precision::F32 => PARITY_BOUND,
+                    Precision::Int8 => 0.0,
+                },
                 "pass": self.parity_ok(),
             },
+            "accuracy": self.accuracy.as_ref().map(|a| serde_json::json!({
+                "reference": a.reference.display().to_string(),
+                "values": a.values,
+                "max_abs_normalized": a.max_abs,
+                "mean_abs_normalized": a.mean_abs,
+            })),
             "ticks": self.output.ticks.iter().map(|t| serde_json::json!({
                 "encode": t.encode, "act": t.act, "step0": t.step0,
                 "steps_rest": t.steps_rest, "steps_rest_n": t.steps_rest_n,
@@ -800,7 +1095,8 @@ impl Report {
     }
 }
 
-/// Runs a built firmware on `machine` and compares it with the host core.
+/// Runs a built firmware on `machine` and compares it with the host core (and, for an int8
+/// model with an f32 reference, reports the int8-vs-f32 error).
 pub fn run(
     fw: &Firmware,
     machine: Machine,
@@ -849,12 +1145,17 @@ pub fn run(
             };
         }
     }
+    let accuracy = match (&fw.facts.precision, &fw.options.f32_reference) {
+        (Precision::Int8, Some(reference)) => Some(int8_accuracy(fw, &output.outputs, reference)?),
+        _ => None,
+    };
     Ok(Report {
         machine,
         firmware: fw.clone(),
         output,
         max_abs_diff,
         bit_identical,
+        accuracy,
         clock_mhz: clock_mhz.unwrap_or(f64::from(fw.options.part.clock_mhz)),
         cpi,
     })
@@ -932,8 +1233,14 @@ mod tests {
         let o = parse_output(raw).unwrap();
         assert_eq!(o.calib_ticks, 500_001);
         assert_eq!(o.ticks[0].steps_rest_n, 2);
+        assert_eq!(o.ticks[0].encode, Some(10));
         assert_eq!(o.outputs, vec![vec![1.0, -1.0]]);
         assert_eq!((o.stack_used, o.stack_total), (1024, 4096));
+        // The int8 firmware times no encoder call of its own.
+        let raw = raw
+            .replace("precision=f32", "precision=int8")
+            .replace("encode=10 ", "");
+        assert_eq!(parse_output(&raw).unwrap().ticks[0].encode, None);
     }
 
     #[test]

@@ -16,9 +16,14 @@ use crossway_firmware_sim::{build, run, BuildOptions, Machine, Part, Precision};
     about = "Run a Crossway policy on a simulated Cortex-M (QEMU mps2, -icount shift=0) and check it against the host core"
 )]
 struct Args {
-    /// Model file (crossway export); must have an observation encoder.
+    /// Model file (crossway export); must have an observation encoder. An int8 model
+    /// (`export --quantize int8`) runs Int8Policy and must match the host bit for bit.
     #[arg(long)]
     model: PathBuf,
+    /// With an int8 --model: the f32 model it was quantized from, run on the host for the
+    /// int8-vs-f32 action error (normalized units).
+    #[arg(long)]
+    f32_model: Option<PathBuf>,
     /// QEMU machine: mps2-an500 (Cortex-M7) or mps2-an386 (Cortex-M4).
     #[arg(long, default_value = "mps2-an500")]
     machine: String,
@@ -70,7 +75,7 @@ fn real_main() -> Result<bool> {
     opts.part = Part::by_name(&args.part)?;
     opts.inputs = args.inputs;
     opts.steps = args.steps;
-    opts.precision = Precision::F32;
+    opts.f32_reference = args.f32_model.clone();
     opts.kind = match args.scheduler.to_ascii_lowercase().as_str() {
         "ddim" => SchedulerKind::Ddim,
         "ddpm" => SchedulerKind::Ddpm,
@@ -78,6 +83,9 @@ fn real_main() -> Result<bool> {
     };
     eprintln!("building the firmware for {} ...", opts.part.name);
     let fw = build(&opts)?;
+    if args.f32_model.is_some() && fw.facts.precision == Precision::F32 {
+        eprintln!("note: --f32-model is for an int8 --model; ignored");
+    }
     eprintln!("running on {} ...", machine.name());
     let report = run(
         &fw,

@@ -1,18 +1,23 @@
 //! The firmware under QEMU against the host core: a small image-encoder model is built into the
 //! Cortex-M firmware (`firmware-sim/firmware`), run on mps2-an500 (Cortex-M7) and mps2-an386
-//! (Cortex-M4) with `-icount shift=0`, and its f32 outputs compared with the host's.
+//! (Cortex-M4) with `-icount shift=0`, and its f32 outputs compared with the host's; the same
+//! model quantized (`crossway_train::quantize::quantize_model`) runs `Int8Policy` and must match
+//! the host's `Int8Policy` bit for bit.
 //!
 //! Needs `qemu-system-arm` and the `thumbv7em-none-eabihf` target (`.ci/run` installs both);
 //! without them the test fails, it is not skipped.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
 use crossway_core::config::{EncoderConfig, ImageEncoderConfig, PolicyConfig, Trunk, UnetConfig};
 use crossway_core::model_file::Model;
+use crossway_core::policy::{Observation, Policy};
 use crossway_firmware_sim::parts::Machine;
-use crossway_firmware_sim::{build, check_fits, model_facts, run, BuildOptions, Part};
+use crossway_firmware_sim::{
+    build, check_fits, model_facts, run, BuildOptions, Part, Precision, Report,
+};
 
 /// A small model with an image encoder: 24x24 frames cropped to 20, a two-stage plain trunk,
 /// U-Net down_dims [16, 32], horizon 8.
@@ -44,13 +49,76 @@ fn small_model() -> PathBuf {
     let bytes =
         crossway_firmware_sim::synthetic_model(&unet, &encoder, &PolicyConfig::default(), 11)
             .unwrap();
+    write_model("small.crwy", &bytes)
+}
+
+/// Writes `bytes` to the tests' model directory unless it already holds them (keeps the mtime,
+/// so the firmware is not rebuilt).
+fn write_model(name: &str, bytes: &[u8]) -> PathBuf {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware");
     std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("small.crwy");
-    if std::fs::read(&path).ok().as_deref() != Some(&bytes[..]) {
-        std::fs::write(&path, &bytes).unwrap();
+    let path = dir.join(name);
+    if std::fs::read(&path).ok().as_deref() != Some(bytes) {
+        std::fs::write(&path, bytes).unwrap();
     }
     path
+}
+
+/// The int8 model of the f32 model at `f32_path` (`quantize_model`), calibrated on the
+/// conditions (`Policy::encode`) of `n` synthetic observations other than the firmware's test
+/// inputs (those are the runner's first ones, noise seeds 0, 1, ...).
+fn quantized(f32_path: &Path, name: &str, n: usize) -> PathBuf {
+    quantize_with(f32_path, name, n, false)
+}
+
+/// As [`quantized`], with the encoder in int8 too (`quantize_policy`, calibrated on the same
+/// observations' frames).
+fn quantized_with_int8_encoder(f32_path: &Path, name: &str, n: usize) -> PathBuf {
+    quantize_with(f32_path, name, n, true)
+}
+
+fn quantize_with(f32_path: &Path, name: &str, n: usize, encoder: bool) -> PathBuf {
+    let bytes = std::fs::read(f32_path).unwrap();
+    let model = Model::parse(&bytes).unwrap();
+    let policy = Policy::new(&model).unwrap();
+    let low_dim = policy.encoder().config().low_dim as usize;
+    let obs = crossway_firmware_sim::inputs::synthetic(
+        policy.n_obs(),
+        policy.frame_len(),
+        low_dim,
+        n + 4,
+    );
+    if encoder {
+        let windows: Vec<crossway_train::quantize::Window> = obs[4..]
+            .iter()
+            .map(|o| crossway_train::quantize::Window {
+                frames: o.frames.clone(),
+                low_dim: o.low_dim.clone(),
+            })
+            .collect();
+        let q = crossway_train::quantize::quantize_policy(&bytes, &windows).unwrap();
+        return write_model(name, &q);
+    }
+    let mut scratch = vec![0.0; policy.scratch_len()];
+    let conds: Vec<Vec<f32>> = obs[4..]
+        .iter()
+        .map(|o| {
+            let mut c = vec![0.0; policy.cond_len()];
+            policy
+                .encode(
+                    &Observation {
+                        frames: &o.frames,
+                        low_dim: &o.low_dim,
+                    },
+                    &mut c,
+                    &mut scratch,
+                )
+                .unwrap();
+            c
+        })
+        .collect();
+    let q = crossway_train::quantize::quantize_model(&bytes, &conds).unwrap();
+    write_model(name, &q)
 }
 
 fn require_qemu() {
@@ -116,7 +184,8 @@ fn firmware_matches_host_on_both_machines() {
         );
         assert_eq!(report.output.ticks.len(), 2);
         for t in &report.output.ticks {
-            assert!(t.encode > 0 && t.act > t.encode && t.steps_rest_n == 2);
+            let e = t.encode.expect("the f32 firmware times the encoder");
+            assert!(e > 0 && t.act > e && t.steps_rest_n == 2);
         }
         assert!(report.output.stack_used > 0);
         assert!(report.output.stack_used < report.output.stack_total);
@@ -128,6 +197,164 @@ fn firmware_matches_host_on_both_machines() {
         ] {
             assert!(table.contains(row), "no {row:?} in the table");
         }
+    }
+}
+
+/// Checks an int8 run: bit-exact parity with the host's `Int8Policy`, the protocol, the memory
+/// figures.
+fn check_int8(report: &Report, steps: u32) {
+    let name = report.machine.name();
+    let raw = &report.output.raw;
+    assert!(raw.contains("precision=int8"), "{name}: {raw}");
+    assert!(raw.contains("meas 0 encode="), "{name}: {raw}");
+    assert!(
+        report.bit_identical && report.parity_ok(),
+        "{name}: int8 firmware vs host Int8Policy differ (max |diff| {})",
+        report.max_abs_diff
+    );
+    let ipt = report.instructions_per_tick();
+    assert!(
+        (ipt - 40.0).abs() < 0.1,
+        "{name}: {ipt} instructions per tick"
+    );
+    for t in &report.output.ticks {
+        let e = t.encode.expect("the int8 firmware times the encoder");
+        assert!(e > 0 && t.act > e && t.steps_rest_n == u64::from(steps) - 1);
+    }
+    assert!(report.encoder_instructions() > 0.0);
+    let s = &report.firmware.sizes;
+    assert!(s.scratch_f32 > 0 && s.scratch_i8 > 0 && s.scratch_i32 > 0);
+    assert_eq!(s.scratch, s.scratch_f32 + s.scratch_i8 + s.scratch_i32);
+    assert!(s.static_ram() >= s.scratch);
+    assert!(report.output.stack_used > 0 && report.output.stack_used < report.output.stack_total);
+    let table = report.table();
+    for row in [
+        "precision int8",
+        "Int8Policy::act",
+        "RAM: scratch i8",
+        "RAM: scratch i32",
+        "parity   firmware int8 vs host int8",
+        "accuracy int8",
+    ] {
+        assert!(table.contains(row), "no {row:?} in the table\n{table}");
+    }
+}
+
+/// f32 vs int8 instructions of the same model on the same machine, and their ratio.
+fn print_comparison(r32: &Report, r8: &Report) {
+    let (fw32, fw8) = (&r32.firmware, &r8.firmware);
+    println!(
+        "{}: instructions f32 / int8: encoder {:.0} / {:.0} (f32 derived as int8 is: {:.0}), \
+         U-Net step {:.0} / {:.0} = {:.2}x, action chunk {:.0} / {:.0} = {:.2}x; \
+         MACs per instruction, U-Net step: {:.3} / {:.3}",
+        r8.machine.name(),
+        r32.encoder_instructions(),
+        r8.encoder_instructions(),
+        r32.encoder_instructions_derived(),
+        r32.unet_step_instructions(),
+        r8.unet_step_instructions(),
+        r32.unet_step_instructions() / r8.unet_step_instructions(),
+        r32.chunk_instructions(),
+        r8.chunk_instructions(),
+        r32.chunk_instructions() / r8.chunk_instructions(),
+        fw32.facts.unet_macs as f64 / r32.unet_step_instructions(),
+        fw8.facts.unet_macs as f64 / r8.unet_step_instructions(),
+    );
+}
+
+#[test]
+fn int8_firmware_is_bit_exact_on_both_machines() {
+    require_qemu();
+    let f32_path = small_model();
+    let int8_path = quantized(&f32_path, "small_int8.crwy", 8);
+    let mut opts = BuildOptions::new(&int8_path);
+    opts.inputs = 2;
+    opts.steps = 3;
+    opts.f32_reference = Some(f32_path.clone());
+    // Its own target dir: the f32 test's firmware build stays cached.
+    opts.target_dir = Some(PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware-int8"));
+    let fw8 = build(&opts).unwrap_or_else(|e| panic!("{e:#}"));
+    assert_eq!(fw8.facts.precision, Precision::Int8);
+    // The f32 firmware of the same model and inputs, for the instruction ratio.
+    let mut opts32 = BuildOptions::new(&f32_path);
+    opts32.inputs = 2;
+    opts32.steps = 3;
+    let fw32 = build(&opts32).unwrap_or_else(|e| panic!("{e:#}"));
+    assert_eq!(fw32.facts.precision, Precision::F32);
+    assert_eq!(fw32.test_inputs, fw8.test_inputs);
+    for machine in Machine::ALL {
+        let r8 = run(&fw8, machine, Duration::from_secs(300), None, 1.0)
+            .unwrap_or_else(|e| panic!("{}: {e:#}", machine.name()));
+        println!("{}", r8.table());
+        check_int8(&r8, opts.steps);
+        let r32 = run(&fw32, machine, Duration::from_secs(300), None, 1.0)
+            .unwrap_or_else(|e| panic!("{}: {e:#}", machine.name()));
+        assert!(r32.parity_ok());
+        let acc = r8.accuracy.as_ref().expect("an f32 reference was given");
+        assert_eq!(acc.values, 2 * fw8.facts.action_len);
+        assert!(
+            acc.max_abs.is_finite() && acc.mean_abs < 0.2,
+            "{}: int8 vs f32 max {} mean {}",
+            machine.name(),
+            acc.max_abs,
+            acc.mean_abs
+        );
+        println!(
+            "{}: int8 vs f32 (normalized actions, {} values): max |diff| {:.5}, mean |diff| {:.5}",
+            machine.name(),
+            acc.values,
+            acc.max_abs,
+            acc.mean_abs
+        );
+        print_comparison(&r32, &r8);
+        println!(
+            "{}: flash model f32 / int8 {} / {}, code {} / {}; RAM static {} / {}, scratch {} / {} \
+             (int8: f32 {} + i8 {} + i32 {}), stack {} / {}",
+            machine.name(),
+            fw32.sizes.model,
+            fw8.sizes.model,
+            fw32.sizes.flash_code(),
+            fw8.sizes.flash_code(),
+            fw32.sizes.static_ram(),
+            fw8.sizes.static_ram(),
+            fw32.sizes.scratch,
+            fw8.sizes.scratch,
+            fw8.sizes.scratch_f32,
+            fw8.sizes.scratch_i8,
+            fw8.sizes.scratch_i32,
+            r32.output.stack_used,
+            r8.output.stack_used
+        );
+    }
+}
+
+/// The small model with its encoder in int8 too (`quantize_policy`): the same firmware path
+/// (`Int8Policy`), bit-exact with the host.
+#[test]
+fn int8_encoder_firmware_is_bit_exact_on_both_machines() {
+    require_qemu();
+    let f32_path = small_model();
+    let int8_path = quantized_with_int8_encoder(&f32_path, "small_int8_enc.crwy", 8);
+    let mut opts = BuildOptions::new(&int8_path);
+    opts.inputs = 2;
+    opts.steps = 3;
+    opts.f32_reference = Some(f32_path.clone());
+    opts.target_dir = Some(PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware-int8-enc"));
+    let fw8 = build(&opts).unwrap_or_else(|e| panic!("{e:#}"));
+    let mut opts32 = BuildOptions::new(&f32_path);
+    opts32.inputs = 2;
+    opts32.steps = 3;
+    let fw32 = build(&opts32).unwrap_or_else(|e| panic!("{e:#}"));
+    for machine in Machine::ALL {
+        let r8 = run(&fw8, machine, Duration::from_secs(300), None, 1.0)
+            .unwrap_or_else(|e| panic!("{}: {e:#}", machine.name()));
+        println!("{}", r8.table());
+        check_int8(&r8, opts.steps);
+        let r32 = run(&fw32, machine, Duration::from_secs(300), None, 1.0)
+            .unwrap_or_else(|e| panic!("{}: {e:#}", machine.name()));
+        let acc = r8.accuracy.as_ref().expect("an f32 reference was given");
+        assert!(acc.max_abs.is_finite() && acc.mean_abs < 0.2, "{acc:?}");
+        print_comparison(&r32, &r8);
     }
 }
 
@@ -171,9 +398,10 @@ fn a_linker_overflow_is_explained() {
 }
 
 /// An edge-sized policy (the `edge` preset's image encoder, 96x96 frames cropped to 84, and a
-/// two-level U-Net 32/64 so that the f32 model fits the STM32H743's 2 MiB): the figures quoted in
-/// `firmware-sim/README.md`. Slower (about a billion instructions per machine), so not run by
-/// default: `cargo test --release -p crossway-tests --test firmware -- --ignored --nocapture`.
+/// two-level U-Net 32/64 so that the f32 model fits the STM32H743's 2 MiB), in f32 and
+/// quantized to int8: the figures quoted in `firmware-sim/README.md`. Slower (about a billion
+/// instructions per run), so not run by default:
+/// `cargo test --release -p crossway-tests --test firmware -- --ignored --nocapture`.
 #[test]
 #[ignore]
 fn edge_sized_model_on_both_machines() {
@@ -210,14 +438,83 @@ fn edge_sized_model_on_both_machines() {
     if std::fs::read(&path).ok().as_deref() != Some(&bytes[..]) {
         std::fs::write(&path, &bytes).unwrap();
     }
-    let mut opts = BuildOptions::new(path);
+    let int8_path = quantized(&path, "edge_small_int8.crwy", 4);
+    let mut opts = BuildOptions::new(&path);
     opts.inputs = 1;
     opts.steps = 10;
     let fw = build(&opts).unwrap_or_else(|e| panic!("{e:#}"));
+    let mut opts8 = BuildOptions::new(&int8_path);
+    opts8.inputs = 1;
+    opts8.steps = 10;
+    opts8.f32_reference = Some(path.clone());
+    opts8.target_dir = Some(PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware-int8"));
+    let fw8 = build(&opts8).unwrap_or_else(|e| panic!("{e:#}"));
     for machine in Machine::ALL {
         let report = run(&fw, machine, Duration::from_secs(600), None, 1.0)
             .unwrap_or_else(|e| panic!("{}: {e:#}", machine.name()));
         println!("{}", report.table());
         assert!(report.parity_ok());
+        let r8 = run(&fw8, machine, Duration::from_secs(600), None, 1.0)
+            .unwrap_or_else(|e| panic!("{}: {e:#}", machine.name()));
+        println!("{}", r8.table());
+        check_int8(&r8, opts8.steps);
+        print_comparison(&report, &r8);
+    }
+}
+
+/// The `edge` preset (its encoder as above, U-Net 32/64/128, k5, horizon 16, step embedding 64)
+/// with random weights, quantized: 5.5 MB in f32 (does not fit), about 1.9 MB with an int8
+/// U-Net, run on the STM32H743's 2 MiB: the int8 figures quoted in `firmware-sim/README.md`.
+/// The f32 policy runs on the host only, for the int8-vs-f32 error. Not run by default:
+/// `cargo test --release -p crossway-tests --test firmware -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn edge_preset_int8_on_both_machines() {
+    require_qemu();
+    let encoder = EncoderConfig {
+        low_dim: 2,
+        image: Some(ImageEncoderConfig {
+            frame_size: 96,
+            crop_size: 84,
+            trunk: Trunk::Plain {
+                widths: heapless::Vec::from_slice(&[16, 32, 32, 64]).unwrap(),
+                strides: heapless::Vec::from_slice(&[2, 2, 1, 2]).unwrap(),
+                kernel_size: 3,
+            },
+            keypoints: 32,
+            feature_dim: 64,
+        }),
+    };
+    let unet = UnetConfig {
+        action_dim: 2,
+        horizon: 16,
+        down_dims: heapless::Vec::from_slice(&[32, 64, 128]).unwrap(),
+        kernel_size: 5,
+        n_groups: 8,
+        step_embed_dim: 64,
+        global_cond_dim: 2 * 66,
+        film_scale: true,
+    };
+    let bytes =
+        crossway_firmware_sim::synthetic_model(&unet, &encoder, &PolicyConfig::default(), 7)
+            .unwrap();
+    let f32_path = write_model("edge.crwy", &bytes);
+    // The U-Net in int8, then the encoder too.
+    for int8_path in [
+        quantized(&f32_path, "edge_int8.crwy", 4),
+        quantized_with_int8_encoder(&f32_path, "edge_int8_enc.crwy", 4),
+    ] {
+        let mut opts = BuildOptions::new(&int8_path);
+        opts.inputs = 1;
+        opts.steps = 10;
+        opts.f32_reference = Some(f32_path.clone());
+        opts.target_dir = Some(PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware-int8"));
+        let fw = build(&opts).unwrap_or_else(|e| panic!("{e:#}"));
+        for machine in Machine::ALL {
+            let report = run(&fw, machine, Duration::from_secs(600), None, 1.0)
+                .unwrap_or_else(|e| panic!("{}: {e:#}", machine.name()));
+            println!("{}", report.table());
+            check_int8(&report, opts.steps);
+        }
     }
 }

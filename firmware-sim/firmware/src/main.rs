@@ -1,6 +1,10 @@
 //! Cortex-M firmware that runs `crossway-core`'s policy on test inputs embedded at build time
 //! and reports the outputs (f32 bit patterns) and measurements over semihosting.
 //!
+//! Two paths, chosen at build time (`PRECISION`, from the model's weight format; only that one
+//! is linked) and checked against the input blob's precision byte: `run_f32` (`Policy`) and
+//! `run_int8` (`Int8Policy`: the int8 U-Net, over static f32, i8 and i32 scratch).
+//!
 //! Built and run by the host runner (`crossway-firmware-sim`, `firmware-sim/src/`) under
 //! `qemu-system-arm -icount shift=0`, where SysTick counts instructions, not cycles.
 //!
@@ -25,7 +29,7 @@ use cortex_m::peripheral::{syst::SystClkSource, SYST};
 use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::{debug, hio};
 use crossway_core::model_file::Model;
-use crossway_core::policy::{Observation, Policy};
+use crossway_core::policy::{Int8Policy, Observation, Policy};
 use crossway_core::rng::GaussianRng;
 use crossway_core::sampler::{SamplerConfig, Step};
 use crossway_core::schedule::SchedulerKind;
@@ -51,8 +55,12 @@ pub static CROSSWAY_MODEL: Aligned<[u8; MODEL_LEN]> =
 pub static CROSSWAY_INPUTS: Aligned<[u8; INPUTS_LEN]> =
     Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/inputs.bin")));
 
-/// Working memory: `Policy::scratch_len()` f32 values, computed by the runner on the host.
+/// Working memory, computed by the runner on the host: `Policy::scratch_len()` f32 values, or
+/// `Int8Policy::scratch_len()`'s f32, i8 and i32 elements (the i8 and i32 buffers are empty in
+/// an f32 build).
 static mut SCRATCH: [f32; SCRATCH_LEN] = [0.0; SCRATCH_LEN];
+static mut SCRATCH_I8: [i8; SCRATCH_I8_LEN] = [0; SCRATCH_I8_LEN];
+static mut SCRATCH_I32: [i32; SCRATCH_I32_LEN] = [0; SCRATCH_I32_LEN];
 static mut ACTIONS: [f32; ACTION_LEN] = [0.0; ACTION_LEN];
 static mut COND: [f32; COND_LEN] = [0.0; COND_LEN];
 static mut LOW_DIM: [f32; LOW_DIM_LEN] = [0.0; LOW_DIM_LEN];
@@ -61,7 +69,7 @@ static mut LOW_DIM: [f32; LOW_DIM_LEN] = [0.0; LOW_DIM_LEN];
 
 /// Precision byte of the input header: which path the firmware runs.
 const PRECISION_F32: u8 = 0;
-/// Reserved for the int8 path (the core's quantized policy).
+/// The int8 path: `Int8Policy` over an int8 model file.
 const PRECISION_INT8: u8 = 1;
 const INPUT_HEADER_LEN: usize = 32;
 
@@ -306,10 +314,15 @@ fn main() -> ! {
         t1 - t0
     );
 
-    match inputs.precision {
-        PRECISION_F32 => run_f32(&inputs, &mut out),
-        // The int8 path plugs in here: the core's quantized policy over the same inputs.
-        _ => fail(&mut out, "inputs", &"this firmware runs the f32 path only"),
+    // `PRECISION` is a build-time constant: the other path is not linked.
+    match (PRECISION, inputs.precision) {
+        (PRECISION_F32, PRECISION_F32) => run_f32(&inputs, &mut out),
+        (PRECISION_INT8, PRECISION_INT8) => run_int8(&inputs, &mut out),
+        _ => fail(
+            &mut out,
+            "inputs",
+            &"the input blob's precision differs from the firmware's build",
+        ),
     }
 
     let (low, top) = stack_bounds();
@@ -349,6 +362,40 @@ impl crossway_core::sampler::Observer for StepTimer {
     }
 }
 
+/// Converts input `i`'s low-dim bytes into `low_dim`; its seed and frames.
+fn load_input<'a>(inputs: &Inputs<'a>, i: usize, low_dim: &mut [f32]) -> (u64, &'a [u8]) {
+    let (seed, ld, frames) = inputs.get(i);
+    for (v, b) in low_dim.iter_mut().zip(ld.chunks_exact(4)) {
+        *v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+    }
+    (seed, frames)
+}
+
+/// The `meas` and `out` lines of input `i`.
+fn report(out: &mut Out, i: usize, encode: Option<u64>, act: u64, timer: &StepTimer, a: &[f32]) {
+    let _ = write!(out, "meas {i}");
+    if let Some(e) = encode {
+        let _ = write!(out, " encode={e}");
+    }
+    let _ = writeln!(
+        out,
+        " act={act} step0={} steps_rest={} steps_rest_n={}",
+        timer.first, timer.rest, timer.rest_n
+    );
+    let _ = write!(out, "out {i}");
+    for v in a.iter() {
+        let _ = write!(out, " {:08x}", v.to_bits());
+    }
+    let _ = writeln!(out);
+}
+
+fn sampler_of(inputs: &Inputs<'_>) -> SamplerConfig {
+    SamplerConfig {
+        kind: inputs.kind,
+        steps: inputs.steps,
+    }
+}
+
 #[inline(never)]
 fn run_f32(inputs: &Inputs<'_>, out: &mut Out) {
     let model = match Model::parse(&CROSSWAY_MODEL.0) {
@@ -374,15 +421,9 @@ fn run_f32(inputs: &Inputs<'_>, out: &mut Out) {
             &mut *addr_of_mut!(LOW_DIM),
         )
     };
-    let sampler = SamplerConfig {
-        kind: inputs.kind,
-        steps: inputs.steps,
-    };
+    let sampler = sampler_of(inputs);
     for i in 0..inputs.count {
-        let (seed, ld, frames) = inputs.get(i);
-        for (v, b) in low_dim.iter_mut().zip(ld.chunks_exact(4)) {
-            *v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-        }
+        let (seed, frames) = load_input(inputs, i, low_dim);
         let obs = Observation {
             frames,
             low_dim: &low_dim[..],
@@ -410,19 +451,89 @@ fn run_f32(inputs: &Inputs<'_>, out: &mut Out) {
         if let Err(e) = r {
             fail(out, "act", &e);
         }
-        let _ = writeln!(
-            out,
-            "meas {i} encode={} act={} step0={} steps_rest={} steps_rest_n={}",
-            t1 - t0,
-            t3 - t2,
-            timer.first,
-            timer.rest,
-            timer.rest_n
-        );
-        let _ = write!(out, "out {i}");
-        for a in actions.iter() {
-            let _ = write!(out, " {:08x}", a.to_bits());
+        report(out, i, Some(t1 - t0), t3 - t2, &timer, &actions[..]);
+    }
+}
+
+/// The int8 path: `Int8Policy` over the same embedded model, inputs and noise. Everything goes
+/// through `Int8Policy`'s API (`new`, `scratch_len`, `encode`, `act`), so the encoder's format
+/// (f32 or int8, from the model file) needs no change here.
+#[inline(never)]
+fn run_int8(inputs: &Inputs<'_>, out: &mut Out) {
+    let model = match Model::parse(&CROSSWAY_MODEL.0) {
+        Ok(m) => m,
+        Err(e) => fail(out, "model", &e),
+    };
+    let policy = match Int8Policy::new(&model) {
+        Ok(p) => p,
+        Err(e) => fail(out, "policy", &e),
+    };
+    let need = policy.scratch_len();
+    if need.f32 > SCRATCH_LEN
+        || need.i8 > SCRATCH_I8_LEN
+        || need.i32 > SCRATCH_I32_LEN
+        || policy.cond_len() != COND_LEN
+    {
+        fail(out, "buffers", &"generated sizes differ from the model's");
+    }
+    if inputs.frames_len != policy.n_obs() * policy.frame_len() {
+        fail(out, "inputs", &"frame bytes differ from the model's");
+    }
+    // SAFETY: the only references to these statics, taken once.
+    let (scratch, scratch_i8, scratch_i32, actions, cond, low_dim) = unsafe {
+        (
+            &mut *addr_of_mut!(SCRATCH),
+            &mut *addr_of_mut!(SCRATCH_I8),
+            &mut *addr_of_mut!(SCRATCH_I32),
+            &mut *addr_of_mut!(ACTIONS),
+            &mut *addr_of_mut!(COND),
+            &mut *addr_of_mut!(LOW_DIM),
+        )
+    };
+    let (scratch, scratch_i8, scratch_i32) = (
+        &mut scratch[..need.f32],
+        &mut scratch_i8[..need.i8],
+        &mut scratch_i32[..need.i32],
+    );
+    let sampler = sampler_of(inputs);
+    for i in 0..inputs.count {
+        let (seed, frames) = load_input(inputs, i, low_dim);
+        let obs = Observation {
+            frames,
+            low_dim: &low_dim[..],
+        };
+
+        // The encoder alone (act runs it again, inside the timed chunk).
+        let t0 = now();
+        let r = policy.encode(&obs, cond, scratch, scratch_i8, scratch_i32);
+        let t1 = now();
+        if let Err(e) = r {
+            fail(out, "encode", &e);
         }
-        let _ = writeln!(out);
+
+        let mut rng = GaussianRng::new(seed);
+        let mut timer = StepTimer {
+            last: 0,
+            first: 0,
+            rest: 0,
+            rest_n: 0,
+        };
+        let t2 = now();
+        timer.last = t2;
+        let r = policy.act(
+            &obs,
+            sampler,
+            &mut rng,
+            &mut timer,
+            actions,
+            scratch,
+            scratch_i8,
+            scratch_i32,
+        );
+        let t3 = now();
+        if let Err(e) = r {
+            fail(out, "act", &e);
+        }
+        report(out, i, Some(t1 - t0), t3 - t2, &timer, &actions[..]);
     }
 }
