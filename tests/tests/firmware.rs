@@ -59,9 +59,19 @@ fn write_model(name: &str, bytes: &[u8]) -> PathBuf {
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join(name);
     if std::fs::read(&path).ok().as_deref() != Some(bytes) {
-        std::fs::write(&path, bytes).unwrap();
+        write_atomic(&path, bytes);
     }
     path
+}
+
+/// Writes through a unique temporary name and a rename: tests run in parallel and read the
+/// same model files, and must never see one half-written.
+fn write_atomic(path: &Path, bytes: &[u8]) {
+    static N: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let tmp = path.with_extension(format!("tmp-{}-{n}", std::process::id()));
+    std::fs::write(&tmp, bytes).unwrap();
+    std::fs::rename(&tmp, path).unwrap();
 }
 
 /// The int8 model of the f32 model at `f32_path` (`quantize_model`), calibrated on the
@@ -436,7 +446,7 @@ fn edge_sized_model_on_both_machines() {
     let path = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware/edge_small.crwy");
     std::fs::create_dir_all(path.parent().unwrap()).unwrap();
     if std::fs::read(&path).ok().as_deref() != Some(&bytes[..]) {
-        std::fs::write(&path, &bytes).unwrap();
+        write_atomic(&path, &bytes);
     }
     let int8_path = quantized(&path, "edge_small_int8.crwy", 4);
     let mut opts = BuildOptions::new(&path);
