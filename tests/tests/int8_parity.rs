@@ -18,7 +18,14 @@ use crossway_train::model::{Crossway, ModelShape};
 use crossway_train::quantize::{calibrate, int8_blob};
 use crossway_train::train::CoreConfigs;
 
+/// The test model, built once: both tests use it, and burn's seeded initialization draws from
+/// one device RNG that tests running in parallel would otherwise interleave.
 fn model_bytes() -> Vec<u8> {
+    static MODEL: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+    MODEL.get_or_init(build_model).clone()
+}
+
+fn build_model() -> Vec<u8> {
     let device = Device::flex();
     device.seed(5);
     let encoder = EncoderConfig {
