@@ -12,6 +12,7 @@ pub mod import;
 pub mod model;
 pub mod model_io;
 pub mod par;
+pub mod pipeline;
 pub mod quantize;
 pub mod rng;
 pub mod train;

@@ -9,6 +9,7 @@
 
 use anyhow::{ensure, Result};
 use crossway_core::config::UnetConfig;
+use crossway_core::model_file::Model;
 use crossway_core::nn::{mish, F32Slice};
 use crossway_core::quant::{lookup_table, quantize_multiplier, QParams};
 use crossway_core::rng::GaussianRng;
@@ -17,6 +18,7 @@ use crossway_core::schedule::{Schedule, SchedulerKind};
 use crossway_core::unet::{forward, F32Kernels, Site, SiteObserver};
 use crossway_core::unet_int8::int8_blob_len;
 use crossway_core::Error;
+use serde::{Deserialize, Serialize};
 
 /// Running min/max of every activation site, indexed in forward order.
 #[derive(Clone, Debug, Default)]
@@ -724,4 +726,59 @@ pub fn encoder_blob(
         blob.len()
     );
     Ok(blob)
+}
+
+/// How far an int8 policy's actions are from its f32 model's on the same observations and
+/// noise, in normalized action units (the f32 model's action normalizer, [-1, 1]).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ActionError {
+    pub windows: usize,
+    pub values: usize,
+    pub mean_abs: f64,
+    pub max_abs: f32,
+}
+
+/// Runs both models on every window with noise seed `seed + i` and compares the action
+/// sequences (the whole horizon).
+pub fn action_error(
+    f32_model: &Model<'_>,
+    int8_model: &Model<'_>,
+    windows: &[Window],
+    sampler: SamplerConfig,
+    seed: u64,
+) -> Result<ActionError> {
+    let mut a = crate::eval::CorePolicy::new(f32_model)?;
+    let mut b = crate::eval::CorePolicy::new(int8_model)?;
+    let norm = f32_model.action_normalizer();
+    let (mut sum, mut max_abs, mut values) = (0f64, 0f32, 0usize);
+    for (i, w) in windows.iter().enumerate() {
+        let obs = crossway_core::policy::Observation {
+            frames: &w.frames,
+            low_dim: &w.low_dim,
+        };
+        let mut x = a
+            .act(&obs, sampler, &mut GaussianRng::new(seed + i as u64))?
+            .to_vec();
+        let mut y = b
+            .act(&obs, sampler, &mut GaussianRng::new(seed + i as u64))?
+            .to_vec();
+        norm.normalize(&mut x);
+        norm.normalize(&mut y);
+        for (p, q) in x.iter().zip(&y) {
+            let d = (p - q).abs();
+            max_abs = if d.is_nan() {
+                f32::INFINITY
+            } else {
+                max_abs.max(d)
+            };
+            sum += f64::from(d);
+            values += 1;
+        }
+    }
+    Ok(ActionError {
+        windows: windows.len(),
+        values,
+        mean_abs: sum / values.max(1) as f64,
+        max_abs,
+    })
 }

@@ -356,3 +356,68 @@ fn gen_demos_then_replay() {
     assert!(!ok && err.contains("none.zarr"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The main job at toy size, the firmware included (QEMU): every stage runs, the report
+/// holds the summary and its figures exist, and a rerun redoes nothing.
+#[test]
+fn quickstart_runs_every_stage_and_resumes() {
+    let dir = std::env::temp_dir().join(format!("crossway-quickstart-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = dir.to_str().unwrap();
+    let args = [
+        "quickstart",
+        "--out",
+        out,
+        "--demos",
+        "3",
+        "--steps",
+        "2",
+        "--batch",
+        "4",
+        "--episodes",
+        "1",
+        "--sweep-episodes",
+        "1",
+        "--calib",
+        "2",
+    ];
+    let (ok, stdout, stderr) = crossway(&args);
+    assert!(ok, "{stdout}\n{stderr}");
+    for f in [
+        "report.md",
+        "score_vs_steps.png",
+        "run/loss.png",
+        "run/reconstruction.png",
+        "eval-f32/episode_100000.gif",
+        "eval-int8/episode_100000.gif",
+        "policy-f32.crwy",
+        "policy-int8.crwy",
+    ] {
+        assert!(dir.join(f).is_file(), "{f} missing\n{stderr}");
+    }
+    let report = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    for needle in [
+        "| Push-T score, 1 seeds from 100000, DDIM-10",
+        "| action error vs f32",
+        "Cortex-M7, QEMU mps2-an500",
+        "Cortex-M4, QEMU mps2-an386",
+        "| firmware vs the host's int8 policy | | bit-identical |",
+        "| DDIM-16 | 1 |",
+    ] {
+        assert!(report.contains(needle), "{needle:?} not in\n{report}");
+    }
+    let stages = std::fs::read_dir(dir.join("stages")).unwrap().count();
+    assert_eq!(stages, 13, "{stderr}");
+
+    // Rerun: every stage is recorded, none runs again.
+    let (ok, stdout, stderr) = crossway(&args);
+    assert!(ok, "{stdout}\n{stderr}");
+    assert_eq!(stderr.matches("skipped").count(), 13, "{stderr}");
+    assert!(!stderr.contains(" ...\n"), "{stderr}");
+    // Other settings in the same directory are refused.
+    let mut other = args.to_vec();
+    other[6] = "3";
+    let (ok, _, stderr) = crossway(&other);
+    assert!(!ok && stderr.contains("other settings"), "{stderr}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

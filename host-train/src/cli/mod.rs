@@ -41,6 +41,45 @@ pub enum NamingArg {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The whole job on the built-in Push-T task, sized for a 2-core CPU (under 30 minutes):
+    /// expert demonstrations, the edge preset trained with Crossway Design A, f32 and int8
+    /// exports evaluated in closed loop, score vs denoising steps, the int8 firmware under
+    /// QEMU (Cortex-M7 and M4), and OUT/report.md. Rerun to continue after an interruption.
+    Quickstart {
+        #[arg(long, default_value = "target/quickstart")]
+        out: PathBuf,
+        /// Expert demonstrations to record.
+        #[arg(long, default_value_t = 100)]
+        demos: usize,
+        /// Training steps (batch --batch).
+        #[arg(long, default_value_t = 500)]
+        steps: usize,
+        #[arg(long, default_value_t = 32)]
+        batch: usize,
+        /// Closed-loop episodes for each of f32 and int8.
+        #[arg(long, default_value_t = 50)]
+        episodes: usize,
+        /// Episodes per point of the DDIM-steps sweep.
+        #[arg(long, default_value_t = 20)]
+        sweep_episodes: usize,
+        /// Training windows to calibrate int8 on (twice as many dataset observations measure
+        /// the int8-vs-f32 action error).
+        #[arg(long, default_value_t = 32)]
+        calib: usize,
+        /// Leave out the firmware stages (no QEMU).
+        #[arg(long)]
+        no_firmware: bool,
+    },
+    /// Train, export and evaluate every variant of an experiment file over its training seeds
+    /// (e.g. plain Diffusion Policy against Crossway), then the best model against the number
+    /// of denoising steps; writes OUT/results.md and results.json. Rerun to continue.
+    Experiment {
+        /// The experiment file (experiments/pusht-edge/experiment.toml).
+        #[arg(long)]
+        config: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Print a model file's configuration, size, scratch and cost.
     Inspect {
         /// The model file.
@@ -206,6 +245,39 @@ enum Command {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Quickstart {
+            out,
+            demos,
+            steps,
+            batch,
+            episodes,
+            sweep_episodes,
+            calib,
+            no_firmware,
+        } => {
+            let mut o = crate::pipeline::quickstart::QuickstartOptions::new(out);
+            o.demos = demos;
+            o.train_steps = steps;
+            o.batch_size = batch;
+            o.eval_episodes = episodes;
+            o.sweep_episodes = sweep_episodes;
+            o.calib = calib;
+            o.error_windows = 2 * calib;
+            o.firmware = !no_firmware;
+            anyhow::ensure!(
+                [demos, steps, batch, episodes, sweep_episodes, calib]
+                    .iter()
+                    .all(|&n| n > 0),
+                "--demos, --steps, --batch, --episodes, --sweep-episodes and --calib must be at \
+                 least 1"
+            );
+            let report = crate::pipeline::quickstart::run(&o)?;
+            emit(&format!("report: {}\n", report.display()))
+        }
+        Command::Experiment { config, out } => {
+            crate::pipeline::experiment::run(&config, &out)?;
+            emit(&format!("results: {}\n", out.join("results.md").display()))
+        }
         Command::Inspect { model } => inspect::run(&model),
         Command::Import {
             safetensors,

@@ -1,7 +1,7 @@
 //! The Push-T commands: `gen-demos`, `replay` and `eval`.
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::{bail, Context, Result};
 use crossway_core::sampler::SamplerConfig;
@@ -11,7 +11,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use super::SchedulerArg;
 use crate::envs::demos;
 use crate::envs::expert::Expert;
-use crate::eval::{self, Controller, EpisodeResult, ExpertController, PolicyController};
+use crate::eval::{self, Controller, EpisodeResult, ExpertController};
 use crate::model_io::{parse_model, read_model, write_atomic};
 
 fn bar(len: usize, what: &str) -> ProgressBar {
@@ -107,16 +107,8 @@ pub fn eval(a: &EvalArgs<'_>) -> Result<()> {
         (Some(path), false) => {
             bytes = read_model(path)?;
             let model = parse_model(path, &bytes)?;
-            PolicyController::new(&model, sampler, 0)
+            let r = eval::evaluate_model(&model, sampler, &seeds, a.max_steps, &record, Some(&b))
                 .with_context(|| format!("{}: cannot run on Push-T", path.display()))?;
-            let make = |seed: u32| -> Result<Box<dyn Controller + '_>> {
-                Ok(Box::new(PolicyController::new(
-                    &model,
-                    sampler,
-                    seed as u64,
-                )?))
-            };
-            let r = eval::evaluate(&make, &seeds, a.max_steps, &record, Some(&b))?;
             (path.display().to_string(), r)
         }
         (None, true) => {
@@ -149,36 +141,8 @@ pub fn eval(a: &EvalArgs<'_>) -> Result<()> {
         s.score, s.score_ci95, s.score_std, s.success_rate, s.success_ci95, s.mean_steps
     )?;
     if let Some(dir) = a.out {
-        write_outputs(dir, &label, &s, &results)?;
+        eval::write_outputs(dir, &label, &s, &results)?;
         writeln!(t, "  wrote {}", dir.display())?;
     }
     super::emit(&t)
-}
-
-fn write_outputs(
-    dir: &Path,
-    label: &str,
-    s: &eval::Summary,
-    results: &[EpisodeResult],
-) -> Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let mut csv = String::from("seed,max_reward,success,steps,final_coverage\n");
-    for e in results {
-        writeln!(
-            csv,
-            "{},{:.6},{},{},{:.6}",
-            e.seed, e.max_reward, e.success, e.steps, e.final_coverage
-        )?;
-    }
-    write_atomic(&dir.join("episodes.csv"), csv.as_bytes())?;
-    let json = serde_json::json!({ "controller": label, "summary": s, "episodes": results });
-    write_atomic(
-        &dir.join("eval.json"),
-        serde_json::to_string_pretty(&json)?.as_bytes(),
-    )?;
-    for e in results.iter().filter(|e| !e.frames.is_empty()) {
-        let p: PathBuf = dir.join(format!("episode_{}.gif", e.seed));
-        eval::gif::write(&p, &e.frames, 256)?;
-    }
-    Ok(())
 }

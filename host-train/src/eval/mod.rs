@@ -6,6 +6,8 @@
 pub mod gif;
 
 use std::collections::VecDeque;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, Context, Result};
 use crossway_core::model_file::Model;
@@ -13,12 +15,13 @@ use crossway_core::model_file::WeightFormat;
 use crossway_core::policy::{Int8Policy, Observation, Policy};
 use crossway_core::rng::GaussianRng;
 use crossway_core::sampler::SamplerConfig;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::envs::expert::Expert;
 use crate::envs::geometry::Pose;
 use crate::envs::pusht::{PushT, MAX_STEPS};
 use crate::envs::render::render_observation_with_contacts;
+use crate::model_io::write_atomic;
 use crate::rng::SplitRng;
 
 /// Side of the image observation.
@@ -109,14 +112,94 @@ impl Controller for RandomController {
     }
 }
 
-/// The core's policy of a model file, f32 or int8.
-enum CorePolicy<'a> {
+/// The core's policy of a model file, f32 or int8, with its scratch: what a controller runs.
+pub struct CorePolicy<'a> {
+    kind: PolicyKind<'a>,
+    scratch: Vec<f32>,
+    actions: Vec<f32>,
+}
+
+enum PolicyKind<'a> {
     F32(Box<Policy<'a>>),
     Int8 {
         policy: Box<Int8Policy<'a>>,
         i8s: Vec<i8>,
         i32s: Vec<i32>,
     },
+}
+
+impl<'a> CorePolicy<'a> {
+    /// `Policy` for an f32 model file, `Int8Policy` for an int8 one (the header says which).
+    pub fn new(model: &Model<'a>) -> Result<Self> {
+        let err = |e: crossway_core::Error| anyhow!("the model has no policy: {e}");
+        let (kind, scratch) = match model.header().unet_weights {
+            WeightFormat::F32 => {
+                let p = Policy::new(model).map_err(err)?;
+                let n = p.scratch_len();
+                (PolicyKind::F32(Box::new(p)), n)
+            }
+            WeightFormat::Int8 => {
+                let p = Int8Policy::new(model).map_err(err)?;
+                let need = p.scratch_len();
+                let kind = PolicyKind::Int8 {
+                    policy: Box::new(p),
+                    i8s: vec![0; need.i8],
+                    i32s: vec![0; need.i32],
+                };
+                (kind, need.f32)
+            }
+        };
+        Ok(CorePolicy {
+            kind,
+            scratch: vec![0.0; scratch],
+            actions: vec![0.0; model.header().unet.action_len()],
+        })
+    }
+
+    pub fn encoder_config(&self) -> &crossway_core::config::EncoderConfig {
+        match &self.kind {
+            PolicyKind::F32(p) => p.encoder().config(),
+            PolicyKind::Int8 { policy, .. } => policy.encoder_config(),
+        }
+    }
+
+    pub fn frame_len(&self) -> usize {
+        match &self.kind {
+            PolicyKind::F32(p) => p.frame_len(),
+            PolicyKind::Int8 { policy, .. } => policy.frame_len(),
+        }
+    }
+
+    /// One action sequence `(horizon, action_dim)` row-major, in dataset units.
+    pub fn act(
+        &mut self,
+        obs: &Observation<'_>,
+        sampler: SamplerConfig,
+        noise: &mut GaussianRng,
+    ) -> Result<&[f32]> {
+        let r = match &mut self.kind {
+            PolicyKind::F32(p) => p.act(
+                obs,
+                sampler,
+                noise,
+                &mut (),
+                &mut self.actions,
+                &mut self.scratch,
+            ),
+            PolicyKind::Int8 { policy, i8s, i32s } => policy.act(
+                obs,
+                sampler,
+                noise,
+                &mut (),
+                &mut self.actions,
+                &mut self.scratch,
+                i8s,
+                i32s,
+            ),
+        };
+        r.map_err(|e| anyhow!("policy: {e}"))?;
+        Ok(&self.actions)
+    }
 }
 
 /// A model file's policy run by the core, as a controller would run it (f32, or int8 for a
@@ -127,33 +210,14 @@ pub struct PolicyController<'a> {
     noise: GaussianRng,
     n_action: usize,
     n_obs: usize,
-    scratch: Vec<f32>,
-    actions: Vec<f32>,
     frames: Vec<u8>,
     low_dim: Vec<f32>,
 }
 
 impl<'a> PolicyController<'a> {
     pub fn new(model: &Model<'a>, sampler: SamplerConfig, seed: u64) -> Result<Self> {
-        let err = |e: crossway_core::Error| anyhow!("the model has no policy: {e}");
-        let (policy, enc, scratch) = match model.header().unet_weights {
-            WeightFormat::F32 => {
-                let p = Policy::new(model).map_err(err)?;
-                let (enc, n) = (p.encoder().config().clone(), p.scratch_len());
-                (CorePolicy::F32(Box::new(p)), enc, n)
-            }
-            WeightFormat::Int8 => {
-                let p = Int8Policy::new(model).map_err(err)?;
-                let need = p.scratch_len();
-                let enc = p.encoder().config().clone();
-                let policy = CorePolicy::Int8 {
-                    policy: Box::new(p),
-                    i8s: vec![0; need.i8],
-                    i32s: vec![0; need.i32],
-                };
-                (policy, enc, need.f32)
-            }
-        };
+        let policy = CorePolicy::new(model)?;
+        let enc = policy.encoder_config();
         if enc.low_dim != 2 {
             anyhow::bail!(
                 "Push-T gives agent_pos (2 values) as the low-dim observation; the model takes {}",
@@ -170,16 +234,13 @@ impl<'a> PolicyController<'a> {
             }
         }
         let header = model.header();
-        let ucfg = &header.unet;
-        if ucfg.action_dim != 2 {
+        if header.unet.action_dim != 2 {
             anyhow::bail!(
                 "Push-T actions have 2 values; the model predicts {}",
-                ucfg.action_dim
+                header.unet.action_dim
             );
         }
         Ok(PolicyController {
-            scratch: vec![0.0; scratch],
-            actions: vec![0.0; ucfg.action_len()],
             n_action: header.policy.n_action_steps as usize,
             n_obs: header.policy.n_obs_steps as usize,
             policy,
@@ -196,10 +257,7 @@ impl Controller for PolicyController<'_> {
         self.n_obs
     }
     fn needs_images(&self) -> bool {
-        match &self.policy {
-            CorePolicy::F32(p) => p.frame_len() > 0,
-            CorePolicy::Int8 { policy, .. } => policy.frame_len() > 0,
-        }
+        self.policy.frame_len() > 0
     }
     fn plan(&mut self, _: &PushT, h: &History) -> Result<Plan> {
         self.frames.clear();
@@ -214,29 +272,8 @@ impl Controller for PolicyController<'_> {
             frames: &self.frames,
             low_dim: &self.low_dim,
         };
-        let r = match &mut self.policy {
-            CorePolicy::F32(p) => p.act(
-                &obs,
-                self.sampler,
-                &mut self.noise,
-                &mut (),
-                &mut self.actions,
-                &mut self.scratch,
-            ),
-            CorePolicy::Int8 { policy, i8s, i32s } => policy.act(
-                &obs,
-                self.sampler,
-                &mut self.noise,
-                &mut (),
-                &mut self.actions,
-                &mut self.scratch,
-                i8s,
-                i32s,
-            ),
-        };
-        r.map_err(|e| anyhow!("policy: {e}"))?;
-        let horizon: Vec<[f64; 2]> = self
-            .actions
+        let actions = self.policy.act(&obs, self.sampler, &mut self.noise)?;
+        let horizon: Vec<[f64; 2]> = actions
             .chunks(2)
             .map(|a| [a[0] as f64, a[1] as f64])
             .collect();
@@ -379,8 +416,30 @@ pub fn evaluate<'m>(
     })
 }
 
+/// Evaluates a model file's policy (f32 or int8) on `seeds`; episode `seed` draws its
+/// denoising noise from `seed`, so a seed always gives the same episode.
+pub fn evaluate_model(
+    model: &Model<'_>,
+    sampler: SamplerConfig,
+    seeds: &[u32],
+    max_steps: usize,
+    record: &(dyn Fn(u32) -> bool + Sync),
+    progress: Option<&indicatif::ProgressBar>,
+) -> Result<Vec<EpisodeResult>> {
+    // Fail once, before any episode, on a model that cannot act on Push-T.
+    PolicyController::new(model, sampler, 0)?;
+    let make = |seed: u32| -> Result<Box<dyn Controller + '_>> {
+        Ok(Box::new(PolicyController::new(
+            model,
+            sampler,
+            seed as u64,
+        )?))
+    };
+    evaluate(&make, seeds, max_steps, record, progress)
+}
+
 /// Score and success rate with their spread.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Summary {
     pub episodes: usize,
     /// Mean over episodes of the best reward.
@@ -416,3 +475,32 @@ pub fn summarize(r: &[EpisodeResult]) -> Summary {
 
 /// The default step limit.
 pub const DEFAULT_MAX_STEPS: usize = MAX_STEPS;
+
+/// Writes `episodes.csv`, `eval.json` and a GIF of every recorded episode into `dir`.
+pub fn write_outputs(
+    dir: &Path,
+    label: &str,
+    s: &Summary,
+    results: &[EpisodeResult],
+) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut csv = String::from("seed,max_reward,success,steps,final_coverage\n");
+    for e in results {
+        writeln!(
+            csv,
+            "{},{:.6},{},{},{:.6}",
+            e.seed, e.max_reward, e.success, e.steps, e.final_coverage
+        )?;
+    }
+    write_atomic(&dir.join("episodes.csv"), csv.as_bytes())?;
+    let json = serde_json::json!({ "controller": label, "summary": s, "episodes": results });
+    write_atomic(
+        &dir.join("eval.json"),
+        serde_json::to_string_pretty(&json)?.as_bytes(),
+    )?;
+    for e in results.iter().filter(|e| !e.frames.is_empty()) {
+        let p: PathBuf = dir.join(format!("episode_{}.gif", e.seed));
+        gif::write(&p, &e.frames, 256)?;
+    }
+    Ok(())
+}

@@ -9,7 +9,7 @@ use plotters::prelude::*;
 use super::read_metrics;
 
 /// Registers a system TrueType font for plot text; plots are drawn without text if none is found.
-fn font_available() -> bool {
+pub(crate) fn font_available() -> bool {
     static FONT: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *FONT.get_or_init(|| {
         for p in [

@@ -279,6 +279,9 @@ pub struct TrainState {
     /// Optimizer steps done.
     pub step: usize,
     pub rng: SplitRng,
+    /// Seconds spent training so far, over every invocation (0 in runs older than this field).
+    #[serde(default)]
+    pub wall_s: f64,
 }
 
 /// The order of training windows in `epoch` (a function of the seed, so a resumed run
@@ -334,6 +337,8 @@ pub struct TrainSummary {
     pub first: Metric,
     pub last: Metric,
     pub val: Vec<Metric>,
+    /// Seconds of training, over every invocation, as of the last checkpoint.
+    pub wall_s: f64,
 }
 
 /// Runs (or resumes) training.
@@ -399,6 +404,7 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
     let mut state = TrainState {
         step: 0,
         rng: SplitRng::new(tc.seed.wrapping_add(1)),
+        wall_s: 0.0,
     };
     if let (true, Some(dir)) = (opts.resume, existing) {
         let ck = checkpoint::load(&dir, model, opt, &device)?;
@@ -451,6 +457,7 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
     let mut first = None;
     let mut last = Metric::default();
     let mut vals = Vec::new();
+    let mut clock = std::time::Instant::now();
     while state.step < total {
         let epoch = state.step / per_epoch;
         let i = state.step % per_epoch;
@@ -521,7 +528,8 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
             let e = std::mem::take(&mut epoch_sums).mean(state.step, epoch);
             writeln!(metrics, "{}", serde_json::to_string(&e)?)?;
         }
-        if epoch_end && !ds.val.is_empty() && tc.val_batches > 0 {
+        // Validation after every epoch and after the last step (the figures show the end).
+        if (epoch_end || state.step == total) && !ds.val.is_empty() && tc.val_batches > 0 {
             let v = validate(
                 &model, &ds, &shape, cfg, &acp, &device, epoch, state.step, &run,
             )?;
@@ -531,6 +539,8 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
         let stop = opts.stop_after == Some(state.step);
         if state.step % tc.checkpoint_every.max(1) == 0 || state.step == total || stop {
             metrics.flush()?;
+            state.wall_s += clock.elapsed().as_secs_f64();
+            clock = std::time::Instant::now();
             checkpoint::save(&run, &model, &opt, &ema, &state)?;
             figures::loss_curves(&run.metrics(), &run.0.join("loss.png"))?;
         }
@@ -544,6 +554,7 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
         first: first.unwrap_or_else(|| last.clone()),
         last,
         val: vals,
+        wall_s: state.wall_s,
     })
 }
 
