@@ -22,7 +22,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, bail, ensure, Context, Result};
 use crossway_core::config::{EncoderConfig, PolicyConfig, ScheduleConfig, UnetConfig};
 use crossway_core::model_file::{self, Configs, Model, TensorData, WeightFormat};
 use crossway_core::params::{for_each_model_tensor, Layer, Param};
@@ -295,6 +295,31 @@ fn explain_link_error(stderr: &str, facts: &ModelFacts, part: &Part) -> Option<S
     ))
 }
 
+/// Installs the [`TARGET`] standard library with rustup when it is missing (the firmware's
+/// only toolchain requirement beyond a rustup toolchain). Without rustup, the build's own
+/// error says what is missing.
+pub fn ensure_target() -> Result<()> {
+    let Ok(list) = Command::new("rustup")
+        .args(["target", "list", "--installed"])
+        .output()
+    else {
+        return Ok(());
+    };
+    if String::from_utf8_lossy(&list.stdout)
+        .lines()
+        .any(|l| l.trim() == TARGET)
+    {
+        return Ok(());
+    }
+    eprintln!("installing the {TARGET} target: rustup target add {TARGET}");
+    let st = Command::new("rustup")
+        .args(["target", "add", TARGET])
+        .status()
+        .context("running rustup target add")?;
+    ensure!(st.success(), "rustup target add {TARGET} failed ({st})");
+    Ok(())
+}
+
 /// Builds the firmware for `opts`: test inputs, embedded files, nested cargo build, sizes.
 pub fn build(opts: &BuildOptions) -> Result<Firmware> {
     let bytes =
@@ -341,6 +366,7 @@ pub fn build(opts: &BuildOptions) -> Result<Firmware> {
     write_if_changed(&model_path, &bytes)?;
     write_if_changed(&inputs_path, &blob)?;
 
+    ensure_target()?;
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let mut cmd = Command::new(cargo);
     cmd.current_dir(root.join("firmware-sim").join("firmware"))

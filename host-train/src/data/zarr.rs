@@ -191,6 +191,14 @@ fn read_images(store: &Arc<Store>, file: &Path, key: &str) -> Result<Column<u8>>
         "{}: {key} has shape {shape:?}, expected (N, H, W, 3)",
         file.display()
     );
+    ensure!(
+        shape[1] == shape[2],
+        "{}: {key} has {}x{} frames; the encoder takes square frames (resize or crop them when \
+         writing the dataset)",
+        file.display(),
+        shape[2],
+        shape[1]
+    );
     let rows = shape[0];
     let row_len = (shape[1] * shape[2] * 3) as usize;
     let mut data = Vec::with_capacity(rows as usize * row_len);

@@ -155,7 +155,8 @@ pub struct Results {
     pub runs: Vec<RunResult>,
     pub best: Option<String>,
     pub sweep: Vec<Record<EvalResult>>,
-    /// Sum of every stage's wall time (training counted by the trainer itself).
+    /// Sum of the stages' wall times (training as recorded by the trainer: 0 for runs trained
+    /// before it recorded time).
     pub wall_s: f64,
 }
 
@@ -317,7 +318,7 @@ pub fn run(config: &Path, out: &Path) -> Result<Results> {
     let wall_s = demos.wall_s
         + runs
             .iter()
-            .map(|r| r.train.result.train_wall_s.max(r.train.wall_s) + r.eval.wall_s)
+            .map(|r| r.train.result.train_wall_s + r.eval.wall_s)
             .sum::<f64>()
         + sweep.iter().map(|s| s.wall_s).sum::<f64>();
     let results = Results {
@@ -350,7 +351,8 @@ pub fn results_markdown(r: &Results, out: &Path) -> Result<String> {
         t,
         "Host: {}. Demonstrations: {} expert episodes (seeds from {}), {} kept. Every run is \
          evaluated on the same {} Push-T seeds from {} with {}; scores are mean ± standard \
-         deviation over the training seeds {:?}. Wall time of all stages: {:.0} min.\n",
+         deviation over the training seeds {:?}. Wall time of the timed stages (demonstrations, \
+         training as recorded by the trainer, evaluations): {:.0} min.\n",
         r.host,
         c.demos.episodes,
         c.demos.seed,
@@ -383,11 +385,17 @@ pub fn results_markdown(r: &Results, out: &Path) -> Result<String> {
             .iter()
             .filter_map(|x| x.train.result.val_recon_image.map(f64::from))
             .collect();
+        // 0: trained before the trainer recorded its time.
         let tt: Vec<f64> = rs
             .iter()
-            .map(|x| x.train.result.train_wall_s.max(x.train.wall_s))
+            .map(|x| x.train.result.train_wall_s)
+            .filter(|&s| s > 0.0)
             .collect();
-        let (tm, _) = mean_std(&tt);
+        let train_time = if tt.is_empty() {
+            "not recorded".to_string()
+        } else {
+            minutes(mean_std(&tt).0)
+        };
         let opt = |xs: &[f64]| {
             if xs.is_empty() {
                 "-".to_string()
@@ -403,7 +411,7 @@ pub fn results_markdown(r: &Results, out: &Path) -> Result<String> {
             per.join(", "),
             opt(&vd),
             opt(&vr),
-            minutes(tm)
+            train_time
         )?;
     }
     writeln!(

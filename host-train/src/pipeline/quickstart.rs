@@ -223,30 +223,10 @@ pub fn action_error_stage(
     Ok(e)
 }
 
-/// Whether the firmware can be built and run here; `Err` says what is missing.
+/// Whether the firmware can be built and run here (installing the Rust target if needed);
+/// `Err` says what is missing.
 pub fn firmware_prerequisites() -> Result<()> {
-    let target = crossway_firmware_sim::TARGET;
-    let installed = std::process::Command::new("rustup")
-        .args(["target", "list", "--installed"])
-        .output()
-        .map(|o| {
-            String::from_utf8_lossy(&o.stdout)
-                .lines()
-                .any(|l| l.trim() == target)
-        })
-        .unwrap_or(false);
-    if !installed {
-        eprintln!("    installing the {target} target: rustup target add {target}");
-        let ok = std::process::Command::new("rustup")
-            .args(["target", "add", target])
-            .status()
-            .map(|s| s.success())
-            .unwrap_or(false);
-        anyhow::ensure!(
-            ok,
-            "the {target} Rust target is missing and `rustup target add {target}` failed"
-        );
-    }
+    crossway_firmware_sim::ensure_target()?;
     let qemu = std::process::Command::new("qemu-system-arm")
         .arg("--version")
         .output();
