@@ -498,24 +498,42 @@ impl<'a> Encoder<'a> {
         out: &mut [f32],
         scratch: &mut [f32],
     ) -> Result<(), Error> {
-        let d = self.cfg.low_dim as usize;
-        check("low-dim observation", low_dim.len(), d)?;
-        check("frame features", out.len(), self.cfg.frame_features())?;
-        let (state, image) = out.split_at_mut(d);
-        state.copy_from_slice(low_dim);
-        if let Some(n) = &self.obs_normalizer {
-            n.normalize(state);
-        }
-        let Some(img) = &self.cfg.image else {
+        let Some((img, image, (top, left))) =
+            frame_state(&self.cfg, self.obs_normalizer.as_ref(), low_dim, crop, out)?
+        else {
             return Ok(());
         };
         check_scratch(scratch.len(), self.scratch_len())?;
         let (act, coords) = scratch.split_at_mut(image_act_scratch_len(img));
         let coords = &mut coords[..2 * img.keypoints as usize];
-        let c = centre_crop_offset(img.frame_size as usize, img.crop_size as usize);
-        let (top, left) = crop.unwrap_or((c, c));
         let mut k = F32EncoderKernels::new(img, self.image_params);
         encode_image(img, &mut k, frame, top, left, image, act, coords)?;
         crate::error::check_consumed(k.remaining())
     }
+}
+
+/// The part of encoding a frame both number formats share: writes the normalized low-dim
+/// state at the head of `out` and returns the image configuration, the rest of `out` (the
+/// image features) and the crop offset, or `None` for a model without an image encoder.
+#[allow(clippy::type_complexity)]
+pub(crate) fn frame_state<'c, 'o>(
+    cfg: &'c EncoderConfig,
+    normalizer: Option<&Normalizer<'_>>,
+    low_dim: &[f32],
+    crop: Option<(usize, usize)>,
+    out: &'o mut [f32],
+) -> Result<Option<(&'c ImageEncoderConfig, &'o mut [f32], (usize, usize))>, Error> {
+    let d = cfg.low_dim as usize;
+    check("low-dim observation", low_dim.len(), d)?;
+    check("frame features", out.len(), cfg.frame_features())?;
+    let (state, image) = out.split_at_mut(d);
+    state.copy_from_slice(low_dim);
+    if let Some(n) = normalizer {
+        n.normalize(state);
+    }
+    let Some(img) = &cfg.image else {
+        return Ok(None);
+    };
+    let c = centre_crop_offset(img.frame_size as usize, img.crop_size as usize);
+    Ok(Some((img, image, crop.unwrap_or((c, c)))))
 }

@@ -18,7 +18,7 @@
 //!   shift per keypoint, f32 exp table [256], f32 fc weight `(F, 2 K)`, f32 fc bias.
 
 use crate::config::{Conv2dGeom, EncoderConfig, ImageEncoderConfig, Trunk, TRUNK_GROUP_CHANNELS};
-use crate::encoder::{centre_crop_offset, encode_image, image_act_scratch_len, EncoderKernels};
+use crate::encoder::{encode_image, image_act_scratch_len, EncoderKernels};
 use crate::error::{check_consumed, check_len as check, check_scratch, Error};
 use crate::nn::{
     self, conv2d_s8, group_norm_acc, max_pool_3s2, requantize_channels, spatial_softmax_s8,
@@ -289,23 +289,20 @@ impl<'a> Int8Encoder<'a> {
         acc: &mut [i32],
         coords: &mut [f32],
     ) -> Result<(), Error> {
-        let d = self.cfg.low_dim as usize;
-        check("low-dim observation", low_dim.len(), d)?;
-        check("frame features", out.len(), self.cfg.frame_features())?;
-        let (state, image) = out.split_at_mut(d);
-        state.copy_from_slice(low_dim);
-        if let Some(n) = &self.obs_normalizer {
-            n.normalize(state);
-        }
-        let Some(img) = &self.cfg.image else {
+        let Some((img, image, (top, left))) = crate::encoder::frame_state(
+            &self.cfg,
+            self.obs_normalizer.as_ref(),
+            low_dim,
+            crop,
+            out,
+        )?
+        else {
             return Ok(());
         };
         let need = self.scratch_len();
         check_scratch(act.len(), need.act)?;
         check_scratch(acc.len(), need.acc)?;
         check_scratch(coords.len(), need.coords)?;
-        let c = centre_crop_offset(img.frame_size as usize, img.crop_size as usize);
-        let (top, left) = crop.unwrap_or((c, c));
         let mut k = Int8EncoderKernels {
             blob: Blob::new(self.blob),
             acc,
