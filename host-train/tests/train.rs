@@ -296,6 +296,26 @@ fn bad_datasets_are_refused_by_name() {
     let cfg = small_config(&empty, 1, &[]);
     let err = format!("{:#}", Dataset::load(&cfg.data, 16, 2, 8).err().unwrap());
     assert!(err.contains("episode 1 is empty"), "{err}");
+
+    // Frames that are not square.
+    let wide = tmp("wide.zarr");
+    let w = ReplayWriter::create(&wide).unwrap();
+    w.write_f32(
+        "img",
+        &[FRAME, FRAME + 4, 3],
+        &vec![0.0; 4 * FRAME * (FRAME + 4) * 3],
+        4,
+    )
+    .unwrap();
+    w.write_f32("state", &[5], &[0.0; 20], 4).unwrap();
+    w.write_f32("action", &[2], &[0.0; 8], 4).unwrap();
+    w.write_episode_ends(&[4]).unwrap();
+    let cfg = small_config(&wide, 1, &[]);
+    let err = format!("{:#}", Dataset::load(&cfg.data, 16, 2, 8).err().unwrap());
+    assert!(
+        err.contains("wide.zarr") && err.contains("img") && err.contains("square"),
+        "{err}"
+    );
 }
 
 #[test]
