@@ -301,12 +301,21 @@ pub fn run(o: &QuickstartOptions) -> Result<PathBuf> {
         root: o.out.clone(),
     };
     std::fs::create_dir_all(&p.root).with_context(|| format!("creating {}", p.root.display()))?;
+    // The settings a directory was started with (its path aside: `DIR` and `DIR/` are one).
     let options_path = p.root.join("quickstart.json");
+    let settings = |v: serde_json::Value| match v {
+        serde_json::Value::Object(mut m) => {
+            m.remove("out");
+            serde_json::Value::Object(m)
+        }
+        v => v,
+    };
     match std::fs::read(&options_path) {
         Ok(b) => {
-            let had: serde_json::Value = serde_json::from_slice(&b)?;
+            let had: serde_json::Value = serde_json::from_slice(&b)
+                .with_context(|| format!("{}: invalid", options_path.display()))?;
             anyhow::ensure!(
-                had == serde_json::to_value(o)?,
+                settings(had) == settings(serde_json::to_value(o)?),
                 "{} was started with other settings ({}); use another --out",
                 p.root.display(),
                 options_path.display()
