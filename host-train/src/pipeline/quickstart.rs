@@ -188,6 +188,9 @@ pub fn export_stage(run: &Path, out: &Path, int8_calib: Option<usize>) -> Result
         None => crate::export::export_run(run)?,
         Some(n) => crate::export::export_run_int8(run, n)?,
     };
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
     write_atomic(out, &bytes)?;
     Ok(ExportStats {
         path: out.to_path_buf(),
