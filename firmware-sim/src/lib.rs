@@ -769,28 +769,46 @@ pub fn int8_accuracy(fw: &Firmware, outputs: &[Vec<f32>], reference: &Path) -> R
     let bytes = fs::read(&fw.options.model)?;
     let model = Model::parse(&bytes).map_err(|e| anyhow!("{e}"))?;
     let norm = model.action_normalizer();
-    let (mut max_abs, mut sum, mut values) = (0f32, 0f64, 0usize);
+    let mut err = AbsError::default();
     for (q, f) in outputs.iter().zip(&f32_out) {
         let (mut q, mut f) = (q.clone(), f.clone());
         norm.normalize(&mut q);
         norm.normalize(&mut f);
-        for (a, b) in q.iter().zip(&f) {
-            let d = (a - b).abs();
-            max_abs = if d.is_nan() {
-                f32::INFINITY
-            } else {
-                max_abs.max(d)
-            };
-            sum += f64::from(d);
-            values += 1;
-        }
+        err.add(&q, &f);
     }
     Ok(Accuracy {
         reference: reference.to_path_buf(),
-        values,
-        max_abs,
-        mean_abs: sum / values.max(1) as f64,
+        values: err.values,
+        max_abs: err.max_abs,
+        mean_abs: err.mean_abs(),
     })
+}
+
+/// Running max and mean of `|a - b|` over paired values; a NaN difference makes the max
+/// infinite, so a broken output can never look accurate.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct AbsError {
+    pub values: usize,
+    pub max_abs: f32,
+    pub sum: f64,
+}
+
+impl AbsError {
+    pub fn add(&mut self, a: &[f32], b: &[f32]) {
+        for (x, y) in a.iter().zip(b) {
+            let d = (x - y).abs();
+            self.max_abs = if d.is_nan() {
+                f32::INFINITY
+            } else {
+                self.max_abs.max(d)
+            };
+            self.sum += f64::from(d);
+            self.values += 1;
+        }
+    }
+    pub fn mean_abs(&self) -> f64 {
+        self.sum / self.values.max(1) as f64
+    }
 }
 
 /// A firmware run with its host comparison and derived figures.

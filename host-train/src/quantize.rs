@@ -750,7 +750,7 @@ pub fn action_error(
     let mut a = crate::eval::CorePolicy::new(f32_model)?;
     let mut b = crate::eval::CorePolicy::new(int8_model)?;
     let norm = f32_model.action_normalizer();
-    let (mut sum, mut max_abs, mut values) = (0f64, 0f32, 0usize);
+    let mut err = crossway_firmware_sim::AbsError::default();
     for (i, w) in windows.iter().enumerate() {
         let obs = crossway_core::policy::Observation {
             frames: &w.frames,
@@ -764,21 +764,12 @@ pub fn action_error(
             .to_vec();
         norm.normalize(&mut x);
         norm.normalize(&mut y);
-        for (p, q) in x.iter().zip(&y) {
-            let d = (p - q).abs();
-            max_abs = if d.is_nan() {
-                f32::INFINITY
-            } else {
-                max_abs.max(d)
-            };
-            sum += f64::from(d);
-            values += 1;
-        }
+        err.add(&x, &y);
     }
     Ok(ActionError {
         windows: windows.len(),
-        values,
-        mean_abs: sum / values.max(1) as f64,
-        max_abs,
+        values: err.values,
+        mean_abs: err.mean_abs(),
+        max_abs: err.max_abs,
     })
 }

@@ -296,7 +296,7 @@ pub fn quickstart_report(o: &QuickstartOptions, r: &QuickstartResults) -> Result
         o.train_steps,
         o.batch_size,
         o.lr,
-        (o.train_steps / 10).clamp(1, 500),
+        o.train_config()?.train.warmup_steps,
         dir.display()
     )?;
     writeln!(
