@@ -21,8 +21,8 @@ use crate::config::{Conv2dGeom, EncoderConfig, ImageEncoderConfig, Trunk, TRUNK_
 use crate::encoder::{encode_image, image_act_scratch_len, EncoderKernels};
 use crate::error::{check_consumed, check_len as check, check_scratch, Error};
 use crate::nn::{
-    self, conv2d_s8, group_norm_acc, max_pool_3s2, requantize_channels, spatial_softmax_s8,
-    F32Slice,
+    self, conv2d_s8, conv2d_s8_scratch_len, group_norm_acc, max_pool_3s2, requantize_channels,
+    spatial_softmax_s8, F32Slice,
 };
 use crate::normalizer::Normalizer;
 use crate::params::for_each_trunk_conv;
@@ -45,12 +45,37 @@ pub fn encoder_int8_blob_len(img: &ImageEncoderConfig) -> usize {
     n + Q_LEN + k * c + 12 * k + 4 * TABLE_LEN + 4 * (f * 2 * k + f)
 }
 
+/// int32 accumulators of the largest conv output (trunk or keypoint maps).
+fn accumulators_len(img: &ImageEncoderConfig) -> usize {
+    let (_, s) = img.trunk_output();
+    img.max_activation_len().max(img.keypoints as usize * s * s)
+}
+
+/// Words of im2col columns: the most any conv (trunk or keypoint 1x1) asks for.
+fn columns_len(img: &ImageEncoderConfig) -> usize {
+    let (c, _) = img.trunk_output();
+    let keypoints = Conv2dGeom {
+        c_in: c,
+        c_out: img.keypoints as usize,
+        kernel: 1,
+        stride: 1,
+        padding: 0,
+    };
+    let mut m = conv2d_s8_scratch_len(keypoints);
+    for_each_trunk_conv(img, &mut |_, g, _| {
+        m = m.max(conv2d_s8_scratch_len(g));
+        Ok::<(), ()>(())
+    })
+    .ok();
+    m
+}
+
 /// Elements of scratch one [`Int8Encoder::encode_frame`] needs, by type.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Int8EncoderScratchLen {
     /// int8 trunk activations and keypoint maps.
     pub act: usize,
-    /// int32 accumulators (the largest conv output).
+    /// int32 words: accumulators (the largest conv output), then the im2col columns.
     pub acc: usize,
     /// f32 keypoint coordinates.
     pub coords: usize,
@@ -60,6 +85,7 @@ pub struct Int8EncoderScratchLen {
 pub struct Int8EncoderKernels<'a, 's> {
     blob: Blob<'a>,
     acc: &'s mut [i32],
+    cols: &'s mut [i32],
     keypoints: usize,
     feature_dim: usize,
 }
@@ -124,6 +150,7 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
             w,
             bias,
             acc,
+            self.cols,
         );
         let groups = g.c_out / TRUNK_GROUP_CHANNELS as usize;
         let y = &mut y[..n];
@@ -212,7 +239,16 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
         };
         let plane = side * side;
         let acc = &mut self.acc[..k * plane];
-        conv2d_s8(g, &x[..channels * plane], side, xq.zero_point, w, bias, acc);
+        conv2d_s8(
+            g,
+            &x[..channels * plane],
+            side,
+            xq.zero_point,
+            w,
+            bias,
+            acc,
+            self.cols,
+        );
         let maps = &mut maps[..k * plane];
         requantize_channels(acc, plane, mult, shift, mq.zero_point, maps);
         spatial_softmax_s8(maps, k, side, table, coords);
@@ -266,11 +302,10 @@ impl<'a> Int8Encoder<'a> {
                 coords: 0,
             },
             Some(img) => {
-                let (_, s) = img.trunk_output();
                 let k = img.keypoints as usize;
                 Int8EncoderScratchLen {
                     act: image_act_scratch_len(img),
-                    acc: img.max_activation_len().max(k * s * s),
+                    acc: accumulators_len(img) + columns_len(img),
                     coords: 2 * k,
                 }
             }
@@ -303,9 +338,11 @@ impl<'a> Int8Encoder<'a> {
         check_scratch(act.len(), need.act)?;
         check_scratch(acc.len(), need.acc)?;
         check_scratch(coords.len(), need.coords)?;
+        let (acc, cols) = acc[..need.acc].split_at_mut(accumulators_len(img));
         let mut k = Int8EncoderKernels {
             blob: Blob::new(self.blob),
             acc,
+            cols,
             keypoints: img.keypoints as usize,
             feature_dim: img.feature_dim as usize,
         };

@@ -55,7 +55,11 @@
 //! assert!(actions.iter().all(|a| a.is_finite()));
 //! ```
 #![no_std]
-#![forbid(unsafe_code)]
+// Safe code throughout, but for `nn::int8::dsp`'s Arm instructions (docs/int8-kernels.md).
+#![deny(unsafe_code)]
+
+#[cfg(test)]
+extern crate std;
 
 pub mod config;
 pub mod crc;

@@ -32,10 +32,11 @@
 use crate::config::UnetConfig;
 use crate::error::{check_scratch, Error};
 use crate::nn::{
-    self, apply_table, conv1d_s8, conv_transpose1d_s8, dequantize_channels, group_norm_acc,
-    linear_s8, requantize_channels, Conv1dSpec, F32Slice, I32Slice, I8Slice,
+    self, apply_table, conv1d_s8, conv1d_s8_scratch_len, conv_transpose1d_s8,
+    conv_transpose1d_s8_scratch_len, dequantize_channels, group_norm_acc, linear_s8,
+    linear_s8_scratch_len, requantize_channels, Conv1dSpec, F32Slice, I32Slice, I8Slice,
 };
-use crate::params::{for_each_unet_layer, Layer};
+use crate::params::{for_each_unet_layer, Layer, Stage};
 use crate::quant::QParams;
 use crate::unet::{forward, resample_spec, UnetKernels};
 
@@ -118,10 +119,48 @@ pub fn int8_blob_len(cfg: &UnetConfig) -> usize {
     n + Q_LEN * (blocks + (levels - 1) + 1)
 }
 
+/// Words of im2col column scratch the int8 kernels need: the most any layer asks for
+/// (`nn::*_scratch_len` of its shape).
+pub fn int8_columns_len(cfg: &UnetConfig) -> usize {
+    let t = cfg.horizon as usize;
+    let last = cfg.levels() - 1;
+    let len = |s: Stage| match s {
+        Stage::Down(i) => t >> i,
+        Stage::Mid => t >> last,
+        Stage::Up(j) => t >> (last - j as usize),
+    };
+    let mut m = linear_s8_scratch_len(cfg.cond_dim());
+    let _ = for_each_unet_layer(cfg, &mut |layer, w, _| {
+        let d = w.dims();
+        let conv = |c_in: u32, kernel: u32| Conv1dSpec {
+            c_in: c_in as usize,
+            c_out: d[0] as usize,
+            kernel: kernel as usize,
+            stride: 1,
+            padding: 0,
+        };
+        m = m.max(match layer {
+            Layer::BlockConv { norm: false, .. }
+            | Layer::FinalBlock { norm: false }
+            | Layer::BlockResidual { .. }
+            | Layer::FinalOut => conv1d_s8_scratch_len(conv(d[1], d[2])),
+            Layer::Resample {
+                stage: s @ Stage::Up(_),
+            } => conv_transpose1d_s8_scratch_len(resample_spec(d[0] as usize, true), len(s)),
+            Layer::Resample { .. } => conv1d_s8_scratch_len(resample_spec(d[0] as usize, false)),
+            _ => 0,
+        });
+        Ok::<(), ()>(())
+    });
+    m
+}
+
 /// Scratch of the int8 kernels besides the int8 activations.
 pub struct Int8Scratch<'s> {
     /// int32 accumulators, [`UnetConfig::max_activation_len`] values.
     pub acc: &'s mut [i32],
+    /// im2col columns, [`int8_columns_len`] words.
+    pub cols: &'s mut [i32],
     /// The quantized FiLM condition, [`UnetConfig::cond_dim`] values.
     pub cond: &'s mut [i8],
 }
@@ -209,7 +248,16 @@ impl UnetKernels for Int8Kernels<'_, '_> {
         let table = self.blob.i8s(TABLE_LEN)?;
         let n = c_out * len;
         let acc = &mut self.s.acc[..n];
-        conv1d_s8(spec, &x[..c_in * len], len, xq.zero_point, w, bias, acc);
+        conv1d_s8(
+            spec,
+            &x[..c_in * len],
+            len,
+            xq.zero_point,
+            w,
+            bias,
+            acc,
+            self.s.cols,
+        );
         let y = &mut y[..n];
         group_norm_acc(acc, scale, c_out, len, groups, gamma, beta, |v| v, pre, y);
         apply_table(y, table);
@@ -235,7 +283,7 @@ impl UnetKernels for Int8Kernels<'_, '_> {
         let cond = &mut self.s.cond[..mish_cond.len()];
         quantize_into(cq, mish_cond, cond);
         let acc = &mut self.s.acc[..n];
-        linear_s8(cond, cq.zero_point, w, bias, acc);
+        linear_s8(cond, cq.zero_point, w, bias, acc, self.s.cols);
         let film = &mut film[..n];
         dequantize_channels(acc, 1, scale, film);
         for (c, row) in h.chunks_exact_mut(len).enumerate() {
@@ -281,7 +329,16 @@ impl UnetKernels for Int8Kernels<'_, '_> {
         let bias = self.blob.i32s(c_out)?;
         let scale = self.blob.f32s(c_out)?;
         let acc = &mut self.s.acc[..n];
-        conv1d_s8(spec, &x[..c_in * len], len, xq.zero_point, w, bias, acc);
+        conv1d_s8(
+            spec,
+            &x[..c_in * len],
+            len,
+            xq.zero_point,
+            w,
+            bias,
+            acc,
+            self.s.cols,
+        );
         for (i, (yv, &a)) in y.iter_mut().zip(acc.iter()).enumerate() {
             *yv = out.quantize(yq.dequantize(*yv) + a as f32 * scale.get(i / len));
         }
@@ -322,13 +379,28 @@ impl UnetKernels for Int8Kernels<'_, '_> {
         let w = self.blob.i8s(action_dim * c_in)?;
         let bias = self.blob.i32s(action_dim)?;
         let scale = self.blob.f32s(action_dim)?;
+        let spec = Conv1dSpec {
+            c_in,
+            c_out: action_dim,
+            kernel: 1,
+            stride: 1,
+            padding: 0,
+        };
+        let acc = &mut self.s.acc[..action_dim * len];
+        conv1d_s8(
+            spec,
+            &x[..c_in * len],
+            len,
+            xq.zero_point,
+            w,
+            bias,
+            acc,
+            self.s.cols,
+        );
+        // Channel-major accumulators to the sample's (time, action) order.
         for (ti, row) in eps.chunks_exact_mut(action_dim).enumerate() {
             for (ai, e) in row.iter_mut().enumerate() {
-                let mut acc = bias.get(ai);
-                for ci in 0..c_in {
-                    acc += w.get(ai * c_in + ci) * (x[ci * len + ti] as i32 - xq.zero_point);
-                }
-                *e = acc as f32 * scale.get(ai);
+                *e = acc[ai * len + ti] as f32 * scale.get(ai);
             }
         }
         Ok(())
@@ -380,9 +452,9 @@ impl Int8Kernels<'_, '_> {
         let acc = &mut self.s.acc[..n];
         let x = &x[..channels * len];
         if up {
-            conv_transpose1d_s8(spec, x, len, xq.zero_point, w, bias, acc);
+            conv_transpose1d_s8(spec, x, len, xq.zero_point, w, bias, acc, self.s.cols);
         } else {
-            conv1d_s8(spec, x, len, xq.zero_point, w, bias, acc);
+            conv1d_s8(spec, x, len, xq.zero_point, w, bias, acc, self.s.cols);
         }
         requantize_channels(acc, len_out, mult, shift, out.zero_point, &mut y[..n]);
         Ok(out)
@@ -401,7 +473,7 @@ pub struct Int8Unet<'a> {
 pub struct Int8ScratchLen {
     /// int8 activations (x, y, h and the skips).
     pub act: usize,
-    /// int32 accumulators.
+    /// int32 words: the accumulators, then the im2col columns.
     pub acc: usize,
     /// f32: the condition buffers ([`UnetConfig::cond_scratch_len`]).
     pub real: usize,
@@ -432,7 +504,7 @@ impl<'a> Int8Unet<'a> {
         let m = self.cfg.max_activation_len();
         Int8ScratchLen {
             act: self.cfg.activation_scratch_len(),
-            acc: m,
+            acc: m + int8_columns_len(&self.cfg),
             real: self.cfg.cond_scratch_len(),
             cond: self.cfg.cond_dim(),
         }
@@ -456,7 +528,15 @@ impl<'a> Int8Unet<'a> {
         check_scratch(acc.len(), need.acc)?;
         check_scratch(real.len(), need.real)?;
         check_scratch(cond8.len(), need.cond)?;
-        let mut k = Int8Kernels::new(self.blob, Int8Scratch { acc, cond: cond8 });
+        let (acc, cols) = acc.split_at_mut(self.cfg.max_activation_len());
+        let mut k = Int8Kernels::new(
+            self.blob,
+            Int8Scratch {
+                acc,
+                cols,
+                cond: cond8,
+            },
+        );
         forward(
             &self.cfg,
             &mut k,

@@ -1,0 +1,321 @@
+//! int8 1-D convolution (the U-Net's k5 block convs, 1x1 residuals, the stride-2 downsample and
+//! the output conv): im2col of two output positions, then every weight row against them.
+
+use super::mat_mult::{column_words, pack_column, rows_times_columns};
+use super::{I32Slice, I8Slice};
+use crate::nn::Conv1dSpec;
+
+/// Words of column scratch [`conv1d_s8`] needs: two packed columns of `c_in * kernel` values.
+pub const fn conv1d_s8_scratch_len(spec: Conv1dSpec) -> usize {
+    2 * column_words(spec.c_in * spec.kernel)
+}
+
+/// `acc (c_out, out_len) = bias + conv1d(x - zp_x)`, weights `(c_out, c_in, kernel)` int8;
+/// `cols` holds [`conv1d_s8_scratch_len`] words.
+#[allow(clippy::too_many_arguments)]
+pub fn conv1d_s8(
+    spec: Conv1dSpec,
+    x: &[i8],
+    len_in: usize,
+    zp_x: i32,
+    w: I8Slice<'_>,
+    bias: I32Slice<'_>,
+    acc: &mut [i32],
+    cols: &mut [i32],
+) {
+    let len_out = spec.out_len(len_in);
+    let k = spec.c_in * spec.kernel;
+    let words = column_words(k);
+    let w = &w.as_bytes()[..spec.c_out * k];
+    let mut t = 0;
+    while t < len_out {
+        let n = (len_out - t).min(2);
+        for (j, col) in cols[..n * words].chunks_exact_mut(words).enumerate() {
+            column(spec, x, len_in, zp_x, t + j, col);
+        }
+        rows_times_columns(
+            w,
+            spec.c_out,
+            k,
+            |o| bias.get(o),
+            cols,
+            [t, t + 1],
+            n,
+            len_out,
+            acc,
+        );
+        t += 2;
+    }
+}
+
+/// The packed column of output position `t`: `x[i, t * stride + kk - padding] - zp_x` over
+/// `(i, kk)`, 0 in the padding.
+#[inline(always)]
+fn column(spec: Conv1dSpec, x: &[i8], len_in: usize, zp_x: i32, t: usize, out: &mut [i32]) {
+    let Conv1dSpec {
+        c_in,
+        kernel,
+        stride,
+        padding,
+        ..
+    } = spec;
+    let start = t * stride;
+    if start >= padding && start - padding + kernel <= len_in {
+        let s0 = start - padding;
+        let values = (0..c_in).flat_map(|i| {
+            x[i * len_in + s0..i * len_in + s0 + kernel]
+                .iter()
+                .map(move |&v| v as i32 - zp_x)
+        });
+        pack_column(values, out);
+    } else {
+        let values = (0..c_in).flat_map(|i| {
+            (0..kernel).map(move |kk| match (start + kk).checked_sub(padding) {
+                Some(s) if s < len_in => x[i * len_in + s] as i32 - zp_x,
+                _ => 0,
+            })
+        });
+        pack_column(values, out);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::int8::reference;
+    use crate::nn::int8::{dequantize_channels, requantize_channels};
+    use crate::nn::F32Slice;
+    use crate::quant::{multiply_by_quantized_multiplier, quantize_multiplier, QParams};
+    use proptest::prelude::*;
+    use std::{vec, vec::Vec};
+
+    fn lcg(seed: &mut u32) -> u32 {
+        *seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+        *seed >> 8
+    }
+
+    fn bytes_i32(v: &[i32], buf: &mut [u8]) {
+        for (c, x) in buf.chunks_exact_mut(4).zip(v) {
+            c.copy_from_slice(&x.to_le_bytes());
+        }
+    }
+
+    /// [`conv1d_s8`] with its column scratch.
+    fn conv1d(
+        spec: Conv1dSpec,
+        x: &[i8],
+        len: usize,
+        zp: i32,
+        w: I8Slice<'_>,
+        b: I32Slice<'_>,
+        acc: &mut [i32],
+    ) {
+        let mut cols = [0i32; 4096];
+        conv1d_s8(
+            spec,
+            x,
+            len,
+            zp,
+            w,
+            b,
+            acc,
+            &mut cols[..conv1d_s8_scratch_len(spec)],
+        );
+    }
+
+    /// Direct definition, written independently of the kernels: every output position sums
+    /// over the kernel with explicit bounds checks.
+    fn conv_ref(
+        spec: Conv1dSpec,
+        x: &[i8],
+        len: usize,
+        zp: i32,
+        w: &[i8],
+        b: &[i32],
+    ) -> [i32; 512] {
+        let mut out = [0i32; 512];
+        let lo = spec.out_len(len);
+        for o in 0..spec.c_out {
+            for t in 0..lo {
+                let mut s = b[o] as i64;
+                for i in 0..spec.c_in {
+                    for k in 0..spec.kernel {
+                        let p = (t * spec.stride + k) as i64 - spec.padding as i64;
+                        if p >= 0 && (p as usize) < len {
+                            s += w[(o * spec.c_in + i) * spec.kernel + k] as i64
+                                * (x[i * len + p as usize] as i64 - zp as i64);
+                        }
+                    }
+                }
+                out[o * lo + t] = s as i32;
+            }
+        }
+        out
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(400))]
+        /// The fast kernel gives exactly the direct kernel's accumulators: odd channel counts,
+        /// lengths 1 to 32, the U-Net's kernels and strides, every padding up to the kernel's.
+        #[test]
+        fn fast_conv1d_equals_the_direct_kernel(
+            c_in in 1usize..12, c_out in 1usize..10, kernel in prop::sample::select(vec![1usize, 2, 3, 5]),
+            stride in 1usize..3, pad in 0usize..3, len in 1usize..33, zp in -128i32..128, seed in any::<u32>(),
+        ) {
+            let padding = pad.min(kernel - 1);
+            prop_assume!(len + 2 * padding >= kernel);
+            let spec = Conv1dSpec { c_in, c_out, kernel, stride, padding };
+            let mut s = seed;
+            let x: Vec<i8> = (0..c_in * len).map(|_| lcg(&mut s) as i8).collect();
+            let w: Vec<u8> = (0..c_out * c_in * kernel).map(|_| lcg(&mut s) as u8).collect();
+            let b: Vec<i32> = (0..c_out).map(|_| lcg(&mut s) as i32 - (1 << 23)).collect();
+            let mut bb = vec![0u8; 4 * c_out];
+            bytes_i32(&b, &mut bb);
+            let n = c_out * spec.out_len(len);
+            let (mut fast, mut direct) = (vec![0i32; n], vec![0i32; n]);
+            conv1d(spec, &x, len, zp, I8Slice::new(&w), I32Slice::new(&bb).unwrap(), &mut fast);
+            reference::conv1d_s8(spec, &x, len, zp, I8Slice::new(&w), I32Slice::new(&bb).unwrap(), &mut direct);
+            prop_assert_eq!(fast, direct);
+        }
+    }
+
+    #[test]
+    fn conv1d_s8_is_the_integer_convolution() {
+        let mut seed = 7;
+        for (c_in, c_out, kernel, stride, padding, len) in [
+            (3, 4, 5, 1, 2, 16),
+            (4, 4, 3, 2, 1, 16),
+            (2, 3, 1, 1, 0, 9),
+            (5, 2, 3, 1, 1, 7),
+        ] {
+            let spec = Conv1dSpec {
+                c_in,
+                c_out,
+                kernel,
+                stride,
+                padding,
+            };
+            let x: [i8; 128] = core::array::from_fn(|_| lcg(&mut seed) as i8);
+            let w: [i8; 128] = core::array::from_fn(|_| (lcg(&mut seed) % 255) as i8);
+            let b: [i32; 8] = core::array::from_fn(|_| lcg(&mut seed) as i32 % 10_000 - 5_000);
+            let zp = lcg(&mut seed) as i32 % 256 - 128;
+            let mut bb = [0u8; 32];
+            bytes_i32(&b, &mut bb);
+            let wb: [u8; 128] = w.map(|v| v as u8);
+            let mut acc = [0i32; 512];
+            conv1d(
+                spec,
+                &x[..c_in * len],
+                len,
+                zp,
+                I8Slice::new(&wb),
+                I32Slice::new(&bb).unwrap(),
+                &mut acc[..c_out * spec.out_len(len)],
+            );
+            let r = conv_ref(spec, &x, len, zp, &w, &b);
+            assert_eq!(
+                &acc[..c_out * spec.out_len(len)],
+                &r[..c_out * spec.out_len(len)]
+            );
+        }
+    }
+
+    #[test]
+    fn int8_conv_tracks_the_f32_conv() {
+        // Quantize a random f32 layer and input, run both, compare within the quantization step.
+        let mut seed = 3;
+        let spec = Conv1dSpec {
+            c_in: 8,
+            c_out: 6,
+            kernel: 5,
+            stride: 1,
+            padding: 2,
+        };
+        let len = 16;
+        let mut u = || (lcg(&mut seed) as f32 / (1u32 << 24) as f32) * 2.0 - 1.0;
+        let xf: [f32; 128] = core::array::from_fn(|_| u());
+        let wf: [f32; 240] = core::array::from_fn(|_| u() * 0.3);
+        let bf: [f32; 6] = core::array::from_fn(|_| u() * 0.1);
+        let mut wfb = [0u8; 960];
+        for (c, v) in wfb.chunks_exact_mut(4).zip(&wf) {
+            c.copy_from_slice(&v.to_le_bytes());
+        }
+        let mut bfb = [0u8; 24];
+        for (c, v) in bfb.chunks_exact_mut(4).zip(&bf) {
+            c.copy_from_slice(&v.to_le_bytes());
+        }
+        let mut yf = [0f32; 96];
+        crate::nn::conv1d(
+            spec,
+            &xf,
+            len,
+            F32Slice::new(&wfb).unwrap(),
+            F32Slice::new(&bfb).unwrap(),
+            &mut yf,
+            false,
+        );
+
+        let xq = QParams::from_range(-1.0, 1.0);
+        let x8: [i8; 128] = xf.map(|v| xq.quantize(v));
+        let mut w8 = [0u8; 240];
+        let mut sw = [0f32; 6];
+        let mut b32 = [0i32; 6];
+        for o in 0..6 {
+            let m = wf[o * 40..(o + 1) * 40]
+                .iter()
+                .fold(0f32, |a, v| a.max(v.abs()));
+            sw[o] = m / 127.0;
+            for j in 0..40 {
+                w8[o * 40 + j] = libm::roundf(wf[o * 40 + j] / sw[o]) as i8 as u8;
+            }
+            b32[o] = libm::roundf(bf[o] / (xq.scale * sw[o])) as i32;
+        }
+        let mut bb = [0u8; 24];
+        bytes_i32(&b32, &mut bb);
+        let mut acc = [0i32; 96];
+        conv1d(
+            spec,
+            &x8,
+            len,
+            xq.zero_point,
+            I8Slice::new(&w8),
+            I32Slice::new(&bb).unwrap(),
+            &mut acc,
+        );
+        let mut scale = [0u8; 24];
+        for (c, o) in scale.chunks_exact_mut(4).zip(0..6) {
+            c.copy_from_slice(&(xq.scale * sw[o]).to_le_bytes());
+        }
+        let mut real = [0f32; 96];
+        dequantize_channels(&acc, len, F32Slice::new(&scale).unwrap(), &mut real);
+        let worst = real
+            .iter()
+            .zip(&yf)
+            .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+        // Error budget: 40 products, each off by at most half a step of x and of w.
+        assert!(worst < 0.05, "int8 vs f32 conv: {worst}");
+
+        // Requantizing to an output tensor equals quantizing the dequantized value (within 1 LSB).
+        let yq = QParams::from_range(-3.0, 3.0);
+        let mut mult = [0u8; 24];
+        let mut shift = [0u8; 24];
+        for o in 0..6 {
+            let (q, s) = quantize_multiplier(xq.scale as f64 * sw[o] as f64 / yq.scale as f64);
+            mult[4 * o..4 * o + 4].copy_from_slice(&q.to_le_bytes());
+            shift[4 * o..4 * o + 4].copy_from_slice(&s.to_le_bytes());
+            assert_eq!(multiply_by_quantized_multiplier(0, q, s), 0);
+        }
+        let mut y8 = [0i8; 96];
+        requantize_channels(
+            &acc,
+            len,
+            I32Slice::new(&mult).unwrap(),
+            I32Slice::new(&shift).unwrap(),
+            yq.zero_point,
+            &mut y8,
+        );
+        for (q, r) in y8.iter().zip(&real) {
+            assert!((*q as i32 - yq.quantize(*r) as i32).abs() <= 1);
+        }
+    }
+}

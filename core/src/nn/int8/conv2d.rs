@@ -1,0 +1,203 @@
+//! int8 2-D convolution on square maps (the encoder's trunk: 3x3 stride 1 and 2, 1x1): im2col
+//! of two output pixels, then every weight row against them.
+
+use super::mat_mult::{column_words, pack_column, rows_times_columns};
+use super::{I32Slice, I8Slice};
+use crate::config::Conv2dGeom;
+
+/// Words of column scratch [`conv2d_s8`] needs: two packed columns of `c_in k k` values.
+pub const fn conv2d_s8_scratch_len(g: Conv2dGeom) -> usize {
+    2 * column_words(g.c_in * g.kernel * g.kernel)
+}
+
+/// `acc (c_out, s_out, s_out) = bias + conv2d(x - zp_x)` on square maps, weights
+/// `(c_out, c_in, k, k)` int8; `cols` holds [`conv2d_s8_scratch_len`] words.
+#[allow(clippy::too_many_arguments)]
+pub fn conv2d_s8(
+    g: Conv2dGeom,
+    x: &[i8],
+    s_in: usize,
+    zp_x: i32,
+    w: I8Slice<'_>,
+    bias: I32Slice<'_>,
+    acc: &mut [i32],
+    cols: &mut [i32],
+) {
+    let s_out = g.out_size(s_in);
+    let plane = s_out * s_out;
+    let k = g.c_in * g.kernel * g.kernel;
+    let words = column_words(k);
+    let w = &w.as_bytes()[..g.c_out * k];
+    let mut p = 0;
+    while p < plane {
+        let n = (plane - p).min(2);
+        for (j, col) in cols[..n * words].chunks_exact_mut(words).enumerate() {
+            let q = p + j;
+            column(g, x, s_in, zp_x, q / s_out, q % s_out, col);
+        }
+        rows_times_columns(
+            w,
+            g.c_out,
+            k,
+            |o| bias.get(o),
+            cols,
+            [p, p + 1],
+            n,
+            plane,
+            acc,
+        );
+        p += 2;
+    }
+}
+
+/// The packed column of output pixel `(oy, ox)`: `x[i, iy, ix] - zp_x` over `(i, ky, kx)`, 0 in
+/// the padding.
+#[inline(always)]
+fn column(g: Conv2dGeom, x: &[i8], s_in: usize, zp_x: i32, oy: usize, ox: usize, out: &mut [i32]) {
+    let (k, plane) = (g.kernel, s_in * s_in);
+    let (y0, x0) = (oy * g.stride, ox * g.stride);
+    let inside = |v0: usize| v0 >= g.padding && v0 - g.padding + k <= s_in;
+    if inside(y0) && inside(x0) {
+        let (iy, ix) = (y0 - g.padding, x0 - g.padding);
+        let values = (0..g.c_in).flat_map(|i| {
+            (0..k).flat_map(move |ky| {
+                let start = i * plane + (iy + ky) * s_in + ix;
+                x[start..start + k].iter().map(move |&v| v as i32 - zp_x)
+            })
+        });
+        pack_column(values, out);
+    } else {
+        let at = |v0: usize, kk: usize| (v0 + kk).checked_sub(g.padding).filter(|&v| v < s_in);
+        let values = (0..g.c_in).flat_map(|i| {
+            (0..k).flat_map(move |ky| {
+                (0..k).map(move |kx| match (at(y0, ky), at(x0, kx)) {
+                    (Some(iy), Some(ix)) => x[i * plane + iy * s_in + ix] as i32 - zp_x,
+                    _ => 0,
+                })
+            })
+        });
+        pack_column(values, out);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::int8::reference;
+    use proptest::prelude::*;
+    use std::{vec, vec::Vec};
+
+    fn lcg(seed: &mut u32) -> u32 {
+        *seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+        *seed >> 8
+    }
+
+    fn bytes_i32(v: &[i32], buf: &mut [u8]) {
+        for (c, x) in buf.chunks_exact_mut(4).zip(v) {
+            c.copy_from_slice(&x.to_le_bytes());
+        }
+    }
+
+    /// [`conv2d_s8`] with its column scratch.
+    #[allow(clippy::too_many_arguments)]
+    fn conv2d(
+        g: Conv2dGeom,
+        x: &[i8],
+        side: usize,
+        zp: i32,
+        w: I8Slice<'_>,
+        b: I32Slice<'_>,
+        acc: &mut [i32],
+    ) {
+        let mut cols = vec![0i32; conv2d_s8_scratch_len(g)];
+        conv2d_s8(g, x, side, zp, w, b, acc, &mut cols);
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(300))]
+        /// Exactly the direct kernel's accumulators: the trunk's 3x3 (stride 1 and 2) and 1x1,
+        /// odd channel counts, sides 1 to 17, every padding up to the kernel's.
+        #[test]
+        fn fast_conv2d_equals_the_direct_kernel(
+            c_in in 1usize..7, c_out in 1usize..8, kernel in prop::sample::select(vec![1usize, 2, 3]),
+            stride in 1usize..3, pad in 0usize..2, side in 1usize..18, zp in -128i32..128, seed in any::<u32>(),
+        ) {
+            let padding = pad.min(kernel - 1);
+            prop_assume!(side + 2 * padding >= kernel);
+            let g = Conv2dGeom { c_in, c_out, kernel, stride, padding };
+            let mut s = seed;
+            let x: Vec<i8> = (0..c_in * side * side).map(|_| lcg(&mut s) as i8).collect();
+            let w: Vec<u8> = (0..c_out * c_in * kernel * kernel).map(|_| lcg(&mut s) as u8).collect();
+            let b: Vec<i32> = (0..c_out).map(|_| lcg(&mut s) as i32 - (1 << 23)).collect();
+            let mut bb = vec![0u8; 4 * c_out];
+            bytes_i32(&b, &mut bb);
+            let so = g.out_size(side);
+            let n = c_out * so * so;
+            let (mut fast, mut direct) = (vec![0i32; n], vec![0i32; n]);
+            conv2d(g, &x, side, zp, I8Slice::new(&w), I32Slice::new(&bb).unwrap(), &mut fast);
+            reference::conv2d_s8(g, &x, side, zp, I8Slice::new(&w), I32Slice::new(&bb).unwrap(), &mut direct);
+            prop_assert_eq!(fast, direct);
+        }
+    }
+
+    #[test]
+    fn conv2d_s8_is_the_integer_convolution() {
+        let mut seed = 5;
+        for (c_in, c_out, k, stride, padding, side) in
+            [(3, 4, 3, 2, 1, 9), (2, 3, 1, 1, 0, 5), (4, 2, 3, 1, 1, 6)]
+        {
+            let g = Conv2dGeom {
+                c_in,
+                c_out,
+                kernel: k,
+                stride,
+                padding,
+            };
+            let so = g.out_size(side);
+            let x: [i8; 400] = core::array::from_fn(|_| lcg(&mut seed) as i8);
+            let w: [i8; 144] = core::array::from_fn(|_| (lcg(&mut seed) % 255) as i8);
+            let b = [17, -300, 5_000, -1];
+            let zp = -7;
+            let mut bb = [0u8; 16];
+            bytes_i32(&b, &mut bb);
+            let mut acc = [0i32; 400];
+            conv2d(
+                g,
+                &x,
+                side,
+                zp,
+                I8Slice::new(&w.map(|v| v as u8)),
+                I32Slice::new(&bb).unwrap(),
+                &mut acc,
+            );
+            for o in 0..c_out {
+                for oy in 0..so {
+                    for ox in 0..so {
+                        let mut sum = b[o] as i64;
+                        for i in 0..c_in {
+                            for ky in 0..k {
+                                for kx in 0..k {
+                                    let iy = (oy * stride + ky) as i64 - padding as i64;
+                                    let ix = (ox * stride + kx) as i64 - padding as i64;
+                                    if (0..side as i64).contains(&iy)
+                                        && (0..side as i64).contains(&ix)
+                                    {
+                                        sum += w[((o * c_in + i) * k + ky) * k + kx] as i64
+                                            * (x[i * side * side + iy as usize * side + ix as usize]
+                                                as i64
+                                                - zp as i64);
+                                    }
+                                }
+                            }
+                        }
+                        assert_eq!(
+                            acc[o * so * so + oy * so + ox] as i64,
+                            sum,
+                            "o {o} ({oy}, {ox})"
+                        );
+                    }
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,149 @@
+//! The three Armv7E-M DSP instructions the int8 kernels are built on, with portable twins.
+//!
+//! - `sxtb16(x)`: sign-extends bytes 0 and 2 of `x` into the low and high halfwords;
+//! - `sxtb16_ror8(x)`: the same for bytes 1 and 3 (`SXTB16 Rd, Rm, ROR #8`);
+//! - `smlad(a, b, acc)`: `acc + a.lo * b.lo + a.hi * b.hi` on signed halfwords, wrapping.
+//!
+//! On `thumbv7em` (the build script sets `crossway_dsp`) each is one instruction through
+//! `asm!`; LLVM does not form SXTB16 from safe code, and forms SMLAD only from pairs of 16-bit
+//! loads, which int8 weights in flash are not. Everywhere else the portable versions below run;
+//! they give the same bits for every input (the firmware's bit-exact test runs the Arm ones,
+//! the unit tests check the portable ones against the definition).
+
+/// Sign-extends bytes 0 and 2 of `x` into two halfwords.
+#[inline(always)]
+pub fn sxtb16(x: u32) -> u32 {
+    #[cfg(crossway_dsp)]
+    {
+        arm::sxtb16(x)
+    }
+    #[cfg(not(crossway_dsp))]
+    {
+        portable::sxtb16(x)
+    }
+}
+
+/// Sign-extends bytes 1 and 3 of `x` into two halfwords.
+#[inline(always)]
+pub fn sxtb16_ror8(x: u32) -> u32 {
+    #[cfg(crossway_dsp)]
+    {
+        arm::sxtb16_ror8(x)
+    }
+    #[cfg(not(crossway_dsp))]
+    {
+        portable::sxtb16(x.rotate_right(8))
+    }
+}
+
+/// `acc + a.lo * b.lo + a.hi * b.hi` (signed halfwords), wrapping like SMLAD.
+#[inline(always)]
+pub fn smlad(a: u32, b: u32, acc: i32) -> i32 {
+    #[cfg(crossway_dsp)]
+    {
+        arm::smlad(a, b, acc)
+    }
+    #[cfg(not(crossway_dsp))]
+    {
+        portable::smlad(a, b, acc)
+    }
+}
+
+/// Two signed halfwords in one word, `lo` in bits 0..16.
+#[inline(always)]
+pub fn pack16(lo: i32, hi: i32) -> u32 {
+    (lo as u16 as u32) | ((hi as u16 as u32) << 16)
+}
+
+#[cfg_attr(crossway_dsp, allow(dead_code))]
+mod portable {
+    #[inline(always)]
+    pub fn sxtb16(x: u32) -> u32 {
+        let lo = x as u8 as i8 as i16 as u16 as u32;
+        let hi = (x >> 16) as u8 as i8 as i16 as u16 as u32;
+        lo | (hi << 16)
+    }
+
+    #[inline(always)]
+    pub fn smlad(a: u32, b: u32, acc: i32) -> i32 {
+        let lo = (a as i16 as i32) * (b as i16 as i32);
+        let hi = ((a >> 16) as i16 as i32) * ((b >> 16) as i16 as i32);
+        acc.wrapping_add(lo).wrapping_add(hi)
+    }
+}
+
+#[cfg(crossway_dsp)]
+#[allow(unsafe_code)]
+mod arm {
+    use core::arch::asm;
+
+    #[inline(always)]
+    pub fn sxtb16(x: u32) -> u32 {
+        let r: u32;
+        // SAFETY: SXTB16 reads and writes only the named registers; no memory, no flags, no
+        // stack. The crate builds this module only for thumbv7em, which has the DSP extension.
+        unsafe {
+            asm!("sxtb16 {r}, {x}", r = lateout(reg) r, x = in(reg) x,
+                 options(pure, nomem, nostack, preserves_flags));
+        }
+        r
+    }
+
+    #[inline(always)]
+    pub fn sxtb16_ror8(x: u32) -> u32 {
+        let r: u32;
+        // SAFETY: as `sxtb16`; the rotation is part of the instruction's operand.
+        unsafe {
+            asm!("sxtb16 {r}, {x}, ror #8", r = lateout(reg) r, x = in(reg) x,
+                 options(pure, nomem, nostack, preserves_flags));
+        }
+        r
+    }
+
+    #[inline(always)]
+    pub fn smlad(a: u32, b: u32, acc: i32) -> i32 {
+        let r: i32;
+        // SAFETY: SMLAD reads three registers and writes one; it may set the sticky Q flag on
+        // overflow, which nothing in this crate reads, so flags are not declared preserved.
+        unsafe {
+            asm!("smlad {r}, {a}, {b}, {acc}", r = lateout(reg) r, a = in(reg) a,
+                 b = in(reg) b, acc = in(reg) acc, options(pure, nomem, nostack));
+        }
+        r
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lcg(seed: &mut u64) -> u32 {
+        *seed = seed
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        (*seed >> 32) as u32
+    }
+
+    /// The instructions' definitions, halfword by halfword, in i64.
+    #[test]
+    fn the_portable_instructions_follow_their_definitions() {
+        let mut seed = 1;
+        for _ in 0..100_000 {
+            let (x, y, acc) = (lcg(&mut seed), lcg(&mut seed), lcg(&mut seed) as i32);
+            let bytes = x.to_le_bytes().map(|b| b as i8 as i64);
+            let halves = |w: u32| {
+                [
+                    (w & 0xffff) as u16 as i16 as i64,
+                    (w >> 16) as u16 as i16 as i64,
+                ]
+            };
+            assert_eq!(halves(sxtb16(x)), [bytes[0], bytes[2]]);
+            assert_eq!(halves(sxtb16_ror8(x)), [bytes[1], bytes[3]]);
+            let (a, b) = (halves(x), halves(y));
+            let want = (acc as i64 + a[0] * b[0] + a[1] * b[1]) as i32;
+            assert_eq!(smlad(x, y, acc), want);
+            let (lo, hi) = (x as u16 as i16 as i32, y as u16 as i16 as i32);
+            assert_eq!(halves(pack16(lo, hi)), [lo as i64, hi as i64]);
+        }
+    }
+}

@@ -1,0 +1,81 @@
+//! Stateless int8 kernels: int8 x int8 products accumulated in int32 (TFLite Micro / CMSIS-NN
+//! arithmetic, see [`crate::quant`]), then an epilogue that either requantizes to int8 or
+//! dequantizes to f32 for the operations this core keeps in f32 (GroupNorm, FiLM, residual sums).
+//!
+//! Weights are symmetric per output channel (zero point 0), activations per tensor with a zero
+//! point; the accumulator of output channel `o` is `bias[o] + sum w (x - zp_x)`, whose real value
+//! is `acc * s_x * s_w[o]`.
+//!
+//! Every kernel with MACs is an im2col into int16 columns followed by [`mat_mult`]'s blocked
+//! SMLAD products (docs/int8-kernels.md). Each takes its column buffer from the caller and says
+//! how many words it needs (`*_scratch_len`), CMSIS-NN style. One file per operation.
+
+mod conv1d;
+mod conv2d;
+mod conv_transpose1d;
+pub mod dsp;
+mod linear;
+mod mat_mult;
+mod norm;
+#[cfg(test)]
+pub(crate) mod reference;
+mod requantize;
+mod softmax;
+
+pub use conv1d::{conv1d_s8, conv1d_s8_scratch_len};
+pub use conv2d::{conv2d_s8, conv2d_s8_scratch_len};
+pub use conv_transpose1d::{conv_transpose1d_s8, conv_transpose1d_s8_scratch_len};
+pub use linear::{linear_s8, linear_s8_scratch_len};
+pub use mat_mult::column_words;
+pub use norm::group_norm_acc;
+pub use requantize::{apply_table, dequantize_channels, requantize_channels};
+pub use softmax::spatial_softmax_s8;
+
+/// A view of int8 values in a byte slice (weights in flash).
+#[derive(Clone, Copy, Debug)]
+pub struct I8Slice<'a> {
+    bytes: &'a [u8],
+}
+
+impl<'a> I8Slice<'a> {
+    pub fn new(bytes: &'a [u8]) -> Self {
+        I8Slice { bytes }
+    }
+    pub fn len(&self) -> usize {
+        self.bytes.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.bytes.is_empty()
+    }
+    #[inline(always)]
+    pub fn get(&self, i: usize) -> i32 {
+        self.bytes[i] as i8 as i32
+    }
+    pub fn as_bytes(&self) -> &'a [u8] {
+        self.bytes
+    }
+}
+
+/// A view of little-endian i32 values in a byte slice of any alignment.
+#[derive(Clone, Copy, Debug)]
+pub struct I32Slice<'a> {
+    bytes: &'a [u8],
+}
+
+impl<'a> I32Slice<'a> {
+    /// `None` unless the length is a multiple of 4.
+    pub fn new(bytes: &'a [u8]) -> Option<Self> {
+        (bytes.len() % 4 == 0).then_some(I32Slice { bytes })
+    }
+    pub fn len(&self) -> usize {
+        self.bytes.len() / 4
+    }
+    pub fn is_empty(&self) -> bool {
+        self.bytes.is_empty()
+    }
+    #[inline(always)]
+    pub fn get(&self, i: usize) -> i32 {
+        let b = &self.bytes[4 * i..4 * i + 4];
+        i32::from_le_bytes([b[0], b[1], b[2], b[3]])
+    }
+}

@@ -1,0 +1,94 @@
+//! GroupNorm straight from int32 accumulators (the conv blocks' and the trunk's norms).
+
+use crate::nn::F32Slice;
+use crate::quant::QParams;
+
+/// GroupNorm (PyTorch semantics, as [`crate::nn::group_norm_act`]) over the real values of
+/// channel-major accumulators (`acc * scale[c]`), then `act`, quantized to `outq` into `out`.
+#[allow(clippy::too_many_arguments)]
+pub fn group_norm_acc(
+    acc: &[i32],
+    scale: F32Slice<'_>,
+    channels: usize,
+    len: usize,
+    groups: usize,
+    gamma: F32Slice<'_>,
+    beta: F32Slice<'_>,
+    act: impl Fn(f32) -> f32,
+    outq: QParams,
+    out: &mut [i8],
+) {
+    let per_group = channels / groups;
+    let n = (per_group * len) as f32;
+    for g in 0..groups {
+        let span = g * per_group * len..(g + 1) * per_group * len;
+        let real = |i: usize| acc[i] as f32 * scale.get(i / len);
+        let mean = span.clone().map(real).sum::<f32>() / n;
+        let var = span
+            .clone()
+            .map(|i| (real(i) - mean) * (real(i) - mean))
+            .sum::<f32>()
+            / n;
+        let inv = 1.0 / libm::sqrtf(var + 1e-5);
+        for ci in 0..per_group {
+            let c = g * per_group + ci;
+            let a = gamma.get(c) * inv;
+            let b = beta.get(c) - mean * a;
+            for (i, o) in out[c * len..(c + 1) * len].iter_mut().enumerate() {
+                *o = outq.quantize(act(real(c * len + i) * a + b));
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::int8::dequantize_channels;
+
+    fn lcg(seed: &mut u32) -> u32 {
+        *seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+        *seed >> 8
+    }
+
+    #[test]
+    fn group_norm_from_accumulators_equals_the_f32_group_norm() {
+        let mut seed = 9;
+        let (c, len, groups) = (8, 12, 2);
+        let acc: [i32; 96] = core::array::from_fn(|_| lcg(&mut seed) as i32 % 20_000 - 10_000);
+        let f32_bytes = |v: &[f32], out: &mut [u8]| {
+            for (o, x) in out.chunks_exact_mut(4).zip(v) {
+                o.copy_from_slice(&x.to_le_bytes());
+            }
+        };
+        let (mut sb, mut gb, mut bb) = ([0u8; 32], [0u8; 32], [0u8; 32]);
+        f32_bytes(&[1e-3, 2e-3, 5e-4, 1e-3, 3e-3, 1e-4, 2e-3, 1e-3], &mut sb);
+        f32_bytes(&[1.0, 0.5, 2.0, 1.5, 0.7, 1.1, 0.9, 1.3], &mut gb);
+        f32_bytes(&[0.1, -0.2, 0.0, 0.3, -0.1, 0.2, 0.05, -0.3], &mut bb);
+        let (scale, gamma, beta) = (
+            F32Slice::new(&sb).unwrap(),
+            F32Slice::new(&gb).unwrap(),
+            F32Slice::new(&bb).unwrap(),
+        );
+        let mut real = [0f32; 96];
+        dequantize_channels(&acc, len, scale, &mut real);
+        crate::nn::group_norm_act(&mut real, c, len, groups, gamma, beta, crate::nn::relu);
+        let q = QParams::from_range(0.0, 4.0);
+        let mut out = [0i8; 96];
+        group_norm_acc(
+            &acc,
+            scale,
+            c,
+            len,
+            groups,
+            gamma,
+            beta,
+            crate::nn::relu,
+            q,
+            &mut out,
+        );
+        for (o, r) in out.iter().zip(&real) {
+            assert_eq!(*o, q.quantize(*r));
+        }
+    }
+}

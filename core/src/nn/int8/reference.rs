@@ -1,0 +1,95 @@
+//! The direct int8 kernels the fast ones replaced, kept as the tests' reference: each walks the
+//! taps of its operation in the plainest order, so the fast kernels must give exactly their
+//! int32 accumulators.
+
+use crate::config::Conv2dGeom;
+use crate::nn::conv::{for_each_tap, for_each_transposed_tap, Conv1dSpec};
+use crate::nn::conv2d::for_each_tap_row;
+use crate::nn::int8::{I32Slice, I8Slice};
+
+/// `acc (c_out, out_len) = bias + conv1d(x - zp_x)`, weights `(c_out, c_in, kernel)` int8.
+pub fn conv1d_s8(
+    spec: Conv1dSpec,
+    x: &[i8],
+    len_in: usize,
+    zp_x: i32,
+    w: I8Slice<'_>,
+    bias: I32Slice<'_>,
+    acc: &mut [i32],
+) {
+    let len_out = spec.out_len(len_in);
+    let Conv1dSpec {
+        c_in,
+        kernel,
+        stride,
+        padding,
+        ..
+    } = spec;
+    for o in 0..spec.c_out {
+        acc[o * len_out..(o + 1) * len_out].fill(bias.get(o));
+    }
+    for_each_tap(spec, len_in, |o, i, kk, t_lo, t_hi| {
+        let wv = w.get((o * c_in + i) * kernel + kk);
+        let xi = &x[i * len_in..(i + 1) * len_in];
+        let ao = &mut acc[o * len_out..(o + 1) * len_out];
+        for t in t_lo..t_hi {
+            ao[t] += wv * (xi[t * stride + kk - padding] as i32 - zp_x);
+        }
+    });
+}
+
+/// `acc (c_out, out_len) = bias + conv_transpose1d(x - zp_x)`, weights `(c_in, c_out, kernel)`.
+pub fn conv_transpose1d_s8(
+    spec: Conv1dSpec,
+    x: &[i8],
+    len_in: usize,
+    zp_x: i32,
+    w: I8Slice<'_>,
+    bias: I32Slice<'_>,
+    acc: &mut [i32],
+) {
+    let len_out = spec.transposed_out_len(len_in);
+    for o in 0..spec.c_out {
+        acc[o * len_out..(o + 1) * len_out].fill(bias.get(o));
+    }
+    for_each_transposed_tap(spec, len_in, |wi, i, o, s, t| {
+        acc[o * len_out + t] += w.get(wi) * (x[i * len_in + s] as i32 - zp_x);
+    });
+}
+
+/// `acc = bias + W (x - zp_x)`, weights `(out, in)` int8 (a Linear layer).
+pub fn linear_s8(x: &[i8], zp_x: i32, w: I8Slice<'_>, bias: I32Slice<'_>, acc: &mut [i32]) {
+    let n = x.len();
+    for (o, a) in acc.iter_mut().enumerate() {
+        let mut s = bias.get(o);
+        for (i, &xv) in x.iter().enumerate() {
+            s += w.get(o * n + i) * (xv as i32 - zp_x);
+        }
+        *a = s;
+    }
+}
+
+/// `acc (c_out, s_out, s_out) = bias + conv2d(x - zp_x)` on square maps, weights
+/// `(c_out, c_in, k, k)` int8.
+pub fn conv2d_s8(
+    g: Conv2dGeom,
+    x: &[i8],
+    s_in: usize,
+    zp_x: i32,
+    w: I8Slice<'_>,
+    bias: I32Slice<'_>,
+    acc: &mut [i32],
+) {
+    let s_out = g.out_size(s_in);
+    let plane = s_out * s_out;
+    for o in 0..g.c_out {
+        acc[o * plane..(o + 1) * plane].fill(bias.get(o));
+    }
+    let stride = g.stride;
+    for_each_tap_row(g, s_in, |wi, ys, xs, n| {
+        let wv = w.get(wi);
+        for (j, a) in acc[ys..ys + n].iter_mut().enumerate() {
+            *a += wv * (x[xs + j * stride] as i32 - zp_x);
+        }
+    });
+}
