@@ -1,13 +1,13 @@
 //! int8 1-D convolution (the U-Net's k5 block convs, 1x1 residuals, the stride-2 downsample and
 //! the output conv): im2col of two output positions, then every weight row against them.
 
-use super::mat_mult::{column_words, pack_column, rows_times_columns};
+use super::mat_mult::{pack_column, quad_words, rows_times_columns};
 use super::{I32Slice, I8Slice};
 use crate::nn::Conv1dSpec;
 
-/// Words of column scratch [`conv1d_s8`] needs: two packed columns of `c_in * kernel` values.
+/// Words of column scratch [`conv1d_s8`] needs: a quad of `c_in * kernel` values.
 pub const fn conv1d_s8_scratch_len(spec: Conv1dSpec) -> usize {
-    2 * column_words(spec.c_in * spec.kernel)
+    quad_words(spec.c_in * spec.kernel)
 }
 
 /// `acc (c_out, out_len) = bias + conv1d(x - zp_x)`, weights `(c_out, c_in, kernel)` int8;
@@ -25,33 +25,42 @@ pub fn conv1d_s8(
 ) {
     let len_out = spec.out_len(len_in);
     let k = spec.c_in * spec.kernel;
-    let words = column_words(k);
+    let quad = &mut cols[..quad_words(k)];
     let w = &w.as_bytes()[..spec.c_out * k];
     let mut t = 0;
     while t < len_out {
-        let n = (len_out - t).min(2);
-        for (j, col) in cols[..n * words].chunks_exact_mut(words).enumerate() {
-            column(spec, x, len_in, zp_x, t + j, col);
+        let n = (len_out - t).min(4);
+        for lane in 0..n {
+            column(spec, x, len_in, zp_x, t + lane, quad, lane);
         }
+        let pos = [t, t + 1, t + 2, t + 3];
         rows_times_columns(
             w,
             spec.c_out,
             k,
             |o| bias.get(o),
-            cols,
-            [t, t + 1],
+            quad,
+            pos,
             n,
             len_out,
             acc,
         );
-        t += 2;
+        t += 4;
     }
 }
 
-/// The packed column of output position `t`: `x[i, t * stride + kk - padding] - zp_x` over
-/// `(i, kk)`, 0 in the padding.
+/// Packs column `lane` of the quad: output position `t`'s `x[i, t * stride + kk - padding] -
+/// zp_x` over `(i, kk)`, 0 in the padding.
 #[inline(always)]
-fn column(spec: Conv1dSpec, x: &[i8], len_in: usize, zp_x: i32, t: usize, out: &mut [i32]) {
+fn column(
+    spec: Conv1dSpec,
+    x: &[i8],
+    len_in: usize,
+    zp_x: i32,
+    t: usize,
+    out: &mut [i32],
+    lane: usize,
+) {
     let Conv1dSpec {
         c_in,
         kernel,
@@ -67,7 +76,7 @@ fn column(spec: Conv1dSpec, x: &[i8], len_in: usize, zp_x: i32, t: usize, out: &
                 .iter()
                 .map(move |&v| v as i32 - zp_x)
         });
-        pack_column(values, out);
+        pack_column(values, out, lane, 4);
     } else {
         let values = (0..c_in).flat_map(|i| {
             (0..kernel).map(move |kk| match (start + kk).checked_sub(padding) {
@@ -75,7 +84,7 @@ fn column(spec: Conv1dSpec, x: &[i8], len_in: usize, zp_x: i32, t: usize, out: &
                 _ => 0,
             })
         });
-        pack_column(values, out);
+        pack_column(values, out, lane, 4);
     }
 }
 

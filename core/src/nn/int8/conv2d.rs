@@ -1,13 +1,13 @@
 //! int8 2-D convolution on square maps (the encoder's trunk: 3x3 stride 1 and 2, 1x1): im2col
 //! of two output pixels, then every weight row against them.
 
-use super::mat_mult::{column_words, pack_column, rows_times_columns};
+use super::mat_mult::{pack_column, quad_words, rows_times_columns};
 use super::{I32Slice, I8Slice};
 use crate::config::Conv2dGeom;
 
-/// Words of column scratch [`conv2d_s8`] needs: two packed columns of `c_in k k` values.
+/// Words of column scratch [`conv2d_s8`] needs: a quad of `c_in k k` values.
 pub const fn conv2d_s8_scratch_len(g: Conv2dGeom) -> usize {
-    2 * column_words(g.c_in * g.kernel * g.kernel)
+    quad_words(g.c_in * g.kernel * g.kernel)
 }
 
 /// `acc (c_out, s_out, s_out) = bias + conv2d(x - zp_x)` on square maps, weights
@@ -26,34 +26,35 @@ pub fn conv2d_s8(
     let s_out = g.out_size(s_in);
     let plane = s_out * s_out;
     let k = g.c_in * g.kernel * g.kernel;
-    let words = column_words(k);
+    let quad = &mut cols[..quad_words(k)];
     let w = &w.as_bytes()[..g.c_out * k];
     let mut p = 0;
     while p < plane {
-        let n = (plane - p).min(2);
-        for (j, col) in cols[..n * words].chunks_exact_mut(words).enumerate() {
-            let q = p + j;
-            column(g, x, s_in, zp_x, q / s_out, q % s_out, col);
+        let n = (plane - p).min(4);
+        for lane in 0..n {
+            let q = p + lane;
+            column(g, x, s_in, zp_x, q / s_out, q % s_out, quad, lane);
         }
-        rows_times_columns(
-            w,
-            g.c_out,
-            k,
-            |o| bias.get(o),
-            cols,
-            [p, p + 1],
-            n,
-            plane,
-            acc,
-        );
-        p += 2;
+        let pos = [p, p + 1, p + 2, p + 3];
+        rows_times_columns(w, g.c_out, k, |o| bias.get(o), quad, pos, n, plane, acc);
+        p += 4;
     }
 }
 
-/// The packed column of output pixel `(oy, ox)`: `x[i, iy, ix] - zp_x` over `(i, ky, kx)`, 0 in
-/// the padding.
+/// Packs column `lane` of the quad: output pixel `(oy, ox)`'s `x[i, iy, ix] - zp_x` over
+/// `(i, ky, kx)`, 0 in the padding.
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn column(g: Conv2dGeom, x: &[i8], s_in: usize, zp_x: i32, oy: usize, ox: usize, out: &mut [i32]) {
+fn column(
+    g: Conv2dGeom,
+    x: &[i8],
+    s_in: usize,
+    zp_x: i32,
+    oy: usize,
+    ox: usize,
+    out: &mut [i32],
+    lane: usize,
+) {
     let (k, plane) = (g.kernel, s_in * s_in);
     let (y0, x0) = (oy * g.stride, ox * g.stride);
     let inside = |v0: usize| v0 >= g.padding && v0 - g.padding + k <= s_in;
@@ -65,7 +66,7 @@ fn column(g: Conv2dGeom, x: &[i8], s_in: usize, zp_x: i32, oy: usize, ox: usize,
                 x[start..start + k].iter().map(move |&v| v as i32 - zp_x)
             })
         });
-        pack_column(values, out);
+        pack_column(values, out, lane, 4);
     } else {
         let at = |v0: usize, kk: usize| (v0 + kk).checked_sub(g.padding).filter(|&v| v < s_in);
         let values = (0..g.c_in).flat_map(|i| {
@@ -76,7 +77,7 @@ fn column(g: Conv2dGeom, x: &[i8], s_in: usize, zp_x: i32, oy: usize, ox: usize,
                 })
             })
         });
-        pack_column(values, out);
+        pack_column(values, out, lane, 4);
     }
 }
 

@@ -72,7 +72,7 @@ pub fn conv_transpose1d_s8(
                     }
                 })
             });
-            pack_column(values, col);
+            pack_column(values, col, 0, 1);
         }
         let (r0, r1) = rows.split_at_mut(row_words);
         let mut o = 0;

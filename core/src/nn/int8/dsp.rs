@@ -49,6 +49,26 @@ pub fn smlad(a: u32, b: u32, acc: i32) -> i32 {
     }
 }
 
+/// `acc[j] + row . column_j` over `groups` groups of four: `row` holds `4 groups` int8
+/// weights, `quad` four packed columns interleaved, eight words a group (`mat_mult` docs).
+/// The inner loop of every conv: on Arm one LDR, two SXTB16, four LDRD and eight SMLAD per
+/// sixteen MACs, in registers (LLVM's own allocation of the same loop spilled).
+#[inline(always)]
+pub fn dot_1x4_groups(row: &[u8], quad: &[i32], groups: usize, acc: [i32; 4]) -> [i32; 4] {
+    let (row, quad) = (&row[..4 * groups], &quad[..8 * groups]);
+    if groups == 0 {
+        return acc;
+    }
+    #[cfg(crossway_dsp)]
+    {
+        arm::dot_1x4_groups(row, quad, acc)
+    }
+    #[cfg(not(crossway_dsp))]
+    {
+        portable::dot_1x4_groups(row, quad, acc)
+    }
+}
+
 /// Two signed halfwords in one word, `lo` in bits 0..16.
 #[inline(always)]
 pub fn pack16(lo: i32, hi: i32) -> u32 {
@@ -70,12 +90,72 @@ mod portable {
         let hi = ((a >> 16) as i16 as i32) * ((b >> 16) as i16 as i32);
         acc.wrapping_add(lo).wrapping_add(hi)
     }
+
+    #[inline(always)]
+    pub fn dot_1x4_groups(row: &[u8], quad: &[i32], acc: [i32; 4]) -> [i32; 4] {
+        let mut a = acc;
+        for (w, x) in row.chunks_exact(4).zip(quad.chunks_exact(8)) {
+            let w = u32::from_le_bytes([w[0], w[1], w[2], w[3]]);
+            let (e, o) = (sxtb16(w), sxtb16(w.rotate_right(8)));
+            for (j, a) in a.iter_mut().enumerate() {
+                *a = smlad(o, x[2 * j + 1] as u32, smlad(e, x[2 * j] as u32, *a));
+            }
+        }
+        a
+    }
 }
 
 #[cfg(crossway_dsp)]
 #[allow(unsafe_code)]
 mod arm {
     use core::arch::asm;
+
+    /// `row.len() == 4 g`, `quad.len() == 8 g`, `g > 0` (checked by the caller).
+    #[inline(always)]
+    pub fn dot_1x4_groups(row: &[u8], quad: &[i32], acc: [i32; 4]) -> [i32; 4] {
+        let [mut a0, mut a1, mut a2, mut a3] = acc;
+        let end = quad.as_ptr_range().end;
+        // SAFETY: the loop reads `row` one word at a time (LDR; Armv7E-M allows unaligned LDR
+        // on normal memory) and `quad` two words at a time (LDRD; `quad` is `[i32]`, so
+        // word-aligned), advancing both until `quad`'s end; the caller passes exactly
+        // `len / 4` groups of each (at least one), so no access leaves either slice. Only the
+        // listed registers and the flags (CMP) are written; nothing is stored.
+        unsafe {
+            asm!(
+                "2:",
+                "ldr {w}, [{wp}], #4",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "sxtb16 {e}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {e}, {xa}, {a0}",
+                "smlad {a0}, {w}, {xb}, {a0}",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "smlad {a1}, {e}, {xa}, {a1}",
+                "smlad {a1}, {w}, {xb}, {a1}",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "smlad {a2}, {e}, {xa}, {a2}",
+                "smlad {a2}, {w}, {xb}, {a2}",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "smlad {a3}, {e}, {xa}, {a3}",
+                "smlad {a3}, {w}, {xb}, {a3}",
+                "cmp {cp}, {end}",
+                "bne 2b",
+                wp = inout(reg) row.as_ptr() => _,
+                cp = inout(reg) quad.as_ptr() => _,
+                end = in(reg) end,
+                a0 = inout(reg) a0,
+                a1 = inout(reg) a1,
+                a2 = inout(reg) a2,
+                a3 = inout(reg) a3,
+                w = out(reg) _,
+                e = out(reg) _,
+                xa = out(reg) _,
+                xb = out(reg) _,
+                options(nostack, readonly),
+            );
+        }
+        [a0, a1, a2, a3]
+    }
 
     #[inline(always)]
     pub fn sxtb16(x: u32) -> u32 {
@@ -144,6 +224,23 @@ mod tests {
             assert_eq!(smlad(x, y, acc), want);
             let (lo, hi) = (x as u16 as i16 as i32, y as u16 as i16 as i32);
             assert_eq!(halves(pack16(lo, hi)), [lo as i64, hi as i64]);
+        }
+        // The 1x4 loop: each lane is the dot product of the row with that packed column.
+        let row: [u8; 12] = core::array::from_fn(|_| lcg(&mut seed) as u8);
+        let quad: [i32; 24] = core::array::from_fn(|_| lcg(&mut seed) as i32);
+        let got = dot_1x4_groups(&row, &quad, 3, [1, 2, 3, 4]);
+        for (j, g) in got.iter().enumerate() {
+            let mut want = [1, 2, 3, 4][j] as i64;
+            for (i, &w) in row.iter().enumerate() {
+                let word = quad[8 * (i / 4) + 2 * j + (i % 2)] as u32;
+                let half = if i % 4 < 2 {
+                    word as u16
+                } else {
+                    (word >> 16) as u16
+                };
+                want += w as i8 as i64 * half as i16 as i64;
+            }
+            assert_eq!(*g, want as i32, "lane {j}");
         }
     }
 }

@@ -21,7 +21,7 @@ pub fn linear_s8(
 ) {
     let n = x.len();
     let col = &mut col[..column_words(n)];
-    pack_column(x.iter().map(|&v| v as i32 - zp_x), col);
+    pack_column(x.iter().map(|&v| v as i32 - zp_x), col, 0, 1);
     let (w, rows) = (w.as_bytes(), acc.len());
     let row = |o: usize| &w[o * n..(o + 1) * n];
     let mut o = 0;

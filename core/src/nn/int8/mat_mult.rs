@@ -1,30 +1,44 @@
 //! The inner product every int8 kernel with MACs reduces to: int8 weight rows times columns of
-//! `x - zp_x` widened to int16 (im2col), two rows by two columns at a time, four MACs per pair
-//! of SMLADs (CMSIS-NN's `arm_nn_mat_mult_kernel_s8_s16` scheme).
+//! `x - zp_x` widened to int16 (im2col). Convolutions take one weight row against four columns
+//! at a time ([`dot_1x4`]: one weight word, widened once, feeds eight SMLADs); Linear layers,
+//! whose weights are used once, take four rows against one column ([`dot_4x1`]).
 //!
 //! A **packed column** holds `k` values `c[0..k]` (each in -255..=255) padded with zeros to a
-//! multiple of 4, as two words per group of four (held in `i32` scratch, read as bits): `(c[4g], c[4g+2])` and `(c[4g+1], c[4g+3])`
-//! (low halfword first). That order matches what `SXTB16` and `SXTB16 ROR #8` make of four
-//! weight bytes, so a weight row is read straight from flash, one word per four values, with
-//! no reordering of the model's `(out, in...)` layout.
+//! multiple of 4, as two words per group of four: `(c[4g], c[4g+2])` and `(c[4g+1], c[4g+3])`
+//! (low halfword first; held in `i32` scratch, read as bits). That order matches what `SXTB16`
+//! and `SXTB16 ROR #8` make of four weight bytes, so a weight row is read straight from flash,
+//! one word per four values, with no reordering of the model's `(out, in...)` layout. A
+//! **quad** interleaves four packed columns group by group (eight words a group), so the
+//! inner loop walks one pointer.
 
-use super::dsp::{pack16, smlad, sxtb16, sxtb16_ror8};
+use super::dsp::{dot_1x4_groups, pack16, smlad, sxtb16, sxtb16_ror8};
 
 /// Words of one packed column of `k` values.
 pub const fn column_words(k: usize) -> usize {
     k.div_ceil(4) * 2
 }
 
-/// Writes the values of `values` (then zeros) into a packed column of `out.len() / 2` groups.
+/// Words of a quad of four packed columns of `k` values.
+pub const fn quad_words(k: usize) -> usize {
+    4 * column_words(k)
+}
+
+/// Writes `values` (then zeros) as packed column `lane` of `lanes` interleaved columns in
+/// `out` (`lanes = 1`: one plain column; `lanes = 4`: a quad).
 #[inline(always)]
-pub(crate) fn pack_column(mut values: impl Iterator<Item = i32>, out: &mut [i32]) {
-    for w in out.chunks_exact_mut(2) {
+pub(crate) fn pack_column(
+    mut values: impl Iterator<Item = i32>,
+    out: &mut [i32],
+    lane: usize,
+    lanes: usize,
+) {
+    for w in out.chunks_exact_mut(2 * lanes) {
         let v0 = values.next().unwrap_or(0);
         let v1 = values.next().unwrap_or(0);
         let v2 = values.next().unwrap_or(0);
         let v3 = values.next().unwrap_or(0);
-        w[0] = pack16(v0, v2) as i32;
-        w[1] = pack16(v1, v3) as i32;
+        w[2 * lane] = pack16(v0, v2) as i32;
+        w[2 * lane + 1] = pack16(v1, v3) as i32;
     }
 }
 
@@ -42,26 +56,19 @@ fn tail_word(row: &[u8]) -> u32 {
     u32::from_le_bytes(b)
 }
 
-/// `acc + [r0 . c0, r0 . c1, r1 . c0, r1 . c1]` for int8 rows `r0`, `r1` of `k` bytes and
-/// packed columns `c0`, `c1` of [`column_words`]`(k)` words.
+/// `acc + [r . c0, r . c1, r . c2, r . c3]` for an int8 row `r` of `k` bytes and a quad of
+/// [`quad_words`]`(k)` words.
 #[inline(always)]
-pub(crate) fn dot_2x2(r0: &[u8], r1: &[u8], c0: &[i32], c1: &[i32], acc: [i32; 4]) -> [i32; 4] {
-    let mut a = acc;
-    let k = r0.len();
-    let full = k / 4;
-    let (r0m, r1m) = (&r0[..4 * full], &r1[..4 * full]);
-    let (c0m, c1m) = (&c0[..2 * full], &c1[..2 * full]);
-    for (((w0, w1), x0), x1) in r0m
-        .chunks_exact(4)
-        .zip(r1m.chunks_exact(4))
-        .zip(c0m.chunks_exact(2))
-        .zip(c1m.chunks_exact(2))
-    {
-        step_2x2(word(w0), word(w1), x0, x1, &mut a);
-    }
-    if k % 4 != 0 {
-        let (x0, x1) = (&c0[2 * full..2 * full + 2], &c1[2 * full..2 * full + 2]);
-        step_2x2(tail_word(r0), tail_word(r1), x0, x1, &mut a);
+pub(crate) fn dot_1x4(r: &[u8], quad: &[i32], acc: [i32; 4]) -> [i32; 4] {
+    let full = r.len() / 4;
+    let mut a = dot_1x4_groups(r, quad, full, acc);
+    if r.len() % 4 != 0 {
+        let w = tail_word(r);
+        let (e, o) = (sxtb16(w), sxtb16_ror8(w));
+        let x = &quad[8 * full..8 * full + 8];
+        for (j, a) in a.iter_mut().enumerate() {
+            *a = smlad(o, x[2 * j + 1] as u32, smlad(e, x[2 * j] as u32, *a));
+        }
     }
     a
 }
@@ -138,41 +145,29 @@ pub(crate) fn dot_4x1(rows: [&[u8]; 4], c: &[i32], acc: [i32; 4]) -> [i32; 4] {
     [a0, a1, a2, a3]
 }
 
-/// `acc[o * stride + col(j)] = bias[o] + row_o . column_j` for every output row `o` of `w`
-/// (`rows` rows of `k` bytes) and the `n` packed columns `cols` (`0 < n <= 2`), where
-/// `col(j)` is `pos[j]`. Rows go two at a time; an odd last row repeats its neighbour's work.
+/// `acc[o * stride + pos[j]] = bias[o] + row_o . column_j` for every output row `o` of `w`
+/// (`rows` rows of `k` bytes) and the first `n` columns (`0 < n <= 4`) of `quad`.
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub(crate) fn rows_times_columns(
     w: &[u8],
     rows: usize,
     k: usize,
     bias: impl Fn(usize) -> i32,
-    cols: &[i32],
-    pos: [usize; 2],
+    quad: &[i32],
+    pos: [usize; 4],
     n: usize,
     stride: usize,
     acc: &mut [i32],
 ) {
-    let words = column_words(k);
-    let (c0, c1) = (&cols[..words], &cols[(n - 1) * words..n * words]);
-    let mut o = 0;
-    while o < rows {
-        let o1 = (o + 1).min(rows - 1);
-        let (b0, b1) = (bias(o), bias(o1));
-        let r = dot_2x2(
-            &w[o * k..(o + 1) * k],
-            &w[o1 * k..(o1 + 1) * k],
-            c0,
-            c1,
-            [b0, b0, b1, b1],
-        );
-        acc[o * stride + pos[0]] = r[0];
-        acc[o1 * stride + pos[0]] = r[2];
-        if n == 2 {
-            acc[o * stride + pos[1]] = r[1];
-            acc[o1 * stride + pos[1]] = r[3];
+    let quad = &quad[..quad_words(k)];
+    for (o, row) in w[..rows * k].chunks_exact(k).enumerate() {
+        let b = bias(o);
+        let r = dot_1x4(row, quad, [b; 4]);
+        let out = &mut acc[o * stride..];
+        for j in 0..n {
+            out[pos[j]] = r[j];
         }
-        o += 2;
     }
 }
 
@@ -190,12 +185,8 @@ mod tests {
         for k in 1..=23 {
             let rows: [[u8; 23]; 4] =
                 core::array::from_fn(|_| core::array::from_fn(|_| next() as u8));
-            let vals: [[i32; 23]; 2] =
+            let vals: [[i32; 23]; 4] =
                 core::array::from_fn(|_| core::array::from_fn(|_| (next() % 511) as i32 - 255));
-            let mut cols = [[0i32; 12]; 2];
-            for (c, v) in cols.iter_mut().zip(&vals) {
-                pack_column(v[..k].iter().copied(), &mut c[..column_words(k)]);
-            }
             let dot = |r: &[u8], v: &[i32]| -> i32 {
                 r[..k]
                     .iter()
@@ -203,24 +194,23 @@ mod tests {
                     .map(|(&w, &x)| w as i8 as i32 * x)
                     .sum()
             };
-            let cw = column_words(k);
-            let got = dot_2x2(
-                &rows[0][..k],
-                &rows[1][..k],
-                &cols[0][..cw],
-                &cols[1][..cw],
-                [1, 2, 3, 4],
-            );
-            let want = [
-                1 + dot(&rows[0], &vals[0]),
-                2 + dot(&rows[0], &vals[1]),
-                3 + dot(&rows[1], &vals[0]),
-                4 + dot(&rows[1], &vals[1]),
-            ];
+            let mut quad = [0i32; 48];
+            for (lane, v) in vals.iter().enumerate() {
+                pack_column(v[..k].iter().copied(), &mut quad[..quad_words(k)], lane, 4);
+            }
+            let got = dot_1x4(&rows[0][..k], &quad[..quad_words(k)], [1, 2, 3, 4]);
+            let want: [i32; 4] = core::array::from_fn(|j| 1 + j as i32 + dot(&rows[0], &vals[j]));
             assert_eq!(got, want, "k {k}");
+            let mut col = [0i32; 12];
+            pack_column(
+                vals[1][..k].iter().copied(),
+                &mut col[..column_words(k)],
+                0,
+                1,
+            );
             let got = dot_4x1(
                 rows.each_ref().map(|r| &r[..k]),
-                &cols[1][..cw],
+                &col[..column_words(k)],
                 [0, -1, 7, 9],
             );
             let want: [i32; 4] =
