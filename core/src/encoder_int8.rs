@@ -26,6 +26,7 @@ use crate::nn::{
 };
 use crate::normalizer::Normalizer;
 use crate::params::for_each_trunk_conv;
+use crate::profile::{Op, Profiler};
 use crate::quant::QParams;
 use crate::unet_int8::{Blob, Q_LEN, TABLE_LEN};
 
@@ -88,6 +89,7 @@ pub struct Int8EncoderKernels<'a, 's> {
     cols: &'s mut [i32],
     keypoints: usize,
     feature_dim: usize,
+    prof: &'s mut dyn Profiler,
 }
 
 impl EncoderKernels for Int8EncoderKernels<'_, '_> {
@@ -108,6 +110,7 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
         x: &mut [i8],
     ) -> Result<QParams, Error> {
         let q = self.blob.q()?;
+        self.prof.begin();
         // One table from pixel value to code: the same real value as the f32 path, quantized.
         let codes: [i8; 256] = core::array::from_fn(|p| q.quantize(p as f32 / 255.0 * 2.0 - 1.0));
         for c in 0..3 {
@@ -119,6 +122,7 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
                 }
             }
         }
+        self.prof.end(Op::Crop, 0);
         Ok(q)
     }
 
@@ -142,6 +146,7 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
         let plane = s_out * s_out;
         let n = g.c_out * plane;
         let acc = &mut self.acc[..n];
+        self.prof.begin();
         conv2d_s8(
             g,
             &x[..g.c_in * s_in * s_in],
@@ -152,6 +157,9 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
             acc,
             self.cols,
         );
+        let macs = n * g.c_in * g.kernel * g.kernel;
+        self.prof.end(Op::Conv2d, macs as u64);
+        self.prof.begin();
         let groups = g.c_out / TRUNK_GROUP_CHANNELS as usize;
         let y = &mut y[..n];
         if relu {
@@ -181,6 +189,7 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
                 y,
             );
         }
+        self.prof.end(Op::GroupNorm, 0);
         Ok(out)
     }
 
@@ -192,7 +201,9 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
         s_in: usize,
         y: &mut [i8],
     ) -> QParams {
+        self.prof.begin();
         max_pool_3s2(x, channels, s_in, y);
+        self.prof.end(Op::MaxPool, 0);
         xq
     }
 
@@ -205,9 +216,11 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
         n: usize,
     ) -> Result<QParams, Error> {
         let out = self.blob.q()?;
+        self.prof.begin();
         for (v, &s) in y[..n].iter_mut().zip(&shortcut[..n]) {
             *v = out.quantize((yq.dequantize(*v) + sq.dequantize(s)).max(0.0));
         }
+        self.prof.end(Op::Residual, 0);
         Ok(out)
     }
 
@@ -239,6 +252,7 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
         };
         let plane = side * side;
         let acc = &mut self.acc[..k * plane];
+        self.prof.begin();
         conv2d_s8(
             g,
             &x[..channels * plane],
@@ -249,13 +263,18 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
             acc,
             self.cols,
         );
+        self.prof.end(Op::Conv2d, (k * plane * channels) as u64);
+        self.prof.begin();
         let maps = &mut maps[..k * plane];
         requantize_channels(acc, plane, mult, shift, mq.zero_point, maps);
+        self.prof.end(Op::Requantize, 0);
+        self.prof.begin();
         spatial_softmax_s8(maps, k, side, table, coords);
         nn::linear(coords, fc_w, fc_b, out);
         for v in out.iter_mut() {
             *v = v.max(0.0);
         }
+        self.prof.end(Op::Softmax, 0);
         Ok(())
     }
 }
@@ -324,6 +343,22 @@ impl<'a> Int8Encoder<'a> {
         acc: &mut [i32],
         coords: &mut [f32],
     ) -> Result<(), Error> {
+        self.encode_frame_profiled(frame, low_dim, crop, out, act, acc, coords, &mut ())
+    }
+
+    /// [`Int8Encoder::encode_frame`], reporting each operation to `prof`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn encode_frame_profiled(
+        &self,
+        frame: &[u8],
+        low_dim: &[f32],
+        crop: Option<(usize, usize)>,
+        out: &mut [f32],
+        act: &mut [i8],
+        acc: &mut [i32],
+        coords: &mut [f32],
+        prof: &mut dyn Profiler,
+    ) -> Result<(), Error> {
         let Some((img, image, (top, left))) = crate::encoder::frame_state(
             &self.cfg,
             self.obs_normalizer.as_ref(),
@@ -345,6 +380,7 @@ impl<'a> Int8Encoder<'a> {
             cols,
             keypoints: img.keypoints as usize,
             feature_dim: img.feature_dim as usize,
+            prof,
         };
         encode_image(
             img,

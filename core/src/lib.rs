@@ -10,6 +10,7 @@
 //! - [`model_file`]: the model file, parsed and read in place (weights stay in flash).
 //! - [`params`]: the single definition of parameter names, shapes and order.
 //! - [`quant`]: TFLite Micro / CMSIS-NN fixed-point arithmetic for the int8 kernels in [`nn`].
+//! - [`profile`]: per-operation hooks of the int8 graphs (the firmware's instruction counts).
 //! - [`rng`], [`normalizer`], [`config`], [`error`].
 //!
 //! ```
@@ -71,6 +72,7 @@ pub mod nn;
 pub mod normalizer;
 pub mod params;
 pub mod policy;
+pub mod profile;
 pub mod quant;
 pub mod rng;
 pub mod sampler;

@@ -8,6 +8,7 @@ use crate::error::{check_len as check, check_scratch, Error};
 use crate::model_file::Model;
 use crate::model_file::WeightFormat;
 use crate::normalizer::Normalizer;
+use crate::profile::Profiler;
 use crate::rng::NoiseSource;
 use crate::sampler::{sample, sampler_scratch_len, Denoiser, Observer, SamplerConfig};
 use crate::schedule::Schedule;
@@ -279,6 +280,20 @@ impl<'a> Int8Policy<'a> {
         i8_scratch: &mut [i8],
         i32_scratch: &mut [i32],
     ) -> Result<(), Error> {
+        self.encode_profiled(obs, cond, f32_scratch, i8_scratch, i32_scratch, &mut ())
+    }
+
+    /// [`Int8Policy::encode`], reporting each int8 operation to `prof` (an f32 encoder reports
+    /// nothing).
+    pub fn encode_profiled(
+        &self,
+        obs: &Observation<'_>,
+        cond: &mut [f32],
+        f32_scratch: &mut [f32],
+        i8_scratch: &mut [i8],
+        i32_scratch: &mut [i32],
+        prof: &mut dyn Profiler,
+    ) -> Result<(), Error> {
         let enc = match &self.encoder {
             Int8PolicyEncoder::F32(_) => return self.f32_parts.encode(obs, cond, f32_scratch),
             Int8PolicyEncoder::Int8(e) => e,
@@ -290,7 +305,7 @@ impl<'a> Int8Policy<'a> {
         check("condition", cond.len(), self.cond_len())?;
         let ff = enc.config().frame_features();
         for i in 0..n {
-            enc.encode_frame(
+            enc.encode_frame_profiled(
                 &obs.frames[i * fl..(i + 1) * fl],
                 &obs.low_dim[i * dl..(i + 1) * dl],
                 None,
@@ -298,9 +313,44 @@ impl<'a> Int8Policy<'a> {
                 i8_scratch,
                 i32_scratch,
                 f32_scratch,
+                prof,
             )?;
         }
         Ok(())
+    }
+
+    /// One U-Net forward of `sample` at `timestep` on the condition of `obs`, the encoder's
+    /// operations reported to `encoder_prof` and the U-Net's to `unet_prof`; the predicted
+    /// noise goes to `eps`. For measurements (the firmware's per-op report).
+    #[allow(clippy::too_many_arguments)]
+    pub fn profile(
+        &self,
+        obs: &Observation<'_>,
+        sample: &[f32],
+        timestep: u32,
+        eps: &mut [f32],
+        encoder_prof: &mut dyn Profiler,
+        unet_prof: &mut dyn Profiler,
+        f32_scratch: &mut [f32],
+        i8_scratch: &mut [i8],
+        i32_scratch: &mut [i32],
+    ) -> Result<(), Error> {
+        let need = self.scratch_len();
+        check_scratch(f32_scratch.len(), need.f32)?;
+        check_scratch(i8_scratch.len(), need.i8)?;
+        check_scratch(i32_scratch.len(), need.i32)?;
+        let (cond, net) = f32_scratch.split_at_mut(self.cond_len());
+        self.encode_profiled(obs, cond, net, i8_scratch, i32_scratch, encoder_prof)?;
+        let u = self.unet.scratch_len();
+        let (act, rest8) = i8_scratch.split_at_mut(u.act);
+        let buffers = Int8Buffers {
+            act,
+            acc: i32_scratch,
+            real: &mut net[..u.real],
+            cond: &mut rest8[..u.cond],
+        };
+        self.unet
+            .forward_profiled(sample, timestep, cond, eps, buffers, unet_prof)
     }
 
     /// Predicts an action sequence `(horizon, action_dim)` in the dataset's units.

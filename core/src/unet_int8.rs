@@ -37,6 +37,7 @@ use crate::nn::{
     linear_s8_scratch_len, requantize_channels, Conv1dSpec, F32Slice, I32Slice, I8Slice,
 };
 use crate::params::{for_each_unet_layer, Layer, Stage};
+use crate::profile::{Op, Profiler};
 use crate::quant::QParams;
 use crate::unet::{forward, resample_spec, UnetKernels};
 
@@ -169,16 +170,19 @@ pub struct Int8Scratch<'s> {
 pub struct Int8Kernels<'a, 's> {
     blob: Blob<'a>,
     s: Int8Scratch<'s>,
+    prof: &'s mut dyn Profiler,
 }
 
 impl<'a, 's> Int8Kernels<'a, 's> {
-    pub fn new(blob: &'a [u8], scratch: Int8Scratch<'s>) -> Self {
+    /// The kernels over `blob`, reporting each operation to `prof`.
+    pub fn new(blob: &'a [u8], scratch: Int8Scratch<'s>, prof: &'s mut dyn Profiler) -> Self {
         Int8Kernels {
             blob: Blob {
                 bytes: blob,
                 pos: 0,
             },
             s: scratch,
+            prof,
         }
     }
     /// Blob bytes the last forward pass left unread (0 after a complete pass).
@@ -204,19 +208,23 @@ impl UnetKernels for Int8Kernels<'_, '_> {
     fn step_linear(&mut self, x: &[f32], y: &mut [f32]) -> Result<(), Error> {
         let w = self.blob.f32s(y.len() * x.len())?;
         let b = self.blob.f32s(y.len())?;
+        self.prof.begin();
         nn::linear(x, w, b, y);
+        self.prof.end(Op::StepMlp, (x.len() * y.len()) as u64);
         Ok(())
     }
 
     fn load_sample(&mut self, sample: &[f32], action_dim: usize, x: &mut [i8]) -> QParams {
         // An exhausted blob surfaces in the first layer that reads it; use a neutral q here.
         let q = self.blob.q().unwrap_or_default();
+        self.prof.begin();
         let len = sample.len() / action_dim;
         for (ti, row) in sample.chunks_exact(action_dim).enumerate() {
             for (ci, &v) in row.iter().enumerate() {
                 x[ci * len + ti] = q.quantize(v);
             }
         }
+        self.prof.end(Op::Sample, 0);
         q
     }
 
@@ -248,6 +256,7 @@ impl UnetKernels for Int8Kernels<'_, '_> {
         let table = self.blob.i8s(TABLE_LEN)?;
         let n = c_out * len;
         let acc = &mut self.s.acc[..n];
+        self.prof.begin();
         conv1d_s8(
             spec,
             &x[..c_in * len],
@@ -258,9 +267,13 @@ impl UnetKernels for Int8Kernels<'_, '_> {
             acc,
             self.s.cols,
         );
+        let class = if kernel == 1 { Op::Conv1x1 } else { Op::ConvK };
+        self.prof.end(class, (n * c_in * kernel) as u64);
+        self.prof.begin();
         let y = &mut y[..n];
         group_norm_acc(acc, scale, c_out, len, groups, gamma, beta, |v| v, pre, y);
         apply_table(y, table);
+        self.prof.end(Op::GroupNorm, 0);
         Ok(out)
     }
 
@@ -281,9 +294,12 @@ impl UnetKernels for Int8Kernels<'_, '_> {
         let bias = self.blob.i32s(n)?;
         let scale = self.blob.f32s(n)?;
         let cond = &mut self.s.cond[..mish_cond.len()];
+        self.prof.begin();
         quantize_into(cq, mish_cond, cond);
         let acc = &mut self.s.acc[..n];
         linear_s8(cond, cq.zero_point, w, bias, acc, self.s.cols);
+        self.prof.end(Op::Linear, (n * mish_cond.len()) as u64);
+        self.prof.begin();
         let film = &mut film[..n];
         dequantize_channels(acc, 1, scale, film);
         for (c, row) in h.chunks_exact_mut(len).enumerate() {
@@ -296,6 +312,7 @@ impl UnetKernels for Int8Kernels<'_, '_> {
                 *v = out.quantize(s * hq.dequantize(*v) + b);
             }
         }
+        self.prof.end(Op::Film, 0);
         Ok(out)
     }
 
@@ -313,9 +330,11 @@ impl UnetKernels for Int8Kernels<'_, '_> {
         let n = c_out * len;
         let y = &mut y[..n];
         if c_in == c_out {
+            self.prof.begin();
             for (yv, &xv) in y.iter_mut().zip(&x[..n]) {
                 *yv = out.quantize(yq.dequantize(*yv) + xq.dequantize(xv));
             }
+            self.prof.end(Op::Residual, 0);
             return Ok(out);
         }
         let spec = Conv1dSpec {
@@ -329,6 +348,7 @@ impl UnetKernels for Int8Kernels<'_, '_> {
         let bias = self.blob.i32s(c_out)?;
         let scale = self.blob.f32s(c_out)?;
         let acc = &mut self.s.acc[..n];
+        self.prof.begin();
         conv1d_s8(
             spec,
             &x[..c_in * len],
@@ -339,9 +359,12 @@ impl UnetKernels for Int8Kernels<'_, '_> {
             acc,
             self.s.cols,
         );
+        self.prof.end(Op::Conv1x1, (n * c_in) as u64);
+        self.prof.begin();
         for (i, (yv, &a)) in y.iter_mut().zip(acc.iter()).enumerate() {
             *yv = out.quantize(yq.dequantize(*yv) + a as f32 * scale.get(i / len));
         }
+        self.prof.end(Op::Residual, 0);
         Ok(out)
     }
 
@@ -387,6 +410,7 @@ impl UnetKernels for Int8Kernels<'_, '_> {
             padding: 0,
         };
         let acc = &mut self.s.acc[..action_dim * len];
+        self.prof.begin();
         conv1d_s8(
             spec,
             &x[..c_in * len],
@@ -403,6 +427,7 @@ impl UnetKernels for Int8Kernels<'_, '_> {
                 *e = acc[ai * len + ti] as f32 * scale.get(ai);
             }
         }
+        self.prof.end(Op::Conv1x1, (action_dim * len * c_in) as u64);
         Ok(())
     }
 
@@ -416,6 +441,7 @@ impl UnetKernels for Int8Kernels<'_, '_> {
     ) -> Result<QParams, Error> {
         // The two halves come on different scales: bring both to the concatenation's.
         let out = self.blob.q()?;
+        self.prof.begin();
         let (head, tail) = x.split_at_mut(n);
         for v in head.iter_mut() {
             *v = out.quantize(xq.dequantize(*v));
@@ -423,6 +449,7 @@ impl UnetKernels for Int8Kernels<'_, '_> {
         for (v, &s) in tail[..n].iter_mut().zip(skip) {
             *v = out.quantize(skipq.dequantize(s));
         }
+        self.prof.end(Op::Concat, 0);
         Ok(out)
     }
 }
@@ -451,12 +478,19 @@ impl Int8Kernels<'_, '_> {
         let n = channels * len_out;
         let acc = &mut self.s.acc[..n];
         let x = &x[..channels * len];
+        self.prof.begin();
         if up {
             conv_transpose1d_s8(spec, x, len, xq.zero_point, w, bias, acc, self.s.cols);
+            // Every input meets every tap once: the MACs of the dense transposed conv.
+            self.prof
+                .end(Op::Up, (channels * channels * spec.kernel * len) as u64);
         } else {
             conv1d_s8(spec, x, len, xq.zero_point, w, bias, acc, self.s.cols);
+            self.prof.end(Op::Down, (n * channels * spec.kernel) as u64);
         }
+        self.prof.begin();
         requantize_channels(acc, len_out, mult, shift, out.zero_point, &mut y[..n]);
+        self.prof.end(Op::Requantize, 0);
         Ok(out)
     }
 }
@@ -523,6 +557,31 @@ impl<'a> Int8Unet<'a> {
         real: &mut [f32],
         cond8: &mut [i8],
     ) -> Result<(), Error> {
+        let b = Int8Buffers {
+            act,
+            acc,
+            real,
+            cond: cond8,
+        };
+        self.forward_profiled(sample, timestep, global_cond, eps, b, &mut ())
+    }
+
+    /// [`Int8Unet::forward`], reporting each operation to `prof`.
+    pub fn forward_profiled(
+        &self,
+        sample: &[f32],
+        timestep: u32,
+        global_cond: &[f32],
+        eps: &mut [f32],
+        b: Int8Buffers<'_>,
+        prof: &mut dyn Profiler,
+    ) -> Result<(), Error> {
+        let Int8Buffers {
+            act,
+            acc,
+            real,
+            cond: cond8,
+        } = b;
         let need = self.scratch_len();
         check_scratch(act.len(), need.act)?;
         check_scratch(acc.len(), need.acc)?;
@@ -536,6 +595,7 @@ impl<'a> Int8Unet<'a> {
                 cols,
                 cond: cond8,
             },
+            prof,
         );
         forward(
             &self.cfg,

@@ -547,12 +547,35 @@ pub struct InputTicks {
     pub steps_rest_n: u64,
 }
 
+/// One operation class of the int8 firmware's profile (`crossway_core::profile::Op`).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct OpTicks {
+    /// `encoder` (all frames of one observation) or `unet` (one forward).
+    pub part: String,
+    /// The class's name (`Op::name`).
+    pub op: String,
+    pub ticks: u64,
+    pub macs: u64,
+    pub calls: u64,
+}
+
+/// The int8 firmware's per-operation profile.
+#[derive(Clone, Debug, Default)]
+pub struct Profile {
+    /// Ticks of the profiled encoder call (all frames) and of one U-Net forward.
+    pub encoder_total: u64,
+    pub unet_total: u64,
+    pub ops: Vec<OpTicks>,
+}
+
 /// What one firmware run printed.
 #[derive(Clone, Debug, Default)]
 pub struct FirmwareOutput {
     pub calib_instructions: u64,
     pub calib_ticks: u64,
     pub ticks: Vec<InputTicks>,
+    /// The int8 firmware's per-operation profile (`None` for f32).
+    pub profile: Option<Profile>,
     pub outputs: Vec<Vec<f32>>,
     pub stack_used: u64,
     pub stack_total: u64,
@@ -600,6 +623,30 @@ pub fn parse_output(raw: &str) -> Result<FirmwareOutput> {
                     .collect::<Result<Vec<_>, _>>()
                     .with_context(|| format!("firmware output line {line:?}"))?;
                 o.outputs.push(vals);
+            }
+            Some("prof") => {
+                let p = o.profile.get_or_insert_with(Profile::default);
+                match words.next() {
+                    Some("encoder") => p.encoder_total = field(line, "total")?,
+                    Some("unet") => p.unet_total = field(line, "total")?,
+                    _ => bail!("unknown profile part in firmware line {line:?}"),
+                }
+            }
+            Some("op") => {
+                let (Some(part), Some(op)) = (words.next(), words.next()) else {
+                    bail!("firmware op line {line:?} lacks its part and name");
+                };
+                let entry = OpTicks {
+                    part: part.to_string(),
+                    op: op.to_string(),
+                    ticks: field(line, "ticks")?,
+                    macs: field(line, "macs")?,
+                    calls: field(line, "calls")?,
+                };
+                o.profile
+                    .get_or_insert_with(Profile::default)
+                    .ops
+                    .push(entry);
             }
             Some("mem") => {
                 o.stack_used = field(line, "stack_used")?;
@@ -903,6 +950,94 @@ impl Report {
         instructions * self.cpi / (self.clock_mhz * 1e3)
     }
 
+    /// Rows of the per-operation table: `(part, op, instructions, MACs, calls)`, per one
+    /// encoder call (all frames), per U-Net forward, and per action chunk (the encoder once,
+    /// the forward `steps` times), each part ending with its unattributed remainder
+    /// (`other`: graph glue, the f32 step embedding, scratch splits).
+    pub fn op_rows(&self) -> Vec<(String, String, f64, u64, u64)> {
+        let Some(p) = &self.output.profile else {
+            return Vec::new();
+        };
+        let ipt = Machine::NOMINAL_INSTRUCTIONS_PER_TICK;
+        let steps = u64::from(self.firmware.options.steps);
+        let mut rows = Vec::new();
+        for (part, total) in [("encoder", p.encoder_total), ("unet", p.unet_total)] {
+            let ops: Vec<&OpTicks> = p.ops.iter().filter(|o| o.part == part).collect();
+            for o in &ops {
+                let label = if part == "unet" {
+                    "U-Net step"
+                } else {
+                    "encoder"
+                };
+                rows.push((
+                    label.to_string(),
+                    o.op.clone(),
+                    o.ticks as f64 * ipt,
+                    o.macs,
+                    o.calls,
+                ));
+            }
+            let attributed: u64 = ops.iter().map(|o| o.ticks).sum();
+            let label = if part == "unet" {
+                "U-Net step"
+            } else {
+                "encoder"
+            };
+            rows.push((
+                label.to_string(),
+                "other".to_string(),
+                total.saturating_sub(attributed) as f64 * ipt,
+                0,
+                0,
+            ));
+        }
+        // Per chunk: the encoder's classes once plus the forward's `steps` times, by class.
+        let mut chunk: Vec<(String, f64, u64, u64)> = Vec::new();
+        for (part, op, ins, macs, calls) in &rows {
+            let k = if part == "U-Net step" { steps } else { 1 };
+            match chunk.iter_mut().find(|c| &c.0 == op) {
+                Some(c) => {
+                    c.1 += ins * k as f64;
+                    c.2 += macs * k;
+                    c.3 += calls * k;
+                }
+                None => chunk.push((op.clone(), ins * k as f64, macs * k, calls * k)),
+            }
+        }
+        rows.extend(
+            chunk
+                .into_iter()
+                .map(|(op, ins, macs, calls)| ("action chunk".to_string(), op, ins, macs, calls)),
+        );
+        rows
+    }
+
+    /// The per-operation table (int8), beside the ideal of one SMLAD per two MACs.
+    pub fn op_table(&self) -> String {
+        let mut t = String::new();
+        let rows = self.op_rows();
+        if rows.is_empty() {
+            return t;
+        }
+        let _ = writeln!(
+            t,
+            "| part | operation | instructions | MACs | instructions / MAC (ideal 0.5) | calls |"
+        );
+        let _ = writeln!(t, "|---|---|---:|---:|---:|---:|");
+        for (part, op, ins, macs, calls) in rows {
+            let per_mac = if macs > 0 {
+                format!("{:.2}", ins / macs as f64)
+            } else {
+                "-".to_string()
+            };
+            let _ = writeln!(
+                t,
+                "| {part} | {op} | {ins:.0} | {macs} | {per_mac} | {calls} |"
+            );
+        }
+        t
+    }
+
     /// The human-readable report.
     pub fn table(&self) -> String {
         let fw = &self.firmware;
@@ -983,6 +1118,10 @@ impl Report {
             );
         }
         let _ = writeln!(t);
+        let ops = self.op_table();
+        if !ops.is_empty() {
+            let _ = writeln!(t, "{ops}");
+        }
         let _ = writeln!(t, "| memory | bytes |");
         let _ = writeln!(t, "|---|---:|");
         let _ = writeln!(
@@ -1131,6 +1270,10 @@ impl Report {
                 "max_abs_normalized": a.max_abs,
                 "mean_abs_normalized": a.mean_abs,
             })),
+            "ops": self.op_rows().into_iter().map(|(part, op, ins, macs, calls)| serde_json::json!({
+                "part": part, "op": op, "instructions": ins, "macs": macs, "calls": calls,
+                "instructions_per_mac": if macs > 0 { Some(ins / macs as f64) } else { None },
+            })).collect::<Vec<_>>(),
             "ticks": self.output.ticks.iter().map(|t| serde_json::json!({
                 "encode": t.encode, "act": t.act, "step0": t.step0,
                 "steps_rest": t.steps_rest, "steps_rest_n": t.steps_rest_n,

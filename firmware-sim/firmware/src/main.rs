@@ -14,6 +14,8 @@
 //! calib loop_instructions=N ticks=T
 //! meas I encode=T act=T step0=T steps_rest=T steps_rest_n=N
 //! out I HEX HEX ...              (action values as f32 bit patterns, row-major)
+//! prof PART total=T                (int8: one encoder frame / one U-Net forward, profiled)
+//! op PART NAME ticks=T macs=M calls=C (per operation class of `crossway_core::profile::Op`)
 //! mem stack_used=B stack_total=B
 //! done
 //! ```
@@ -30,7 +32,8 @@ use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::{debug, hio};
 use crossway_core::model_file::Model;
 use crossway_core::policy::{Int8Policy, Observation, Policy};
-use crossway_core::rng::GaussianRng;
+use crossway_core::profile::{Op, Profiler};
+use crossway_core::rng::{GaussianRng, NoiseSource};
 use crossway_core::sampler::{SamplerConfig, Step};
 use crossway_core::schedule::SchedulerKind;
 
@@ -340,6 +343,55 @@ fn main() -> ! {
     }
 }
 
+/// Ticks and MACs by operation class (`crossway_core::profile`), from SysTick.
+struct OpCounter {
+    start: u64,
+    ticks: [u64; Op::ALL.len()],
+    macs: [u64; Op::ALL.len()],
+    calls: [u32; Op::ALL.len()],
+}
+
+impl OpCounter {
+    const fn new() -> Self {
+        OpCounter {
+            start: 0,
+            ticks: [0; Op::ALL.len()],
+            macs: [0; Op::ALL.len()],
+            calls: [0; Op::ALL.len()],
+        }
+    }
+
+    /// The `prof` line and one `op` line per class that ran.
+    fn report(&self, out: &mut Out, part: &str, total: u64) {
+        let _ = writeln!(out, "prof {part} total={total}");
+        for op in Op::ALL {
+            let i = op.index();
+            if self.calls[i] > 0 {
+                let _ = writeln!(
+                    out,
+                    "op {part} {} ticks={} macs={} calls={}",
+                    op.name(),
+                    self.ticks[i],
+                    self.macs[i],
+                    self.calls[i]
+                );
+            }
+        }
+    }
+}
+
+impl Profiler for OpCounter {
+    fn begin(&mut self) {
+        self.start = now();
+    }
+    fn end(&mut self, op: Op, macs: u64) {
+        let i = op.index();
+        self.ticks[i] += now() - self.start;
+        self.macs[i] += macs;
+        self.calls[i] += 1;
+    }
+}
+
 /// Per-step timing from the sampler's observer (called after every scheduler step).
 struct StepTimer {
     last: u64,
@@ -536,4 +588,41 @@ fn run_int8(inputs: &Inputs<'_>, out: &mut Out) {
         }
         report(out, i, Some(t1 - t0), t3 - t2, &timer, &actions[..]);
     }
+
+    // Per-operation profile: the first input's encoder (every frame) and one U-Net forward
+    // from the noise of its seed at the middle timestep, each operation timed alone.
+    let (seed, frames) = load_input(inputs, 0, low_dim);
+    let obs = Observation {
+        frames,
+        low_dim: &low_dim[..],
+    };
+    let mut sample = [0.0f32; ACTION_LEN];
+    GaussianRng::new(seed).fill_gaussian(&mut sample);
+    let (mut enc, mut unet) = (OpCounter::new(), OpCounter::new());
+    let t0 = now();
+    let r = policy.encode_profiled(&obs, cond, scratch, scratch_i8, scratch_i32, &mut enc);
+    let t1 = now();
+    if let Err(e) = r {
+        fail(out, "profile", &e);
+    }
+    let t2 = now();
+    let r = policy.profile(
+        &obs,
+        &sample,
+        50,
+        actions,
+        &mut OpCounter::new(),
+        &mut unet,
+        scratch,
+        scratch_i8,
+        scratch_i32,
+    );
+    let t3 = now();
+    if let Err(e) = r {
+        fail(out, "profile", &e);
+    }
+    // `profile` runs the encoder again before the forward: leave it out of the U-Net total.
+    let unet_total = (t3 - t2).saturating_sub(t1 - t0);
+    enc.report(out, "encoder", t1 - t0);
+    unet.report(out, "unet", unet_total);
 }

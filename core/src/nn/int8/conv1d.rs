@@ -1,13 +1,14 @@
 //! int8 1-D convolution (the U-Net's k5 block convs, 1x1 residuals, the stride-2 downsample and
 //! the output conv): im2col of two output positions, then every weight row against them.
 
-use super::mat_mult::{pack_column, quad_words, rows_times_columns};
+use super::mat_mult::{pack_column, pack_gather, quad_words, rows_times_columns};
 use super::{I32Slice, I8Slice};
 use crate::nn::Conv1dSpec;
 
-/// Words of column scratch [`conv1d_s8`] needs: a quad of `c_in * kernel` values.
+/// Words of column scratch [`conv1d_s8`] needs: a quad of `c_in * kernel` values and the
+/// layer's tap offsets.
 pub const fn conv1d_s8_scratch_len(spec: Conv1dSpec) -> usize {
-    quad_words(spec.c_in * spec.kernel)
+    quad_words(spec.c_in * spec.kernel) + spec.c_in * spec.kernel
 }
 
 /// `acc (c_out, out_len) = bias + conv1d(x - zp_x)`, weights `(c_out, c_in, kernel)` int8;
@@ -25,13 +26,16 @@ pub fn conv1d_s8(
 ) {
     let len_out = spec.out_len(len_in);
     let k = spec.c_in * spec.kernel;
-    let quad = &mut cols[..quad_words(k)];
+    let (quad, offsets) = cols[..conv1d_s8_scratch_len(spec)].split_at_mut(quad_words(k));
+    for (j, o) in offsets.iter_mut().enumerate() {
+        *o = ((j / spec.kernel) * len_in + j % spec.kernel) as i32;
+    }
     let w = &w.as_bytes()[..spec.c_out * k];
     let mut t = 0;
     while t < len_out {
         let n = (len_out - t).min(4);
         for lane in 0..n {
-            column(spec, x, len_in, zp_x, t + lane, quad, lane);
+            column(spec, x, len_in, zp_x, t + lane, offsets, quad, lane);
         }
         let pos = [t, t + 1, t + 2, t + 3];
         rows_times_columns(
@@ -51,6 +55,7 @@ pub fn conv1d_s8(
 
 /// Packs column `lane` of the quad: output position `t`'s `x[i, t * stride + kk - padding] -
 /// zp_x` over `(i, kk)`, 0 in the padding.
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn column(
     spec: Conv1dSpec,
@@ -58,6 +63,7 @@ fn column(
     len_in: usize,
     zp_x: i32,
     t: usize,
+    offsets: &[i32],
     out: &mut [i32],
     lane: usize,
 ) {
@@ -70,13 +76,7 @@ fn column(
     } = spec;
     let start = t * stride;
     if start >= padding && start - padding + kernel <= len_in {
-        let s0 = start - padding;
-        let values = (0..c_in).flat_map(|i| {
-            x[i * len_in + s0..i * len_in + s0 + kernel]
-                .iter()
-                .map(move |&v| v as i32 - zp_x)
-        });
-        pack_column(values, out, lane, 4);
+        pack_gather(x, start - padding, offsets, zp_x, out, lane);
     } else {
         let values = (0..c_in).flat_map(|i| {
             (0..kernel).map(move |kk| match (start + kk).checked_sub(padding) {

@@ -1,13 +1,14 @@
 //! int8 2-D convolution on square maps (the encoder's trunk: 3x3 stride 1 and 2, 1x1): im2col
 //! of two output pixels, then every weight row against them.
 
-use super::mat_mult::{pack_column, quad_words, rows_times_columns};
+use super::mat_mult::{pack_column, pack_gather, quad_words, rows_times_columns};
 use super::{I32Slice, I8Slice};
 use crate::config::Conv2dGeom;
 
-/// Words of column scratch [`conv2d_s8`] needs: a quad of `c_in k k` values.
+/// Words of column scratch [`conv2d_s8`] needs: a quad of `c_in k k` values and the layer's
+/// tap offsets.
 pub const fn conv2d_s8_scratch_len(g: Conv2dGeom) -> usize {
-    quad_words(g.c_in * g.kernel * g.kernel)
+    quad_words(g.c_in * g.kernel * g.kernel) + g.c_in * g.kernel * g.kernel
 }
 
 /// `acc (c_out, s_out, s_out) = bias + conv2d(x - zp_x)` on square maps, weights
@@ -26,14 +27,19 @@ pub fn conv2d_s8(
     let s_out = g.out_size(s_in);
     let plane = s_out * s_out;
     let k = g.c_in * g.kernel * g.kernel;
-    let quad = &mut cols[..quad_words(k)];
+    let (quad, offsets) = cols[..conv2d_s8_scratch_len(g)].split_at_mut(quad_words(k));
+    let kk = g.kernel * g.kernel;
+    for (j, o) in offsets.iter_mut().enumerate() {
+        let (i, ky, kx) = (j / kk, j % kk / g.kernel, j % g.kernel);
+        *o = (i * s_in * s_in + ky * s_in + kx) as i32;
+    }
     let w = &w.as_bytes()[..g.c_out * k];
     let mut p = 0;
     while p < plane {
         let n = (plane - p).min(4);
         for lane in 0..n {
             let q = p + lane;
-            column(g, x, s_in, zp_x, q / s_out, q % s_out, quad, lane);
+            column(g, x, s_in, zp_x, q / s_out, q % s_out, offsets, quad, lane);
         }
         let pos = [p, p + 1, p + 2, p + 3];
         rows_times_columns(w, g.c_out, k, |o| bias.get(o), quad, pos, n, plane, acc);
@@ -52,6 +58,7 @@ fn column(
     zp_x: i32,
     oy: usize,
     ox: usize,
+    offsets: &[i32],
     out: &mut [i32],
     lane: usize,
 ) {
@@ -59,14 +66,8 @@ fn column(
     let (y0, x0) = (oy * g.stride, ox * g.stride);
     let inside = |v0: usize| v0 >= g.padding && v0 - g.padding + k <= s_in;
     if inside(y0) && inside(x0) {
-        let (iy, ix) = (y0 - g.padding, x0 - g.padding);
-        let values = (0..g.c_in).flat_map(|i| {
-            (0..k).flat_map(move |ky| {
-                let start = i * plane + (iy + ky) * s_in + ix;
-                x[start..start + k].iter().map(move |&v| v as i32 - zp_x)
-            })
-        });
-        pack_column(values, out, lane, 4);
+        let base = (y0 - g.padding) * s_in + x0 - g.padding;
+        pack_gather(x, base, offsets, zp_x, out, lane);
     } else {
         let at = |v0: usize, kk: usize| (v0 + kk).checked_sub(g.padding).filter(|&v| v < s_in);
         let values = (0..g.c_in).flat_map(|i| {

@@ -42,6 +42,34 @@ pub(crate) fn pack_column(
     }
 }
 
+/// Packs column `lane` of `lanes` from `x[base + offsets[j]] - zp_x` for every `j`, then zeros:
+/// the im2col of a column whose taps are all inside the input, through a table of tap offsets
+/// computed once per layer.
+#[inline(always)]
+pub(crate) fn pack_gather(
+    x: &[i8],
+    base: usize,
+    offsets: &[i32],
+    zp_x: i32,
+    out: &mut [i32],
+    lane: usize,
+) {
+    let x = &x[base..];
+    let v = |o: i32| x[o as usize] as i32 - zp_x;
+    let full = offsets.len() / 4;
+    for (o, w) in offsets.chunks_exact(4).zip(out.chunks_exact_mut(8)) {
+        w[2 * lane] = pack16(v(o[0]), v(o[2])) as i32;
+        w[2 * lane + 1] = pack16(v(o[1]), v(o[3])) as i32;
+    }
+    let rest = offsets.chunks_exact(4).remainder();
+    if !rest.is_empty() {
+        let t = |j: usize| rest.get(j).map_or(0, |&o| v(o));
+        let w = &mut out[8 * full..8 * full + 8];
+        w[2 * lane] = pack16(t(0), t(2)) as i32;
+        w[2 * lane + 1] = pack16(t(1), t(3)) as i32;
+    }
+}
+
 #[inline(always)]
 fn word(b: &[u8]) -> u32 {
     u32::from_le_bytes([b[0], b[1], b[2], b[3]])

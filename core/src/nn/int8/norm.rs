@@ -20,22 +20,33 @@ pub fn group_norm_acc(
 ) {
     let per_group = channels / groups;
     let n = (per_group * len) as f32;
-    for g in 0..groups {
-        let span = g * per_group * len..(g + 1) * per_group * len;
-        let real = |i: usize| acc[i] as f32 * scale.get(i / len);
-        let mean = span.clone().map(real).sum::<f32>() / n;
-        let var = span
-            .clone()
-            .map(|i| (real(i) - mean) * (real(i) - mean))
-            .sum::<f32>()
-            / n;
-        let inv = 1.0 / libm::sqrtf(var + 1e-5);
-        for ci in 0..per_group {
-            let c = g * per_group + ci;
-            let a = gamma.get(c) * inv;
+    let acc = &acc[..channels * len];
+    // The same f32 operations in the same order as the definition (a sum over the group in
+    // channel-major order, then the squared deviations), with the scale read once a channel.
+    for (g, accs) in acc.chunks_exact(per_group * len).enumerate() {
+        let channels_of = || accs.chunks_exact(len).zip(g * per_group..);
+        let mut sum = 0.0f32;
+        for (row, c) in channels_of() {
+            let s = scale.get(c);
+            for &a in row {
+                sum += a as f32 * s;
+            }
+        }
+        let mean = sum / n;
+        let mut dev = 0.0f32;
+        for (row, c) in channels_of() {
+            let s = scale.get(c);
+            for &a in row {
+                let d = a as f32 * s - mean;
+                dev += d * d;
+            }
+        }
+        let inv = 1.0 / libm::sqrtf(dev / n + 1e-5);
+        for (row, c) in channels_of() {
+            let (s, a) = (scale.get(c), gamma.get(c) * inv);
             let b = beta.get(c) - mean * a;
-            for (i, o) in out[c * len..(c + 1) * len].iter_mut().enumerate() {
-                *o = outq.quantize(act(real(c * len + i) * a + b));
+            for (&v, o) in row.iter().zip(&mut out[c * len..(c + 1) * len]) {
+                *o = outq.quantize(act(v as f32 * s * a + b));
             }
         }
     }
