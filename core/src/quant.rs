@@ -33,16 +33,32 @@ impl QParams {
         }
     }
 
-    /// `round(x / scale) + zero_point`, saturated to int8.
+    /// `round(x / scale) + zero_point`, saturated to int8 (rounding half away from zero).
     #[inline]
     pub fn quantize(&self, x: f32) -> i8 {
-        let q = libm::roundf(x / self.scale) as i32 + self.zero_point;
+        let q = round_to_i32(x / self.scale).saturating_add(self.zero_point);
         q.clamp(-128, 127) as i8
     }
 
     #[inline]
     pub fn dequantize(&self, q: i8) -> f32 {
         (q as i32 - self.zero_point) as f32 * self.scale
+    }
+}
+
+/// `libm::roundf(x) as i32` (half away from zero, saturating, NaN to 0) in a few FPU
+/// instructions instead of roundf's bit manipulation: the truncation `t` is exact, and so is
+/// `x - t` (for `|x| < 2^23` it is the fraction; above, `x` is an integer and it is 0).
+#[inline(always)]
+pub fn round_to_i32(x: f32) -> i32 {
+    let t = x as i32;
+    let f = x - t as f32;
+    if f >= 0.5 {
+        t.saturating_add(1)
+    } else if f <= -0.5 {
+        t.saturating_sub(1)
+    } else {
+        t
     }
 }
 
@@ -120,6 +136,39 @@ pub fn lookup_table(inq: QParams, outq: QParams, f: impl Fn(f32) -> f32) -> [i8;
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The fast rounding equals `libm::roundf(x) as i32` on every f32 in a sweep of bit
+    /// patterns (every 97th, so every exponent and both signs), the halves, and the specials.
+    #[test]
+    fn fast_rounding_is_roundf() {
+        let check = |x: f32| assert_eq!(round_to_i32(x), libm::roundf(x) as i32, "{x:e}");
+        for bits in (0..=u32::MAX).step_by(97) {
+            check(f32::from_bits(bits));
+        }
+        for k in -300i32..300 {
+            let h = k as f32 + 0.5;
+            for x in [
+                h,
+                f32::from_bits(h.to_bits() - 1),
+                f32::from_bits(h.to_bits() + 1),
+            ] {
+                check(x);
+                check(-x);
+            }
+        }
+        for x in [
+            0.0,
+            -0.0,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            2.1e9,
+            -2.2e9,
+            8388607.5,
+        ] {
+            check(x);
+        }
+    }
 
     /// int8.md's definition, written independently: floor((a b + 2^30) / 2^31) in i128.
     fn high_mul_ref(a: i32, b: i32) -> i64 {

@@ -138,17 +138,24 @@ pub fn int8_columns_len(cfg: &UnetConfig) -> usize {
             c_out: d[0] as usize,
             kernel: kernel as usize,
             stride: 1,
-            padding: 0,
+            padding: kernel as usize / 2,
         };
         m = m.max(match layer {
-            Layer::BlockConv { norm: false, .. }
-            | Layer::FinalBlock { norm: false }
-            | Layer::BlockResidual { .. }
-            | Layer::FinalOut => conv1d_s8_scratch_len(conv(d[1], d[2])),
+            Layer::BlockConv {
+                stage, norm: false, ..
+            }
+            | Layer::BlockResidual { stage, .. } => {
+                conv1d_s8_scratch_len(conv(d[1], d[2]), len(stage))
+            }
+            Layer::FinalBlock { norm: false } | Layer::FinalOut => {
+                conv1d_s8_scratch_len(conv(d[1], d[2]), t)
+            }
             Layer::Resample {
                 stage: s @ Stage::Up(_),
             } => conv_transpose1d_s8_scratch_len(resample_spec(d[0] as usize, true), len(s)),
-            Layer::Resample { .. } => conv1d_s8_scratch_len(resample_spec(d[0] as usize, false)),
+            Layer::Resample { stage } => {
+                conv1d_s8_scratch_len(resample_spec(d[0] as usize, false), len(stage))
+            }
             _ => 0,
         });
         Ok::<(), ()>(())

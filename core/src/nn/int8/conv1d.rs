@@ -1,14 +1,17 @@
 //! int8 1-D convolution (the U-Net's k5 block convs, 1x1 residuals, the stride-2 downsample and
-//! the output conv): im2col of two output positions, then every weight row against them.
+//! the output conv): the input once as `x - zp_x` in int32 with its zero padding written out,
+//! then for each four output positions an im2col quad gathered through a tap-offset table and
+//! every weight row against it.
 
-use super::mat_mult::{pack_column, pack_gather, quad_words, rows_times_columns};
+use super::mat_mult::{pack_gather_i32, quad_words, rows_times_columns};
 use super::{I32Slice, I8Slice};
 use crate::nn::Conv1dSpec;
 
-/// Words of column scratch [`conv1d_s8`] needs: a quad of `c_in * kernel` values and the
-/// layer's tap offsets.
-pub const fn conv1d_s8_scratch_len(spec: Conv1dSpec) -> usize {
-    quad_words(spec.c_in * spec.kernel) + spec.c_in * spec.kernel
+/// Words of scratch [`conv1d_s8`] needs for inputs of length `len_in`: a quad of
+/// `c_in * kernel` values, the layer's tap offsets and the padded input.
+pub const fn conv1d_s8_scratch_len(spec: Conv1dSpec, len_in: usize) -> usize {
+    let k = spec.c_in * spec.kernel;
+    quad_words(k) + k + spec.c_in * (len_in + 2 * spec.padding)
 }
 
 /// `acc (c_out, out_len) = bias + conv1d(x - zp_x)`, weights `(c_out, c_in, kernel)` int8;
@@ -24,18 +27,35 @@ pub fn conv1d_s8(
     acc: &mut [i32],
     cols: &mut [i32],
 ) {
+    let Conv1dSpec {
+        c_in,
+        kernel,
+        stride,
+        padding,
+        ..
+    } = spec;
     let len_out = spec.out_len(len_in);
-    let k = spec.c_in * spec.kernel;
-    let (quad, offsets) = cols[..conv1d_s8_scratch_len(spec)].split_at_mut(quad_words(k));
+    let (k, lp) = (c_in * kernel, len_in + 2 * padding);
+    let (quad, rest) = cols[..conv1d_s8_scratch_len(spec, len_in)].split_at_mut(quad_words(k));
+    let (offsets, padded) = rest.split_at_mut(k);
+    for (row, xi) in padded.chunks_exact_mut(lp).zip(x.chunks_exact(len_in)) {
+        let (head, tail) = row.split_at_mut(padding);
+        head.fill(0);
+        let (body, tail) = tail.split_at_mut(len_in);
+        for (p, &v) in body.iter_mut().zip(xi) {
+            *p = v as i32 - zp_x;
+        }
+        tail.fill(0);
+    }
     for (j, o) in offsets.iter_mut().enumerate() {
-        *o = ((j / spec.kernel) * len_in + j % spec.kernel) as i32;
+        *o = ((j / kernel) * lp + j % kernel) as i32;
     }
     let w = &w.as_bytes()[..spec.c_out * k];
     let mut t = 0;
     while t < len_out {
         let n = (len_out - t).min(4);
         for lane in 0..n {
-            column(spec, x, len_in, zp_x, t + lane, offsets, quad, lane);
+            pack_gather_i32(padded, (t + lane) * stride, offsets, quad, lane);
         }
         let pos = [t, t + 1, t + 2, t + 3];
         rows_times_columns(
@@ -50,41 +70,6 @@ pub fn conv1d_s8(
             acc,
         );
         t += 4;
-    }
-}
-
-/// Packs column `lane` of the quad: output position `t`'s `x[i, t * stride + kk - padding] -
-/// zp_x` over `(i, kk)`, 0 in the padding.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn column(
-    spec: Conv1dSpec,
-    x: &[i8],
-    len_in: usize,
-    zp_x: i32,
-    t: usize,
-    offsets: &[i32],
-    out: &mut [i32],
-    lane: usize,
-) {
-    let Conv1dSpec {
-        c_in,
-        kernel,
-        stride,
-        padding,
-        ..
-    } = spec;
-    let start = t * stride;
-    if start >= padding && start - padding + kernel <= len_in {
-        pack_gather(x, start - padding, offsets, zp_x, out, lane);
-    } else {
-        let values = (0..c_in).flat_map(|i| {
-            (0..kernel).map(move |kk| match (start + kk).checked_sub(padding) {
-                Some(s) if s < len_in => x[i * len_in + s] as i32 - zp_x,
-                _ => 0,
-            })
-        });
-        pack_column(values, out, lane, 4);
     }
 }
 
@@ -119,17 +104,8 @@ mod tests {
         b: I32Slice<'_>,
         acc: &mut [i32],
     ) {
-        let mut cols = [0i32; 4096];
-        conv1d_s8(
-            spec,
-            x,
-            len,
-            zp,
-            w,
-            b,
-            acc,
-            &mut cols[..conv1d_s8_scratch_len(spec)],
-        );
+        let mut cols = vec![0i32; conv1d_s8_scratch_len(spec, len)];
+        conv1d_s8(spec, x, len, zp, w, b, acc, &mut cols);
     }
 
     /// Direct definition, written independently of the kernels: every output position sums

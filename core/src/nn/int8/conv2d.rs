@@ -1,7 +1,7 @@
 //! int8 2-D convolution on square maps (the encoder's trunk: 3x3 stride 1 and 2, 1x1): im2col
 //! of two output pixels, then every weight row against them.
 
-use super::mat_mult::{pack_column, pack_gather, quad_words, rows_times_columns};
+use super::mat_mult::{pack_gather, quad_words, rows_times_columns, Packer};
 use super::{I32Slice, I8Slice};
 use crate::config::Conv2dGeom;
 
@@ -69,16 +69,23 @@ fn column(
         let base = (y0 - g.padding) * s_in + x0 - g.padding;
         pack_gather(x, base, offsets, zp_x, out, lane);
     } else {
+        // A pixel at the border: the taps that fall in the padding contribute 0.
         let at = |v0: usize, kk: usize| (v0 + kk).checked_sub(g.padding).filter(|&v| v < s_in);
-        let values = (0..g.c_in).flat_map(|i| {
-            (0..k).flat_map(move |ky| {
-                (0..k).map(move |kx| match (at(y0, ky), at(x0, kx)) {
-                    (Some(iy), Some(ix)) => x[i * plane + iy * s_in + ix] as i32 - zp_x,
-                    _ => 0,
-                })
-            })
-        });
-        pack_column(values, out, lane, 4);
+        let mut p = Packer::new(out, lane, 4);
+        for xi in x[..g.c_in * plane].chunks_exact(plane) {
+            for ky in 0..k {
+                match at(y0, ky) {
+                    Some(iy) => {
+                        let row = &xi[iy * s_in..(iy + 1) * s_in];
+                        for kx in 0..k {
+                            p.push(at(x0, kx).map_or(0, |ix| row[ix] as i32 - zp_x));
+                        }
+                    }
+                    None => (0..k).for_each(|_| p.push(0)),
+                }
+            }
+        }
+        p.finish();
     }
 }
 

@@ -1,10 +1,11 @@
 //! int8 1-D transposed convolution (the U-Net's upsampling), computed as `stride` ordinary
 //! convolutions, one per output phase: output `t` only meets the taps `k` with
-//! `k = (t + padding) mod stride`, so each phase is a dense product of a weight row gathered
-//! from the `(c_in, c_out, kernel)` layout with im2col columns of its taps. No MAC is spent on
+//! `k = (t + padding) mod stride`, so each phase is a dense product of weight rows gathered
+//! from the `(c_in, c_out, kernel)` layout with im2col quads of its taps. No MAC is spent on
 //! the zeros a zero-stuffed input would hold.
 
-use super::mat_mult::{column_words, dot_2x2_words, pack_column};
+use super::dsp::dot_1x4_groups_words;
+use super::mat_mult::{quad_words, Packer};
 use super::{I32Slice, I8Slice};
 use crate::nn::Conv1dSpec;
 
@@ -13,12 +14,11 @@ fn taps(spec: Conv1dSpec, r: usize) -> usize {
     spec.kernel.saturating_sub(r).div_ceil(spec.stride)
 }
 
-/// Words of scratch [`conv_transpose1d_s8`] needs for inputs of length `len_in`: the packed
-/// columns of one phase's outputs and two gathered weight rows.
-pub fn conv_transpose1d_s8_scratch_len(spec: Conv1dSpec, len_in: usize) -> usize {
+/// Words of scratch [`conv_transpose1d_s8`] needs: a quad of phase-0 columns (the phase with
+/// the most taps) and one gathered weight row.
+pub fn conv_transpose1d_s8_scratch_len(spec: Conv1dSpec, _len_in: usize) -> usize {
     let k = spec.c_in * taps(spec, 0);
-    let columns = spec.transposed_out_len(len_in).div_ceil(spec.stride);
-    columns * column_words(k) + 2 * k.div_ceil(4)
+    quad_words(k) + k.div_ceil(4)
 }
 
 /// `acc (c_out, out_len) = bias + conv_transpose1d(x - zp_x)`, weights `(c_in, c_out, kernel)`
@@ -59,44 +59,36 @@ pub fn conv_transpose1d_s8(
             continue;
         }
         let k = c_in * n_taps;
-        let (words, row_words) = (column_words(k), k.div_ceil(4));
-        let (cols, rows) = scratch.split_at_mut(n_t * words);
-        for (j, col) in cols.chunks_exact_mut(words).enumerate() {
-            let t = first + j * stride;
-            let values = (0..c_in).flat_map(|i| {
-                (0..n_taps).map(move |tap| {
-                    let num = (t + padding).checked_sub(r + tap * stride);
-                    match num.map(|n| n / stride) {
-                        Some(s) if s < len_in => x[i * len_in + s] as i32 - zp_x,
-                        _ => 0,
+        let (quad, row) = scratch.split_at_mut(quad_words(k));
+        let row = &mut row[..k.div_ceil(4)];
+        let mut j0 = 0;
+        while j0 < n_t {
+            let n = (n_t - j0).min(4);
+            let ts: [usize; 4] = core::array::from_fn(|l| first + (j0 + l.min(n - 1)) * stride);
+            for (lane, &t) in ts.iter().enumerate().take(n) {
+                // Input `s = (t + padding - r) / stride - tap` meets tap `r + tap * stride`.
+                let s0 = (t + padding - r) / stride;
+                let mut p = Packer::new(&mut quad[..], lane, 4);
+                for xi in x[..c_in * len_in].chunks_exact(len_in) {
+                    for tap in 0..n_taps {
+                        let v = s0
+                            .checked_sub(tap)
+                            .filter(|&s| s < len_in)
+                            .map_or(0, |s| xi[s] as i32 - zp_x);
+                        p.push(v);
                     }
-                })
-            });
-            pack_column(values, col, 0, 1);
-        }
-        let (r0, r1) = rows.split_at_mut(row_words);
-        let mut o = 0;
-        while o < c_out {
-            let o1 = (o + 1).min(c_out - 1);
-            gather_row(w, spec, o, r, n_taps, &mut r0[..row_words]);
-            gather_row(w, spec, o1, r, n_taps, &mut r1[..row_words]);
-            let (b0, b1) = (bias.get(o), bias.get(o1));
-            let mut j = 0;
-            while j < n_t {
-                let j1 = (j + 1).min(n_t - 1);
-                let (c0, c1) = (
-                    &cols[j * words..(j + 1) * words],
-                    &cols[j1 * words..(j1 + 1) * words],
-                );
-                let a = dot_2x2_words(r0, r1, c0, c1, [b0, b0, b1, b1]);
-                let (t0, t1) = (first + j * stride, first + j1 * stride);
-                acc[o * len_out + t0] = a[0];
-                acc[o * len_out + t1] = a[1];
-                acc[o1 * len_out + t0] = a[2];
-                acc[o1 * len_out + t1] = a[3];
-                j += 2;
+                }
+                p.finish();
             }
-            o += 2;
+            for o in 0..c_out {
+                gather_row(w, spec, o, r, n_taps, row);
+                let b = bias.get(o);
+                let a = dot_1x4_groups_words(row, quad, row.len(), [b; 4]);
+                for (l, &t) in ts.iter().enumerate().take(n) {
+                    acc[o * len_out + t] = a[l];
+                }
+            }
+            j0 += 4;
         }
     }
 }
@@ -104,16 +96,23 @@ pub fn conv_transpose1d_s8(
 /// Weights `(i, tap)` of output channel `o` and phase `r`, four bytes a word, zero-filled.
 fn gather_row(w: &[u8], spec: Conv1dSpec, o: usize, r: usize, n_taps: usize, out: &mut [i32]) {
     let (c_out, kernel, stride) = (spec.c_out, spec.kernel, spec.stride);
-    let mut bytes = (0..spec.c_in)
-        .flat_map(|i| (0..n_taps).map(move |tap| w[(i * c_out + o) * kernel + r + tap * stride]));
-    for word in out.iter_mut() {
-        let b = [
-            bytes.next().unwrap_or(0),
-            bytes.next().unwrap_or(0),
-            bytes.next().unwrap_or(0),
-            bytes.next().unwrap_or(0),
-        ];
-        *word = i32::from_le_bytes(b);
+    let mut bytes = [0u8; 4];
+    let (mut n, mut word) = (0, 0);
+    for i in 0..spec.c_in {
+        let base = (i * c_out + o) * kernel + r;
+        for tap in 0..n_taps {
+            bytes[n] = w[base + tap * stride];
+            n += 1;
+            if n == 4 {
+                out[word] = i32::from_le_bytes(bytes);
+                word += 1;
+                n = 0;
+            }
+        }
+    }
+    if n > 0 {
+        bytes[n..].fill(0);
+        out[word] = i32::from_le_bytes(bytes);
     }
 }
 

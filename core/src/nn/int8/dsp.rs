@@ -61,11 +61,34 @@ pub fn dot_1x4_groups(row: &[u8], quad: &[i32], groups: usize, acc: [i32; 4]) ->
     }
     #[cfg(crossway_dsp)]
     {
-        arm::dot_1x4_groups(row, quad, acc)
+        arm::dot_1x4_bytes(row, quad, acc)
     }
     #[cfg(not(crossway_dsp))]
     {
-        portable::dot_1x4_groups(row, quad, acc)
+        portable::dot_1x4(
+            row.chunks_exact(4)
+                .map(|w| u32::from_le_bytes([w[0], w[1], w[2], w[3]])),
+            quad,
+            acc,
+        )
+    }
+}
+
+/// [`dot_1x4_groups`] for a row held as words of four weight bytes each (little-endian: the
+/// word a load of those four bytes gives), such as weights gathered into scratch.
+#[inline(always)]
+pub fn dot_1x4_groups_words(row: &[i32], quad: &[i32], groups: usize, acc: [i32; 4]) -> [i32; 4] {
+    let (row, quad) = (&row[..groups], &quad[..8 * groups]);
+    if groups == 0 {
+        return acc;
+    }
+    #[cfg(crossway_dsp)]
+    {
+        arm::dot_1x4_words(row, quad, acc)
+    }
+    #[cfg(not(crossway_dsp))]
+    {
+        portable::dot_1x4(row.iter().map(|&w| w as u32), quad, acc)
     }
 }
 
@@ -92,10 +115,9 @@ mod portable {
     }
 
     #[inline(always)]
-    pub fn dot_1x4_groups(row: &[u8], quad: &[i32], acc: [i32; 4]) -> [i32; 4] {
+    pub fn dot_1x4(row: impl Iterator<Item = u32>, quad: &[i32], acc: [i32; 4]) -> [i32; 4] {
         let mut a = acc;
-        for (w, x) in row.chunks_exact(4).zip(quad.chunks_exact(8)) {
-            let w = u32::from_le_bytes([w[0], w[1], w[2], w[3]]);
+        for (w, x) in row.zip(quad.chunks_exact(8)) {
             let (e, o) = (sxtb16(w), sxtb16(w.rotate_right(8)));
             for (j, a) in a.iter_mut().enumerate() {
                 *a = smlad(o, x[2 * j + 1] as u32, smlad(e, x[2 * j] as u32, *a));
@@ -110,16 +132,34 @@ mod portable {
 mod arm {
     use core::arch::asm;
 
-    /// `row.len() == 4 g`, `quad.len() == 8 g`, `g > 0` (checked by the caller).
+    /// [`dot_1x4`] over a byte row of exactly half as many bytes as `quad` has words.
     #[inline(always)]
-    pub fn dot_1x4_groups(row: &[u8], quad: &[i32], acc: [i32; 4]) -> [i32; 4] {
+    pub fn dot_1x4_bytes(row: &[u8], quad: &[i32], acc: [i32; 4]) -> [i32; 4] {
+        assert!(2 * row.len() == quad.len() && quad.len() % 8 == 0 && !quad.is_empty());
+        // SAFETY: the assertion is `dot_1x4`'s contract.
+        unsafe { dot_1x4(row.as_ptr(), quad, acc) }
+    }
+
+    /// [`dot_1x4`] over a row of words (four bytes each), one word for every 8 of `quad`.
+    #[inline(always)]
+    pub fn dot_1x4_words(row: &[i32], quad: &[i32], acc: [i32; 4]) -> [i32; 4] {
+        assert!(8 * row.len() == quad.len() && !quad.is_empty());
+        // SAFETY: the assertion is `dot_1x4`'s contract (`row` has `4 len` bytes).
+        unsafe { dot_1x4(row.as_ptr().cast::<u8>(), quad, acc) }
+    }
+
+    /// # Safety
+    /// `row` points to `quad.len() / 2` readable bytes, and `quad.len()` is a positive
+    /// multiple of 8.
+    #[inline(always)]
+    pub unsafe fn dot_1x4(row: *const u8, quad: &[i32], acc: [i32; 4]) -> [i32; 4] {
         let [mut a0, mut a1, mut a2, mut a3] = acc;
         let end = quad.as_ptr_range().end;
         // SAFETY: the loop reads `row` one word at a time (LDR; Armv7E-M allows unaligned LDR
         // on normal memory) and `quad` two words at a time (LDRD; `quad` is `[i32]`, so
-        // word-aligned), advancing both until `quad`'s end; the caller passes exactly
-        // `len / 4` groups of each (at least one), so no access leaves either slice. Only the
-        // listed registers and the flags (CMP) are written; nothing is stored.
+        // word-aligned), advancing both until `quad`'s end: `quad.len() / 8` groups, at least
+        // one, and `row` has four bytes for each (the caller's contract), so no access leaves
+        // either. Only the listed registers and the flags (CMP) are written; nothing is stored.
         unsafe {
             asm!(
                 "2:",
@@ -140,7 +180,7 @@ mod arm {
                 "smlad {a3}, {w}, {xb}, {a3}",
                 "cmp {cp}, {end}",
                 "bne 2b",
-                wp = inout(reg) row.as_ptr() => _,
+                wp = inout(reg) row => _,
                 cp = inout(reg) quad.as_ptr() => _,
                 end = in(reg) end,
                 a0 = inout(reg) a0,
@@ -229,6 +269,10 @@ mod tests {
         let row: [u8; 12] = core::array::from_fn(|_| lcg(&mut seed) as u8);
         let quad: [i32; 24] = core::array::from_fn(|_| lcg(&mut seed) as i32);
         let got = dot_1x4_groups(&row, &quad, 3, [1, 2, 3, 4]);
+        let words: [i32; 3] = core::array::from_fn(|g| {
+            i32::from_le_bytes([row[4 * g], row[4 * g + 1], row[4 * g + 2], row[4 * g + 3]])
+        });
+        assert_eq!(dot_1x4_groups_words(&words, &quad, 3, [1, 2, 3, 4]), got);
         for (j, g) in got.iter().enumerate() {
             let mut want = [1, 2, 3, 4][j] as i64;
             for (i, &w) in row.iter().enumerate() {

@@ -42,6 +42,56 @@ pub(crate) fn pack_column(
     }
 }
 
+/// Packs values one at a time into column `lane` of `lanes` (for columns built by loops, such
+/// as those that meet the zero padding); [`Packer::finish`] writes the last partial group.
+pub(crate) struct Packer<'o> {
+    out: &'o mut [i32],
+    word: usize,
+    stride: usize,
+    buf: [i32; 4],
+    n: usize,
+}
+
+impl<'o> Packer<'o> {
+    #[inline(always)]
+    pub(crate) fn new(out: &'o mut [i32], lane: usize, lanes: usize) -> Self {
+        Packer {
+            out,
+            word: 2 * lane,
+            stride: 2 * lanes,
+            buf: [0; 4],
+            n: 0,
+        }
+    }
+
+    #[inline(always)]
+    pub(crate) fn push(&mut self, v: i32) {
+        self.buf[self.n] = v;
+        self.n += 1;
+        if self.n == 4 {
+            self.flush();
+        }
+    }
+
+    #[inline(always)]
+    fn flush(&mut self) {
+        let [v0, v1, v2, v3] = self.buf;
+        self.out[self.word] = pack16(v0, v2) as i32;
+        self.out[self.word + 1] = pack16(v1, v3) as i32;
+        self.word += self.stride;
+        self.buf = [0; 4];
+        self.n = 0;
+    }
+
+    /// Writes the partial last group, zero-filled.
+    #[inline(always)]
+    pub(crate) fn finish(mut self) {
+        if self.n > 0 {
+            self.flush();
+        }
+    }
+}
+
 /// Packs column `lane` of `lanes` from `x[base + offsets[j]] - zp_x` for every `j`, then zeros:
 /// the im2col of a column whose taps are all inside the input, through a table of tap offsets
 /// computed once per layer.
@@ -56,6 +106,32 @@ pub(crate) fn pack_gather(
 ) {
     let x = &x[base..];
     let v = |o: i32| x[o as usize] as i32 - zp_x;
+    let full = offsets.len() / 4;
+    for (o, w) in offsets.chunks_exact(4).zip(out.chunks_exact_mut(8)) {
+        w[2 * lane] = pack16(v(o[0]), v(o[2])) as i32;
+        w[2 * lane + 1] = pack16(v(o[1]), v(o[3])) as i32;
+    }
+    let rest = offsets.chunks_exact(4).remainder();
+    if !rest.is_empty() {
+        let t = |j: usize| rest.get(j).map_or(0, |&o| v(o));
+        let w = &mut out[8 * full..8 * full + 8];
+        w[2 * lane] = pack16(t(0), t(2)) as i32;
+        w[2 * lane + 1] = pack16(t(1), t(3)) as i32;
+    }
+}
+
+/// [`pack_gather`] from values already widened and offset (`x - zp_x` in int32, with the
+/// zero padding written out, so every column is interior).
+#[inline(always)]
+pub(crate) fn pack_gather_i32(
+    x: &[i32],
+    base: usize,
+    offsets: &[i32],
+    out: &mut [i32],
+    lane: usize,
+) {
+    let x = &x[base..];
+    let v = |o: i32| x[o as usize];
     let full = offsets.len() / 4;
     for (o, w) in offsets.chunks_exact(4).zip(out.chunks_exact_mut(8)) {
         w[2 * lane] = pack16(v(o[0]), v(o[2])) as i32;
@@ -97,40 +173,6 @@ pub(crate) fn dot_1x4(r: &[u8], quad: &[i32], acc: [i32; 4]) -> [i32; 4] {
         for (j, a) in a.iter_mut().enumerate() {
             *a = smlad(o, x[2 * j + 1] as u32, smlad(e, x[2 * j] as u32, *a));
         }
-    }
-    a
-}
-
-/// Four weights of each of two rows (`w0`, `w1`) times one group of two packed columns.
-#[inline(always)]
-fn step_2x2(w0: u32, w1: u32, x0: &[i32], x1: &[i32], a: &mut [i32; 4]) {
-    let (w0e, w0o, w1e, w1o) = (sxtb16(w0), sxtb16_ror8(w0), sxtb16(w1), sxtb16_ror8(w1));
-    let (x00, x01, x10, x11) = (x0[0] as u32, x0[1] as u32, x1[0] as u32, x1[1] as u32);
-    a[0] = smlad(w0o, x01, smlad(w0e, x00, a[0]));
-    a[1] = smlad(w0o, x11, smlad(w0e, x10, a[1]));
-    a[2] = smlad(w1o, x01, smlad(w1e, x00, a[2]));
-    a[3] = smlad(w1o, x11, smlad(w1e, x10, a[3]));
-}
-
-/// [`dot_2x2`] for rows held as words of four bytes (weights gathered into scratch); the
-/// rows have `c0.len() / 2` words.
-#[inline(always)]
-pub(crate) fn dot_2x2_words(
-    r0: &[i32],
-    r1: &[i32],
-    c0: &[i32],
-    c1: &[i32],
-    acc: [i32; 4],
-) -> [i32; 4] {
-    let mut a = acc;
-    let g = c0.len() / 2;
-    for (((&w0, &w1), x0), x1) in r0[..g]
-        .iter()
-        .zip(&r1[..g])
-        .zip(c0[..2 * g].chunks_exact(2))
-        .zip(c1[..2 * g].chunks_exact(2))
-    {
-        step_2x2(w0 as u32, w1 as u32, x0, x1, &mut a);
     }
     a
 }
