@@ -49,6 +49,9 @@ pub enum ModelFileError {
     BadMagic([u8; 4]),
     /// A format version this core does not read.
     UnsupportedVersion { found: u16, supported: u16 },
+    /// An int8 U-Net in a version-3 file: its upsampling weights are in the layout before
+    /// version 4 (`(in, out, k)`, not by output phase).
+    OutdatedInt8Layout { found: u16 },
     /// The stored CRC-32 does not match the contents.
     ChecksumMismatch { stored: u32, computed: u32 },
     /// The postcard header could not be decoded.
@@ -221,6 +224,12 @@ impl fmt::Display for ModelFileError {
             ModelFileError::UnsupportedVersion { found, supported } => write!(
                 f,
                 "model file format version {found} is not supported (this core reads {supported})"
+            ),
+            ModelFileError::OutdatedInt8Layout { found } => write!(
+                f,
+                "model file format version {found} stores the int8 U-Net in the layout before \
+                 version 4 (upsampling weights not by output phase): export it again with \
+                 `crossway export --quantize int8` (f32 files of version {found} still read)"
             ),
             ModelFileError::ChecksumMismatch { stored, computed } => write!(
                 f,

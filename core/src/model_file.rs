@@ -1,10 +1,11 @@
-//! The model file, format version 3 (versions 1, without an encoder, and 2, f32 only, are
-//! still read), read in place from a byte slice.
+//! The model file, format version 4 (versions 1, without an encoder, 2, f32 only, and 3,
+//! whose int8 U-Net stored its upsampling weights in another layout, are still read, but for
+//! version 3's int8 U-Net), read in place from a byte slice.
 //!
 //! ```text
 //! offset  size  field
 //!      0     4  magic "CRWY"
-//!      4     2  format version (u16 LE) = 3
+//!      4     2  format version (u16 LE) = 4
 //!      6     2  flags, 0
 //!      8     4  header length H (u32 LE): postcard Header followed by H's tensor entries
 //!     12     4  data offset D (u32 LE), a multiple of 16
@@ -40,8 +41,10 @@ use crate::unet::Unet;
 
 /// The first four bytes of every model file.
 pub const MAGIC: [u8; 4] = *b"CRWY";
-/// The format version this core writes; it also reads versions 1 and 2.
-pub const FORMAT_VERSION: u16 = 3;
+/// The format version this core writes; it also reads versions 1 to 3 (version 3 only with
+/// f32 U-Net weights: version 4 changed the int8 U-Net's upsampling layout, see
+/// [`crate::nn::transposed_weights_by_phase`]).
+pub const FORMAT_VERSION: u16 = 4;
 /// Name of the int8 U-Net's parameter blob in the tensor table.
 pub const INT8_UNET_TENSOR: &str = "unet.int8";
 /// Name of the int8 image encoder's parameter blob.
@@ -217,6 +220,9 @@ impl<'a> Model<'a> {
         } else {
             postcard::take_from_bytes::<Header>(raw).map_err(|_| ModelFileError::MalformedHeader)?
         };
+        if version == 3 && header.unet_weights == WeightFormat::Int8 {
+            return Err(ModelFileError::OutdatedInt8Layout { found: version });
+        }
         header.unet.validate()?;
         header.schedule.validate()?;
         header.policy.validate(&header.unet)?;

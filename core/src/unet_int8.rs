@@ -25,7 +25,9 @@
 //!   table [256];
 //! - FiLM: `q` of the condition, `q` of the output, i8 weight, i32 bias, f32 scale;
 //! - residual: `q` of the sum, then (only when channels change) i8 weight, i32 bias, f32 scale;
-//! - resample: `q` of the output, i8 weight, i32 bias, i32 multiplier, i32 shift per channel;
+//! - resample: `q` of the output, i8 weight (the upsampling's by output phase, see
+//!   [`crate::nn::transposed_weights_by_phase`]), i32 bias, i32 multiplier, i32 shift per
+//!   channel;
 //! - concat: `q` of the output;
 //! - output conv: i8 weight, i32 bias, f32 scale.
 
@@ -151,8 +153,8 @@ pub fn int8_columns_len(cfg: &UnetConfig) -> usize {
                 conv1d_s8_scratch_len(conv(d[1], d[2]), t)
             }
             Layer::Resample {
-                stage: s @ Stage::Up(_),
-            } => conv_transpose1d_s8_scratch_len(resample_spec(d[0] as usize, true), len(s)),
+                stage: Stage::Up(_),
+            } => conv_transpose1d_s8_scratch_len(resample_spec(d[0] as usize, true)),
             Layer::Resample { stage } => {
                 conv1d_s8_scratch_len(resample_spec(d[0] as usize, false), len(stage))
             }

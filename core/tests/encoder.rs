@@ -362,12 +362,12 @@ fn version_1_files_are_still_read() {
         .unwrap();
     assert_eq!(e1, e2);
     // A version from the future is refused by name.
-    f[4] = 4;
+    f[4] = 5;
     assert_eq!(
         Model::parse(&f).unwrap_err(),
         ModelFileError::UnsupportedVersion {
-            found: 4,
-            supported: 3
+            found: 5,
+            supported: 4
         }
     );
 }

@@ -51,12 +51,12 @@ fn typed_errors() {
     f[0] = b'X';
     assert!(matches!(Model::parse(&f), Err(ModelFileError::BadMagic(_))));
     let mut f = good.clone();
-    f[4] = 4;
+    f[4] = 5;
     assert_eq!(
         Model::parse(&f).unwrap_err(),
         ModelFileError::UnsupportedVersion {
-            found: 4,
-            supported: 3
+            found: 5,
+            supported: 4
         }
     );
     assert!(matches!(

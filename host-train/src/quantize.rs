@@ -10,7 +10,7 @@
 use anyhow::{ensure, Result};
 use crossway_core::config::UnetConfig;
 use crossway_core::model_file::Model;
-use crossway_core::nn::{mish, F32Slice};
+use crossway_core::nn::{mish, transposed_weights_by_phase, F32Slice};
 use crossway_core::quant::{lookup_table, quantize_multiplier, QParams};
 use crossway_core::rng::GaussianRng;
 use crossway_core::sampler::{sample, sampler_scratch_len, Denoiser, SamplerConfig};
@@ -291,7 +291,12 @@ impl SiteObserver for Emitter<'_> {
                 let (c, k) = (spec.c_out, spec.kernel);
                 // Conv weights are (out, in, k); transposed ones (in, out, k).
                 let (q, sw) = if transposed {
-                    quantize_weights(w, c, c * k, |o, j| ((j / k) * c + o) * k + j % k)
+                    let (q, sw) =
+                        quantize_weights(w, c, c * k, |o, j| ((j / k) * c + o) * k + j % k);
+                    // The int8 kernel reads the upsampling weights by output phase.
+                    let mut by_phase = vec![0u8; q.len()];
+                    transposed_weights_by_phase(spec, &q, &mut by_phase);
+                    (by_phase, sw)
                 } else {
                     quantize_weights(w, c, c * k, |o, j| o * c * k + j)
                 };

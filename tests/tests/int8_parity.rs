@@ -219,6 +219,20 @@ fn int8_policy_tracks_f32_from_pixels_to_actions() {
     let q_model = Model::parse(&q_bytes).unwrap();
     let q = Int8Policy::new(&q_model).unwrap();
     assert!(matches!(q.encoder(), Int8PolicyEncoder::Int8(_)));
+    // The same file stamped version 3 (CRC resealed) is refused: its int8 U-Net would be read
+    // in the layout before version 4.
+    let mut v3 = q_bytes.clone();
+    v3[4..6].copy_from_slice(&3u16.to_le_bytes());
+    let mut crc = crossway_core::crc::Crc32::default();
+    crc.update(&v3[..20]);
+    crc.update(&v3[24..]);
+    v3[20..24].copy_from_slice(&crc.finish().to_le_bytes());
+    let err = Model::parse(&v3).unwrap_err();
+    assert_eq!(
+        err,
+        crossway_core::error::ModelFileError::OutdatedInt8Layout { found: 3 }
+    );
+    assert!(err.to_string().contains("export it again"), "{err}");
     let need = q.scratch_len();
     println!(
         "int8 policy: file {} bytes (f32 {}), scratch {} bytes (f32 policy {})",

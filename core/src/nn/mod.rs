@@ -16,7 +16,8 @@ pub use conv2d::{conv2d, max_pool_3s2, spatial_softmax};
 pub use int8::{
     apply_table, column_words, conv1d_s8, conv1d_s8_scratch_len, conv2d_s8, conv2d_s8_scratch_len,
     conv_transpose1d_s8, conv_transpose1d_s8_scratch_len, dequantize_channels, dsp, group_norm_acc,
-    linear_s8, linear_s8_scratch_len, requantize_channels, spatial_softmax_s8, I32Slice, I8Slice,
+    linear_s8, linear_s8_scratch_len, requantize_channels, spatial_softmax_s8,
+    transposed_weights_by_phase, I32Slice, I8Slice,
 };
 pub use linear::linear;
 pub use norm::{group_norm_act, group_norm_mish, relu};

@@ -1,11 +1,14 @@
 //! int8 1-D transposed convolution (the U-Net's upsampling), computed as `stride` ordinary
 //! convolutions, one per output phase: output `t` only meets the taps `k` with
-//! `k = (t + padding) mod stride`, so each phase is a dense product of weight rows gathered
-//! from the `(c_in, c_out, kernel)` layout with im2col quads of its taps. No MAC is spent on
-//! the zeros a zero-stuffed input would hold.
+//! `k = (t + padding) mod stride`, so each phase is a dense product of its weight rows with
+//! im2col quads of its taps, and no MAC is spent on the zeros a zero-stuffed input would hold.
+//!
+//! **Weight layout (model format 4):** by phase, [`transposed_weights_by_phase`]: for each
+//! phase `r`, for each output channel `o`, the row `w[i, o, r + tap * stride]` over
+//! `(i, tap)`, so every row the kernel reads is contiguous in flash. PyTorch's `(in, out, k)`
+//! is what the model's f32 tensor and [`super::reference`] hold.
 
-use super::dsp::dot_1x4_groups_words;
-use super::mat_mult::{quad_words, Packer};
+use super::mat_mult::{quad_words, rows_times_columns, Packer};
 use super::{I32Slice, I8Slice};
 use crate::nn::Conv1dSpec;
 
@@ -14,15 +17,34 @@ fn taps(spec: Conv1dSpec, r: usize) -> usize {
     spec.kernel.saturating_sub(r).div_ceil(spec.stride)
 }
 
-/// Words of scratch [`conv_transpose1d_s8`] needs: a quad of phase-0 columns (the phase with
-/// the most taps) and one gathered weight row.
-pub fn conv_transpose1d_s8_scratch_len(spec: Conv1dSpec, _len_in: usize) -> usize {
-    let k = spec.c_in * taps(spec, 0);
-    quad_words(k) + k.div_ceil(4)
+/// Reorders transposed-conv weights from PyTorch's `(in, out, k)` (`src`) into the by-phase
+/// layout the int8 kernel reads (`dst`, the same length): the one definition of that layout,
+/// used by the exporter and the tests.
+pub fn transposed_weights_by_phase<T: Copy>(spec: Conv1dSpec, src: &[T], dst: &mut [T]) {
+    let (c_in, c_out, kernel, stride) = (spec.c_in, spec.c_out, spec.kernel, spec.stride);
+    let mut d = dst.iter_mut();
+    for r in 0..stride.min(kernel) {
+        for o in 0..c_out {
+            for i in 0..c_in {
+                for tap in 0..taps(spec, r) {
+                    if let Some(v) = d.next() {
+                        *v = src[(i * c_out + o) * kernel + r + tap * stride];
+                    }
+                }
+            }
+        }
+    }
 }
 
-/// `acc (c_out, out_len) = bias + conv_transpose1d(x - zp_x)`, weights `(c_in, c_out, kernel)`
-/// int8; `scratch` holds [`conv_transpose1d_s8_scratch_len`] words.
+/// Words of scratch [`conv_transpose1d_s8`] needs: a quad of phase-0 columns (the phase with
+/// the most taps).
+pub fn conv_transpose1d_s8_scratch_len(spec: Conv1dSpec) -> usize {
+    quad_words(spec.c_in * taps(spec, 0))
+}
+
+/// `acc (c_out, out_len) = bias + conv_transpose1d(x - zp_x)`, weights by phase
+/// ([`transposed_weights_by_phase`]) int8; `scratch` holds
+/// [`conv_transpose1d_s8_scratch_len`] words.
 #[allow(clippy::too_many_arguments)]
 pub fn conv_transpose1d_s8(
     spec: Conv1dSpec,
@@ -42,14 +64,17 @@ pub fn conv_transpose1d_s8(
         ..
     } = spec;
     let len_out = spec.transposed_out_len(len_in);
-    let w = w.as_bytes();
+    let mut w = w.as_bytes();
     for r in 0..stride {
+        let n_taps = taps(spec, r);
+        let k = c_in * n_taps;
+        let (phase, rest) = w.split_at(c_out * k);
+        w = rest;
         let first = (r + stride - padding % stride) % stride;
         if first >= len_out {
             continue;
         }
         let n_t = (len_out - first).div_ceil(stride);
-        let n_taps = taps(spec, r);
         if n_taps == 0 {
             for o in 0..c_out {
                 for t in (first..len_out).step_by(stride) {
@@ -58,9 +83,7 @@ pub fn conv_transpose1d_s8(
             }
             continue;
         }
-        let k = c_in * n_taps;
-        let (quad, row) = scratch.split_at_mut(quad_words(k));
-        let row = &mut row[..k.div_ceil(4)];
+        let quad = &mut scratch[..quad_words(k)];
         let mut j0 = 0;
         while j0 < n_t {
             let n = (n_t - j0).min(4);
@@ -80,39 +103,9 @@ pub fn conv_transpose1d_s8(
                 }
                 p.finish();
             }
-            for o in 0..c_out {
-                gather_row(w, spec, o, r, n_taps, row);
-                let b = bias.get(o);
-                let a = dot_1x4_groups_words(row, quad, row.len(), [b; 4]);
-                for (l, &t) in ts.iter().enumerate().take(n) {
-                    acc[o * len_out + t] = a[l];
-                }
-            }
+            rows_times_columns(phase, c_out, k, |o| bias.get(o), quad, ts, n, len_out, acc);
             j0 += 4;
         }
-    }
-}
-
-/// Weights `(i, tap)` of output channel `o` and phase `r`, four bytes a word, zero-filled.
-fn gather_row(w: &[u8], spec: Conv1dSpec, o: usize, r: usize, n_taps: usize, out: &mut [i32]) {
-    let (c_out, kernel, stride) = (spec.c_out, spec.kernel, spec.stride);
-    let mut bytes = [0u8; 4];
-    let (mut n, mut word) = (0, 0);
-    for i in 0..spec.c_in {
-        let base = (i * c_out + o) * kernel + r;
-        for tap in 0..n_taps {
-            bytes[n] = w[base + tap * stride];
-            n += 1;
-            if n == 4 {
-                out[word] = i32::from_le_bytes(bytes);
-                word += 1;
-                n = 0;
-            }
-        }
-    }
-    if n > 0 {
-        bytes[n..].fill(0);
-        out[word] = i32::from_le_bytes(bytes);
     }
 }
 
@@ -145,8 +138,19 @@ mod tests {
         b: I32Slice<'_>,
         acc: &mut [i32],
     ) {
-        let mut scratch = vec![0i32; conv_transpose1d_s8_scratch_len(spec, len)];
-        conv_transpose1d_s8(spec, x, len, zp, w, b, acc, &mut scratch);
+        let mut scratch = vec![0i32; conv_transpose1d_s8_scratch_len(spec)];
+        let mut by_phase = vec![0u8; w.len()];
+        transposed_weights_by_phase(spec, w.as_bytes(), &mut by_phase);
+        conv_transpose1d_s8(
+            spec,
+            x,
+            len,
+            zp,
+            I8Slice::new(&by_phase),
+            b,
+            acc,
+            &mut scratch,
+        );
     }
 
     proptest! {

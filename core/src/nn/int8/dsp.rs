@@ -74,21 +74,37 @@ pub fn dot_1x4_groups(row: &[u8], quad: &[i32], groups: usize, acc: [i32; 4]) ->
     }
 }
 
-/// [`dot_1x4_groups`] for a row held as words of four weight bytes each (little-endian: the
-/// word a load of those four bytes gives), such as weights gathered into scratch.
+/// `acc + [r0 . c, r1 . c]` over `groups` groups of four: two int8 rows of `4 groups` bytes
+/// against one packed column of `2 groups` words (the Linear layers: on Arm 2 LDR, 4 SXTB16,
+/// one LDRD and 4 SMLAD per eight MACs).
 #[inline(always)]
-pub fn dot_1x4_groups_words(row: &[i32], quad: &[i32], groups: usize, acc: [i32; 4]) -> [i32; 4] {
-    let (row, quad) = (&row[..groups], &quad[..8 * groups]);
+pub fn dot_2x1_groups(r0: &[u8], r1: &[u8], col: &[i32], groups: usize, acc: [i32; 2]) -> [i32; 2] {
+    let (r0, r1, col) = (&r0[..4 * groups], &r1[..4 * groups], &col[..2 * groups]);
     if groups == 0 {
         return acc;
     }
     #[cfg(crossway_dsp)]
     {
-        arm::dot_1x4_words(row, quad, acc)
+        arm::dot_2x1(r0, r1, col, acc)
     }
     #[cfg(not(crossway_dsp))]
     {
-        portable::dot_1x4(row.iter().map(|&w| w as u32), quad, acc)
+        let word = |w: &[u8]| u32::from_le_bytes([w[0], w[1], w[2], w[3]]);
+        let mut a = acc;
+        for ((w0, w1), x) in r0
+            .chunks_exact(4)
+            .zip(r1.chunks_exact(4))
+            .zip(col.chunks_exact(2))
+        {
+            for (a, w) in a.iter_mut().zip([word(w0), word(w1)]) {
+                *a = smlad(
+                    sxtb16_ror8(w),
+                    x[1] as u32,
+                    smlad(sxtb16(w), x[0] as u32, *a),
+                );
+            }
+        }
+        a
     }
 }
 
@@ -132,27 +148,136 @@ mod portable {
 mod arm {
     use core::arch::asm;
 
-    /// [`dot_1x4`] over a byte row of exactly half as many bytes as `quad` has words.
+    /// [`dot_1x4`] over a byte row of exactly half as many bytes as `quad` has words: pairs
+    /// of groups through the unrolled loop, then the odd group.
     #[inline(always)]
     pub fn dot_1x4_bytes(row: &[u8], quad: &[i32], acc: [i32; 4]) -> [i32; 4] {
         assert!(2 * row.len() == quad.len() && quad.len() % 8 == 0 && !quad.is_empty());
-        // SAFETY: the assertion is `dot_1x4`'s contract.
-        unsafe { dot_1x4(row.as_ptr(), quad, acc) }
+        let pairs = quad.len() / 16;
+        let mut a = acc;
+        if pairs > 0 {
+            // SAFETY: `row` has `quad.len() / 2` bytes, so `8 pairs` for the first
+            // `16 pairs` words of `quad`, a positive multiple of 16.
+            a = unsafe { dot_1x4_x2(row.as_ptr(), &quad[..16 * pairs], a) };
+        }
+        if quad.len() % 16 != 0 {
+            let (row, quad) = (&row[8 * pairs..], &quad[16 * pairs..]);
+            // SAFETY: one group left: `row` has 4 bytes, `quad` 8 words.
+            a = unsafe { dot_1x4(row.as_ptr(), quad, a) };
+        }
+        a
     }
 
-    /// [`dot_1x4`] over a row of words (four bytes each), one word for every 8 of `quad`.
+    /// Two rows against one packed column; all three hold `g > 0` groups (checked).
     #[inline(always)]
-    pub fn dot_1x4_words(row: &[i32], quad: &[i32], acc: [i32; 4]) -> [i32; 4] {
-        assert!(8 * row.len() == quad.len() && !quad.is_empty());
-        // SAFETY: the assertion is `dot_1x4`'s contract (`row` has `4 len` bytes).
-        unsafe { dot_1x4(row.as_ptr().cast::<u8>(), quad, acc) }
+    pub fn dot_2x1(r0: &[u8], r1: &[u8], col: &[i32], acc: [i32; 2]) -> [i32; 2] {
+        assert!(r0.len() == r1.len() && 2 * r0.len() == 4 * col.len() && col.len() % 2 == 0);
+        assert!(!col.is_empty());
+        let [mut a0, mut a1] = acc;
+        let end = col.as_ptr_range().end;
+        // SAFETY: the loop reads one word of each row (LDR, unaligned allowed) and two words of
+        // `col` (LDRD, `col` is `[i32]`, word-aligned) per group, until `col`'s end; the
+        // assertions give each row four bytes per group. Registers and flags only; no stores.
+        unsafe {
+            asm!(
+                "2:",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "ldr {w}, [{p0}], #4",
+                "sxtb16 {e}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {e}, {xa}, {a0}",
+                "smlad {a0}, {w}, {xb}, {a0}",
+                "ldr {w}, [{p1}], #4",
+                "sxtb16 {e}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a1}, {e}, {xa}, {a1}",
+                "smlad {a1}, {w}, {xb}, {a1}",
+                "cmp {cp}, {end}",
+                "bne 2b",
+                p0 = inout(reg) r0.as_ptr() => _,
+                p1 = inout(reg) r1.as_ptr() => _,
+                cp = inout(reg) col.as_ptr() => _,
+                end = in(reg) end,
+                a0 = inout(reg) a0,
+                a1 = inout(reg) a1,
+                w = out(reg) _,
+                e = out(reg) _,
+                xa = out(reg) _,
+                xb = out(reg) _,
+                options(nostack, readonly),
+            );
+        }
+        [a0, a1]
+    }
+
+    /// [`dot_1x4`] two groups an iteration.
+    ///
+    /// # Safety
+    /// `row` points to `quad.len() / 2` readable bytes, and `quad.len()` is a positive
+    /// multiple of 16.
+    #[inline(always)]
+    unsafe fn dot_1x4_x2(row: *const u8, quad: &[i32], acc: [i32; 4]) -> [i32; 4] {
+        let [mut a0, mut a1, mut a2, mut a3] = acc;
+        let end = quad.as_ptr_range().end;
+        // SAFETY: as `dot_1x4`, two groups (2 row words, 16 quad words) an iteration; the
+        // caller's contract makes the count of pairs exact.
+        unsafe {
+            asm!(
+                "2:",
+                "ldr {w}, [{wp}], #4",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "sxtb16 {e}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {e}, {xa}, {a0}",
+                "smlad {a0}, {w}, {xb}, {a0}",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "smlad {a1}, {e}, {xa}, {a1}",
+                "smlad {a1}, {w}, {xb}, {a1}",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "smlad {a2}, {e}, {xa}, {a2}",
+                "smlad {a2}, {w}, {xb}, {a2}",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "smlad {a3}, {e}, {xa}, {a3}",
+                "smlad {a3}, {w}, {xb}, {a3}",
+                "ldr {w}, [{wp}], #4",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "sxtb16 {e}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {e}, {xa}, {a0}",
+                "smlad {a0}, {w}, {xb}, {a0}",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "smlad {a1}, {e}, {xa}, {a1}",
+                "smlad {a1}, {w}, {xb}, {a1}",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "smlad {a2}, {e}, {xa}, {a2}",
+                "smlad {a2}, {w}, {xb}, {a2}",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "smlad {a3}, {e}, {xa}, {a3}",
+                "smlad {a3}, {w}, {xb}, {a3}",
+                "cmp {cp}, {end}",
+                "bne 2b",
+                wp = inout(reg) row => _,
+                cp = inout(reg) quad.as_ptr() => _,
+                end = in(reg) end,
+                a0 = inout(reg) a0,
+                a1 = inout(reg) a1,
+                a2 = inout(reg) a2,
+                a3 = inout(reg) a3,
+                w = out(reg) _,
+                e = out(reg) _,
+                xa = out(reg) _,
+                xb = out(reg) _,
+                options(nostack, readonly),
+            );
+        }
+        [a0, a1, a2, a3]
     }
 
     /// # Safety
     /// `row` points to `quad.len() / 2` readable bytes, and `quad.len()` is a positive
     /// multiple of 8.
     #[inline(always)]
-    pub unsafe fn dot_1x4(row: *const u8, quad: &[i32], acc: [i32; 4]) -> [i32; 4] {
+    unsafe fn dot_1x4(row: *const u8, quad: &[i32], acc: [i32; 4]) -> [i32; 4] {
         let [mut a0, mut a1, mut a2, mut a3] = acc;
         let end = quad.as_ptr_range().end;
         // SAFETY: the loop reads `row` one word at a time (LDR; Armv7E-M allows unaligned LDR
@@ -269,10 +394,27 @@ mod tests {
         let row: [u8; 12] = core::array::from_fn(|_| lcg(&mut seed) as u8);
         let quad: [i32; 24] = core::array::from_fn(|_| lcg(&mut seed) as i32);
         let got = dot_1x4_groups(&row, &quad, 3, [1, 2, 3, 4]);
-        let words: [i32; 3] = core::array::from_fn(|g| {
+        let _: [i32; 3] = core::array::from_fn(|g| {
             i32::from_le_bytes([row[4 * g], row[4 * g + 1], row[4 * g + 2], row[4 * g + 3]])
         });
-        assert_eq!(dot_1x4_groups_words(&words, &quad, 3, [1, 2, 3, 4]), got);
+        // The 2x1 loop: rows `row` and its reverse against lane 0 of the quad as a column.
+        let rev: [u8; 12] = core::array::from_fn(|i| row[11 - i]);
+        let col: [i32; 6] = core::array::from_fn(|i| quad[8 * (i / 2) + i % 2]);
+        let two = dot_2x1_groups(&row, &rev, &col, 3, [5, 6]);
+        let dot = |r: &[u8]| -> i64 {
+            (0..12)
+                .map(|i| {
+                    let word = col[2 * (i / 4) + i % 2] as u32;
+                    let half = if i % 4 < 2 {
+                        word as u16
+                    } else {
+                        (word >> 16) as u16
+                    };
+                    r[i] as i8 as i64 * half as i16 as i64
+                })
+                .sum()
+        };
+        assert_eq!(two, [(5 + dot(&row)) as i32, (6 + dot(&rev)) as i32]);
         for (j, g) in got.iter().enumerate() {
             let mut want = [1, 2, 3, 4][j] as i64;
             for (i, &w) in row.iter().enumerate() {

@@ -1,7 +1,8 @@
-//! int8 Linear (the FiLM projections): the input widened once into a packed column, then four
+//! int8 Linear (the FiLM projections): the input widened once into a packed column, then two
 //! weight rows at a time against it (each weight is used once, so the rows are the stream).
 
-use super::mat_mult::{column_words, dot_4x1, pack_column};
+use super::dsp::{dot_2x1_groups, smlad, sxtb16, sxtb16_ror8};
+use super::mat_mult::{column_words, pack_column, tail_word};
 use super::{I32Slice, I8Slice};
 
 /// Words of column scratch [`linear_s8`] needs for `n_in` inputs.
@@ -22,16 +23,27 @@ pub fn linear_s8(
     let n = x.len();
     let col = &mut col[..column_words(n)];
     pack_column(x.iter().map(|&v| v as i32 - zp_x), col, 0, 1);
-    let (w, rows) = (w.as_bytes(), acc.len());
+    let (w, rows, full) = (w.as_bytes(), acc.len(), n / 4);
     let row = |o: usize| &w[o * n..(o + 1) * n];
     let mut o = 0;
     while o < rows {
-        let idx: [usize; 4] = core::array::from_fn(|j| (o + j).min(rows - 1));
-        let a = dot_4x1(idx.map(row), col, idx.map(|r| bias.get(r)));
-        for (j, &r) in idx.iter().enumerate() {
-            acc[r] = a[j];
+        let o1 = (o + 1).min(rows - 1);
+        let (r0, r1) = (row(o), row(o1));
+        let mut a = dot_2x1_groups(r0, r1, col, full, [bias.get(o), bias.get(o1)]);
+        if n % 4 != 0 {
+            let x = &col[2 * full..2 * full + 2];
+            for (a, r) in a.iter_mut().zip([r0, r1]) {
+                let t = tail_word(r);
+                *a = smlad(
+                    sxtb16_ror8(t),
+                    x[1] as u32,
+                    smlad(sxtb16(t), x[0] as u32, *a),
+                );
+            }
         }
-        o += 4;
+        acc[o] = a[0];
+        acc[o1] = a[1];
+        o += 2;
     }
 }
 

@@ -1,7 +1,7 @@
 //! The inner product every int8 kernel with MACs reduces to: int8 weight rows times columns of
 //! `x - zp_x` widened to int16 (im2col). Convolutions take one weight row against four columns
 //! at a time ([`dot_1x4`]: one weight word, widened once, feeds eight SMLADs); Linear layers,
-//! whose weights are used once, take four rows against one column ([`dot_4x1`]).
+//! whose weights are used once, take two rows against one column (`linear`).
 //!
 //! A **packed column** holds `k` values `c[0..k]` (each in -255..=255) padded with zeros to a
 //! multiple of 4, as two words per group of four: `(c[4g], c[4g+2])` and `(c[4g+1], c[4g+3])`
@@ -146,14 +146,9 @@ pub(crate) fn pack_gather_i32(
     }
 }
 
-#[inline(always)]
-fn word(b: &[u8]) -> u32 {
-    u32::from_le_bytes([b[0], b[1], b[2], b[3]])
-}
-
 /// The last `k % 4` bytes of a row as a word, zero-filled.
 #[inline(always)]
-fn tail_word(row: &[u8]) -> u32 {
+pub(crate) fn tail_word(row: &[u8]) -> u32 {
     let rem = row.chunks_exact(4).remainder();
     let mut b = [0u8; 4];
     b[..rem.len()].copy_from_slice(rem);
@@ -177,44 +172,6 @@ pub(crate) fn dot_1x4(r: &[u8], quad: &[i32], acc: [i32; 4]) -> [i32; 4] {
     a
 }
 
-/// `acc + [r0 . c, r1 . c, r2 . c, r3 . c]`: four rows against one packed column (Linear
-/// layers, where a weight is used once).
-#[inline(always)]
-pub(crate) fn dot_4x1(rows: [&[u8]; 4], c: &[i32], acc: [i32; 4]) -> [i32; 4] {
-    let [mut a0, mut a1, mut a2, mut a3] = acc;
-    let k = rows[0].len();
-    let full = k / 4;
-    let [r0, r1, r2, r3] = rows.map(|r| &r[..4 * full]);
-    for ((((w0, w1), w2), w3), x) in r0
-        .chunks_exact(4)
-        .zip(r1.chunks_exact(4))
-        .zip(r2.chunks_exact(4))
-        .zip(r3.chunks_exact(4))
-        .zip(c[..2 * full].chunks_exact(2))
-    {
-        let (w0, w1, w2, w3) = (word(w0), word(w1), word(w2), word(w3));
-        let (x0, x1) = (x[0] as u32, x[1] as u32);
-        a0 = smlad(sxtb16_ror8(w0), x1, smlad(sxtb16(w0), x0, a0));
-        a1 = smlad(sxtb16_ror8(w1), x1, smlad(sxtb16(w1), x0, a1));
-        a2 = smlad(sxtb16_ror8(w2), x1, smlad(sxtb16(w2), x0, a2));
-        a3 = smlad(sxtb16_ror8(w3), x1, smlad(sxtb16(w3), x0, a3));
-    }
-    if k % 4 != 0 {
-        let x = &c[2 * full..2 * full + 2];
-        let mut out = [a0, a1, a2, a3];
-        for (a, r) in out.iter_mut().zip(rows) {
-            let w = tail_word(r);
-            *a = smlad(
-                sxtb16_ror8(w),
-                x[1] as u32,
-                smlad(sxtb16(w), x[0] as u32, *a),
-            );
-        }
-        return out;
-    }
-    [a0, a1, a2, a3]
-}
-
 /// `acc[o * stride + pos[j]] = bias[o] + row_o . column_j` for every output row `o` of `w`
 /// (`rows` rows of `k` bytes) and the first `n` columns (`0 < n <= 4`) of `quad`.
 #[allow(clippy::too_many_arguments)]
@@ -230,13 +187,24 @@ pub(crate) fn rows_times_columns(
     stride: usize,
     acc: &mut [i32],
 ) {
-    let quad = &quad[..quad_words(k)];
-    for (o, row) in w[..rows * k].chunks_exact(k).enumerate() {
-        let b = bias(o);
-        let r = dot_1x4(row, quad, [b; 4]);
+    let groups = k.div_ceil(4);
+    let quad = &quad[..8 * groups];
+    let contiguous = n == 4 && pos[3] == pos[0] + 3;
+    for o in 0..rows {
+        let (start, b) = (o * k, bias(o));
+        // A row followed by another is read on to a whole word: the extra bytes (the next
+        // row's) meet the quad's zero padding, and the tail costs nothing.
+        let r = match w.get(start..start + 4 * groups) {
+            Some(row) => dot_1x4_groups(row, quad, groups, [b; 4]),
+            None => dot_1x4(&w[start..start + k], quad, [b; 4]),
+        };
         let out = &mut acc[o * stride..];
-        for j in 0..n {
-            out[pos[j]] = r[j];
+        if contiguous {
+            out[pos[0]..pos[0] + 4].copy_from_slice(&r);
+        } else {
+            for j in 0..n {
+                out[pos[j]] = r[j];
+            }
         }
     }
 }
@@ -270,21 +238,6 @@ mod tests {
             }
             let got = dot_1x4(&rows[0][..k], &quad[..quad_words(k)], [1, 2, 3, 4]);
             let want: [i32; 4] = core::array::from_fn(|j| 1 + j as i32 + dot(&rows[0], &vals[j]));
-            assert_eq!(got, want, "k {k}");
-            let mut col = [0i32; 12];
-            pack_column(
-                vals[1][..k].iter().copied(),
-                &mut col[..column_words(k)],
-                0,
-                1,
-            );
-            let got = dot_4x1(
-                rows.each_ref().map(|r| &r[..k]),
-                &col[..column_words(k)],
-                [0, -1, 7, 9],
-            );
-            let want: [i32; 4] =
-                core::array::from_fn(|r| [0, -1, 7, 9][r] + dot(&rows[r], &vals[1]));
             assert_eq!(got, want, "k {k}");
         }
     }
