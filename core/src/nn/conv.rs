@@ -54,10 +54,10 @@ pub(crate) fn for_each_tap(
     }
 }
 
-/// Input channels whose padded windows are staged on the stack at once (a few KiB at most).
+/// Input channels whose padded windows are staged on the stack at once (at most 1.5 KiB).
 const CI_CHUNK: usize = 16;
 /// Values per window phase: `T - 1 + ceil(K / S)` for every blocked geometry below.
-const WIN: usize = 16;
+const WIN: usize = 12;
 
 /// `y (c_out, out_len) = conv1d(x (c_in, len_in)) + bias`, or added to `y` when `accumulate`.
 /// Weights `(c_out, c_in, kernel)`.

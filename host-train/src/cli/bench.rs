@@ -53,7 +53,13 @@ fn measure(budget: Duration, mut f: impl FnMut() -> Result<()>) -> Result<(Durat
     Ok((times[times.len() / 2], times.len()))
 }
 
-fn bench_model(label: &str, model: &Model<'_>, seconds: f64, steps: u32) -> Result<()> {
+/// Median forward and DDIM-sample times of one model.
+struct Timings {
+    forward: Duration,
+    sample: Duration,
+}
+
+fn bench_model(label: &str, model: &Model<'_>, seconds: f64, steps: u32) -> Result<Timings> {
     let unet = model.unet()?;
     let schedule = model.schedule()?;
     let u = model.header().unet.clone();
@@ -130,6 +136,76 @@ fn bench_model(label: &str, model: &Model<'_>, seconds: f64, steps: u32) -> Resu
             img.macs()
         );
     }
+    Ok(Timings {
+        forward: fwd,
+        sample: s,
+    })
+}
+
+/// The environment variable naming a Python with torch (or a `--json` result file of
+/// `tests/golden/bench_unet_torch.py`) for the PyTorch comparison of the edge preset.
+const TORCH_ENV: &str = "CROSSWAY_BENCH_TORCH";
+
+/// PyTorch eager's figures for the edge U-Net: read from a JSON file, or measured now by
+/// running the script with the named Python (inheriting this process's CPU affinity).
+fn torch_figures(spec: &str, seconds: f64, steps: u32) -> Result<serde_json::Value> {
+    use anyhow::Context;
+    let text = if spec.ends_with(".json") {
+        std::fs::read_to_string(spec).with_context(|| format!("reading {spec}"))?
+    } else {
+        let script =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/golden/bench_unet_torch.py");
+        let out = std::process::Command::new(spec)
+            .arg(&script)
+            .args([
+                "--json",
+                "--seconds",
+                &seconds.to_string(),
+                "--steps",
+                &steps.to_string(),
+            ])
+            .output()
+            .with_context(|| format!("running {spec} {}", script.display()))?;
+        anyhow::ensure!(
+            out.status.success(),
+            "{} failed: {}",
+            script.display(),
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
+        String::from_utf8(out.stdout)?
+    };
+    let line = text.lines().rev().find(|l| l.trim_start().starts_with('{'));
+    serde_json::from_str(line.context("no JSON object in the PyTorch result")?)
+        .context("parsing the PyTorch result")
+}
+
+/// Prints PyTorch eager's forward and sample times beside ours, with the ratios.
+fn compare_with_torch(ours: &Timings, spec: &str, seconds: f64, steps: u32) -> Result<()> {
+    let t = torch_figures(spec, seconds, steps)?;
+    let num = |k: &str| {
+        t[k].as_f64()
+            .ok_or_else(|| anyhow::anyhow!("the PyTorch result has no number `{k}`"))
+    };
+    let (fwd, smp) = (num("forward_ms")?, num("sample_ms")?);
+    let torch_steps = t["steps"].as_u64().unwrap_or(0);
+    println!(
+        "torch    pytorch eager {} ({} thread{}, {} params): forward {:>10.3} ms, DDIM-{torch_steps} sample {:>10.3} ms",
+        t["torch"].as_str().unwrap_or("?"),
+        t["threads"],
+        if t["threads"] == 1 { "" } else { "s" },
+        t["params"],
+        fwd,
+        smp
+    );
+    let ms = |d: Duration| d.as_secs_f64() * 1e3;
+    println!(
+        "ratio    pytorch / crossway: forward {:.2}x, DDIM-{steps} sample {:.2}x (above 1: crossway is faster)",
+        fwd / ms(ours.forward),
+        smp / ms(ours.sample)
+    );
+    if torch_steps != steps as u64 {
+        println!("         (note: PyTorch's sample ran {torch_steps} steps, ours {steps})");
+    }
     Ok(())
 }
 
@@ -141,13 +217,15 @@ pub fn run(preset: Preset, model: Option<&Path>, seconds: f64, steps: u32) -> Re
     );
     if let Some(p) = model {
         let bytes = read_model(p)?;
-        return bench_model(
+        bench_model(
             &p.display().to_string(),
             &parse_model(p, &bytes)?,
             seconds,
             steps,
-        );
+        )?;
+        return Ok(());
     }
+    let torch = std::env::var(TORCH_ENV).ok().filter(|v| !v.is_empty());
     let presets = match preset {
         Preset::All => vec![Preset::Edge, Preset::Pusht],
         p => vec![p],
@@ -163,7 +241,15 @@ pub fn run(preset: Preset, model: Option<&Path>, seconds: f64, steps: u32) -> Re
         )?;
         drop(tensors);
         let label = format!("{p:?}").to_lowercase();
-        bench_model(&label, &Model::parse(&bytes)?, seconds, steps)?;
+        let ours = bench_model(&label, &Model::parse(&bytes)?, seconds, steps)?;
+        if p == Preset::Edge {
+            match &torch {
+                Some(spec) => compare_with_torch(&ours, spec, seconds, steps)?,
+                None => println!(
+                    "         (set {TORCH_ENV} to a Python with torch to time PyTorch eager on the same U-Net: tests/golden/bench_unet_torch.py)"
+                ),
+            }
+        }
     }
     Ok(())
 }
