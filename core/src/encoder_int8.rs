@@ -11,7 +11,8 @@
 //!
 //! Blob records, in forward order (`q` = an activation's `QParams`):
 //! - the crop: `q`;
-//! - a trunk conv with its norm: `q` of the output, i8 weight `(o, i, k, k)`, i32 bias (0 for
+//! - a trunk conv with its norm: `q` of the output, i8 weight `(o, k, k, i)` (tap-major,
+//!   [`crate::nn::conv2d_weights_tap_major`]), i32 bias (0 for
 //!   bias-free convs), f32 dequantization scale `s_x s_w`, f32 gamma, f32 beta;
 //! - a ResNet block's residual sum: `q`;
 //! - the head: `q` of the keypoint maps, i8 weight `(K, C)`, i32 bias, i32 multiplier, i32
@@ -22,12 +23,12 @@ use crate::encoder::{encode_image, image_act_scratch_len, EncoderKernels};
 use crate::error::{check_consumed, check_len as check, check_scratch, Error};
 use crate::nn::{
     self, conv2d_s8, conv2d_s8_scratch_len, group_norm_acc, max_pool_3s2, requantize_channels,
-    spatial_softmax_s8, F32Slice,
+    spatial_softmax_s8, F32Slice, NormAct,
 };
 use crate::normalizer::Normalizer;
 use crate::params::for_each_trunk_conv;
 use crate::profile::{Op, Profiler};
-use crate::quant::QParams;
+use crate::quant::{CodeMap, QParams};
 use crate::unet_int8::{Blob, Q_LEN, TABLE_LEN};
 
 /// Bytes of the int8 image-encoder blob for `img` (the layout in the module docs).
@@ -52,9 +53,9 @@ fn accumulators_len(img: &ImageEncoderConfig) -> usize {
     img.max_activation_len().max(img.keypoints as usize * s * s)
 }
 
-/// Words of im2col columns: the most any conv (trunk or keypoint 1x1) asks for.
+/// Words of im2col scratch: the most any conv (trunk or keypoint 1x1) asks for.
 fn columns_len(img: &ImageEncoderConfig) -> usize {
-    let (c, _) = img.trunk_output();
+    let (c, side) = img.trunk_output();
     let keypoints = Conv2dGeom {
         c_in: c,
         c_out: img.keypoints as usize,
@@ -62,9 +63,9 @@ fn columns_len(img: &ImageEncoderConfig) -> usize {
         stride: 1,
         padding: 0,
     };
-    let mut m = conv2d_s8_scratch_len(keypoints);
-    for_each_trunk_conv(img, &mut |_, g, _| {
-        m = m.max(conv2d_s8_scratch_len(g));
+    let mut m = conv2d_s8_scratch_len(keypoints, side);
+    for_each_trunk_conv(img, &mut |_, g, size_in| {
+        m = m.max(conv2d_s8_scratch_len(g, size_in));
         Ok::<(), ()>(())
     })
     .ok();
@@ -162,33 +163,12 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
         self.prof.begin();
         let groups = g.c_out / TRUNK_GROUP_CHANNELS as usize;
         let y = &mut y[..n];
-        if relu {
-            group_norm_acc(
-                acc,
-                scale,
-                g.c_out,
-                plane,
-                groups,
-                gamma,
-                beta,
-                nn::relu,
-                out,
-                y,
-            );
+        let act = if relu {
+            NormAct::Relu
         } else {
-            group_norm_acc(
-                acc,
-                scale,
-                g.c_out,
-                plane,
-                groups,
-                gamma,
-                beta,
-                |v| v,
-                out,
-                y,
-            );
-        }
+            NormAct::Identity
+        };
+        group_norm_acc(acc, scale, g.c_out, plane, groups, gamma, beta, act, out, y);
         self.prof.end(Op::GroupNorm, 0);
         Ok(out)
     }
@@ -217,8 +197,12 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
     ) -> Result<QParams, Error> {
         let out = self.blob.q()?;
         self.prof.begin();
+        let (zy, zs) = (yq.zero_point as f32, sq.zero_point as f32);
+        let my = CodeMap::new(yq.scale, -zy * yq.scale - zs * sq.scale, out);
+        let ms = CodeMap::new(sq.scale, 0.0, out);
+        let floor = out.zero_point.clamp(-128, 127) as i8;
         for (v, &s) in y[..n].iter_mut().zip(&shortcut[..n]) {
-            *v = out.quantize((yq.dequantize(*v) + sq.dequantize(s)).max(0.0));
+            *v = my.code2(*v as f32, &ms, s as f32).max(floor);
         }
         self.prof.end(Op::Residual, 0);
         Ok(out)

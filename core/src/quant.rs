@@ -46,6 +46,52 @@ impl QParams {
     }
 }
 
+/// A real affine map quantized to int8 codes, folded for the per-element loops of the int8
+/// graphs (GroupNorm's output, FiLM, residual sums, concatenation): `to_code(x)` is
+/// `clamp(floor(x * a + b))` with `a = scale / s_out` and `b` holding `offset / s_out`, the
+/// output zero point, the half for rounding and an offset that keeps every sum the clamp can
+/// reach positive, so the truncating conversion is a floor. One multiply, one add, one
+/// conversion a value, where [`QParams::quantize`] divides and rounds; the two agree but for
+/// values within about `3e-5` codes of a half (which this rounds up, `quantize` away from 0).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CodeMap {
+    a: f32,
+    b: f32,
+}
+
+/// Keeps `x * a + b` positive for every result above the clamp's floor of -128.
+const CODE_OFFSET: i32 = 384;
+
+impl CodeMap {
+    /// The map of `x` to `out`'s code of `x * scale + offset`.
+    #[inline]
+    pub fn new(scale: f32, offset: f32, out: QParams) -> Self {
+        let inv = 1.0 / out.scale;
+        CodeMap {
+            a: scale * inv,
+            b: offset * inv + (out.zero_point + CODE_OFFSET) as f32 + 0.5,
+        }
+    }
+
+    /// The code of `x`.
+    #[inline(always)]
+    pub fn code(&self, x: f32) -> i8 {
+        self.code_of_sum(x * self.a + self.b)
+    }
+
+    /// The code of `x * a + b + y * other.a` for a second input on its own scale (residual
+    /// sums), `other` made with offset 0 and the same output.
+    #[inline(always)]
+    pub fn code2(&self, x: f32, other: &CodeMap, y: f32) -> i8 {
+        self.code_of_sum(x * self.a + self.b + y * other.a)
+    }
+
+    #[inline(always)]
+    fn code_of_sum(&self, s: f32) -> i8 {
+        ((s as i32) - CODE_OFFSET).clamp(-128, 127) as i8
+    }
+}
+
 /// `libm::roundf(x) as i32` (half away from zero, saturating, NaN to 0) in a few FPU
 /// instructions instead of roundf's bit manipulation: the truncation `t` is exact, and so is
 /// `x - t` (for `|x| < 2^23` it is the fraction; above, `x` is an integer and it is 0).
@@ -136,6 +182,36 @@ pub fn lookup_table(inq: QParams, outq: QParams, f: impl Fn(f32) -> f32) -> [i8;
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The folded map gives `quantize`'s code but within 3e-5 codes of a half, where it may be
+    /// one above (rounding half up); it clamps like `quantize`.
+    #[test]
+    fn code_maps_quantize_the_affine_map() {
+        let out = QParams::from_range(-3.0, 5.0);
+        let (scale, offset) = (0.0137f32, -0.41f32);
+        let m = CodeMap::new(scale, offset, out);
+        for x in -2000..2000 {
+            let x = x as f32 * 0.37;
+            let real = x * scale + offset;
+            let (got, want) = (m.code(x) as i32, out.quantize(real) as i32);
+            let frac = (real / out.scale).abs().fract();
+            if (frac - 0.5).abs() > 1e-4 {
+                assert_eq!(got, want, "x {x}");
+            } else {
+                assert!((got - want).abs() <= 1, "x {x}");
+            }
+        }
+        let (a, b) = (CodeMap::new(0.01, 0.2, out), CodeMap::new(0.03, 0.0, out));
+        for (x, y) in [
+            (10.0f32, -7.0f32),
+            (-90.0, 33.0),
+            (250.0, 250.0),
+            (-255.0, -255.0),
+        ] {
+            let want = out.quantize(x * 0.01 + 0.2 + y * 0.03) as i32;
+            assert!((a.code2(x, &b, y) as i32 - want).abs() <= 1);
+        }
+    }
 
     /// The fast rounding equals `libm::roundf(x) as i32` on every f32 in a sweep of bit
     /// patterns (every 97th, so every exponent and both signs), the halves, and the specials.

@@ -20,11 +20,13 @@
 //! `q` = an activation's `QParams`: f32 scale, i32 zero point):
 //! - step Linear (x2): f32 weight, f32 bias;
 //! - sample: `q`;
-//! - conv block: `q` of the GroupNorm output, `q` of the block output, i8 weight `(o, i, k)`,
+//! - conv block: `q` of the GroupNorm output, `q` of the block output, i8 weight `(o, k, i)`
+//!   (tap-major, [`crate::nn::conv1d_weights_tap_major`]; so the downsample's too),
 //!   i32 bias, f32 dequantization scale per channel (`s_x s_w`), f32 gamma, f32 beta, i8 Mish
 //!   table [256];
 //! - FiLM: `q` of the condition, `q` of the output, i8 weight, i32 bias, f32 scale;
-//! - residual: `q` of the sum, then (only when channels change) i8 weight, i32 bias, f32 scale;
+//! - residual: `q` of the sum, then (only when channels change) i8 weight `(o, i)`, i32 bias,
+//!   f32 scale;
 //! - resample: `q` of the output, i8 weight (the upsampling's by output phase, see
 //!   [`crate::nn::transposed_weights_by_phase`]), i32 bias, i32 multiplier, i32 shift per
 //!   channel;
@@ -36,11 +38,11 @@ use crate::error::{check_scratch, Error};
 use crate::nn::{
     self, apply_table, conv1d_s8, conv1d_s8_scratch_len, conv_transpose1d_s8,
     conv_transpose1d_s8_scratch_len, dequantize_channels, group_norm_acc, linear_s8,
-    linear_s8_scratch_len, requantize_channels, Conv1dSpec, F32Slice, I32Slice, I8Slice,
+    linear_s8_scratch_len, requantize_channels, Conv1dSpec, F32Slice, I32Slice, I8Slice, NormAct,
 };
 use crate::params::{for_each_unet_layer, Layer, Stage};
 use crate::profile::{Op, Profiler};
-use crate::quant::QParams;
+use crate::quant::{CodeMap, QParams};
 use crate::unet::{forward, resample_spec, UnetKernels};
 
 /// Bytes of one stored `QParams`.
@@ -180,6 +182,9 @@ pub struct Int8Kernels<'a, 's> {
     blob: Blob<'a>,
     s: Int8Scratch<'s>,
     prof: &'s mut dyn Profiler,
+    /// The encoding `s.cond` holds the condition in, this forward pass (every FiLM layer
+    /// reads the same condition, and calibration gives them the same range).
+    cond_q: Option<QParams>,
 }
 
 impl<'a, 's> Int8Kernels<'a, 's> {
@@ -192,6 +197,7 @@ impl<'a, 's> Int8Kernels<'a, 's> {
             },
             s: scratch,
             prof,
+            cond_q: None,
         }
     }
     /// Blob bytes the last forward pass left unread (0 after a complete pass).
@@ -212,6 +218,7 @@ impl UnetKernels for Int8Kernels<'_, '_> {
 
     fn rewind(&mut self) {
         self.blob.pos = 0;
+        self.cond_q = None;
     }
 
     fn step_linear(&mut self, x: &[f32], y: &mut [f32]) -> Result<(), Error> {
@@ -280,7 +287,18 @@ impl UnetKernels for Int8Kernels<'_, '_> {
         self.prof.end(class, (n * c_in * kernel) as u64);
         self.prof.begin();
         let y = &mut y[..n];
-        group_norm_acc(acc, scale, c_out, len, groups, gamma, beta, |v| v, pre, y);
+        group_norm_acc(
+            acc,
+            scale,
+            c_out,
+            len,
+            groups,
+            gamma,
+            beta,
+            NormAct::Identity,
+            pre,
+            y,
+        );
         apply_table(y, table);
         self.prof.end(Op::GroupNorm, 0);
         Ok(out)
@@ -304,7 +322,10 @@ impl UnetKernels for Int8Kernels<'_, '_> {
         let scale = self.blob.f32s(n)?;
         let cond = &mut self.s.cond[..mish_cond.len()];
         self.prof.begin();
-        quantize_into(cq, mish_cond, cond);
+        if self.cond_q != Some(cq) {
+            quantize_into(cq, mish_cond, cond);
+            self.cond_q = Some(cq);
+        }
         let acc = &mut self.s.acc[..n];
         linear_s8(cond, cq.zero_point, w, bias, acc, self.s.cols);
         self.prof.end(Op::Linear, (n * mish_cond.len()) as u64);
@@ -317,8 +338,9 @@ impl UnetKernels for Int8Kernels<'_, '_> {
             } else {
                 (1.0, film[c])
             };
+            let map = CodeMap::new(s * hq.scale, b - s * hq.scale * hq.zero_point as f32, out);
             for v in row {
-                *v = out.quantize(s * hq.dequantize(*v) + b);
+                *v = map.code(*v as f32);
             }
         }
         self.prof.end(Op::Film, 0);
@@ -340,8 +362,11 @@ impl UnetKernels for Int8Kernels<'_, '_> {
         let y = &mut y[..n];
         if c_in == c_out {
             self.prof.begin();
+            let (zy, zx) = (yq.zero_point as f32, xq.zero_point as f32);
+            let my = CodeMap::new(yq.scale, -zy * yq.scale - zx * xq.scale, out);
+            let mx = CodeMap::new(xq.scale, 0.0, out);
             for (yv, &xv) in y.iter_mut().zip(&x[..n]) {
-                *yv = out.quantize(yq.dequantize(*yv) + xq.dequantize(xv));
+                *yv = my.code2(*yv as f32, &mx, xv as f32);
             }
             self.prof.end(Op::Residual, 0);
             return Ok(out);
@@ -370,8 +395,16 @@ impl UnetKernels for Int8Kernels<'_, '_> {
         );
         self.prof.end(Op::Conv1x1, (n * c_in) as u64);
         self.prof.begin();
-        for (i, (yv, &a)) in y.iter_mut().zip(acc.iter()).enumerate() {
-            *yv = out.quantize(yq.dequantize(*yv) + a as f32 * scale.get(i / len));
+        let my = CodeMap::new(yq.scale, -(yq.zero_point as f32) * yq.scale, out);
+        for (c, (yr, ar)) in y
+            .chunks_exact_mut(len)
+            .zip(acc.chunks_exact(len))
+            .enumerate()
+        {
+            let ma = CodeMap::new(scale.get(c), 0.0, out);
+            for (yv, &a) in yr.iter_mut().zip(ar) {
+                *yv = my.code2(*yv as f32, &ma, a as f32);
+            }
         }
         self.prof.end(Op::Residual, 0);
         Ok(out)
@@ -452,11 +485,13 @@ impl UnetKernels for Int8Kernels<'_, '_> {
         let out = self.blob.q()?;
         self.prof.begin();
         let (head, tail) = x.split_at_mut(n);
+        let map = |q: QParams| CodeMap::new(q.scale, -(q.zero_point as f32) * q.scale, out);
+        let (mx, ms) = (map(xq), map(skipq));
         for v in head.iter_mut() {
-            *v = out.quantize(xq.dequantize(*v));
+            *v = mx.code(*v as f32);
         }
         for (v, &s) in tail[..n].iter_mut().zip(skip) {
-            *v = out.quantize(skipq.dequantize(s));
+            *v = ms.code(s as f32);
         }
         self.prof.end(Op::Concat, 0);
         Ok(out)

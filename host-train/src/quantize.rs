@@ -10,7 +10,10 @@
 use anyhow::{ensure, Result};
 use crossway_core::config::UnetConfig;
 use crossway_core::model_file::Model;
-use crossway_core::nn::{mish, transposed_weights_by_phase, F32Slice};
+use crossway_core::nn::{
+    conv1d_weights_tap_major, conv2d_weights_tap_major, mish, transposed_weights_by_phase,
+    Conv1dSpec, F32Slice,
+};
 use crossway_core::quant::{lookup_table, quantize_multiplier, QParams};
 use crossway_core::rng::GaussianRng;
 use crossway_core::sampler::{sample, sampler_scratch_len, Denoiser, SamplerConfig};
@@ -198,10 +201,23 @@ fn quantize_weights(
 }
 
 impl Emitter<'_> {
-    /// A layer whose accumulators are dequantized (`s_x s_w`) rather than requantized.
-    fn dequantized(&mut self, w: F32Slice<'_>, b: F32Slice<'_>, x: QParams, rows: usize) {
+    /// A layer whose accumulators are dequantized (`s_x s_w`) rather than requantized; a
+    /// convolution's (`conv`) weights are stored tap-major, as the int8 kernel reads them.
+    fn dequantized(
+        &mut self,
+        w: F32Slice<'_>,
+        b: F32Slice<'_>,
+        x: QParams,
+        rows: usize,
+        conv: Option<Conv1dSpec>,
+    ) {
         let per = w.len() / rows;
-        let (q, sw) = quantize_weights(w, rows, per, |o, j| o * per + j);
+        let (mut q, sw) = quantize_weights(w, rows, per, |o, j| o * per + j);
+        if let Some(spec) = conv {
+            let mut tap_major = vec![0u8; q.len()];
+            conv1d_weights_tap_major(spec, &q, &mut tap_major);
+            q = tap_major;
+        }
         self.out.extend_from_slice(&q);
         put_i32s(
             &mut self.out,
@@ -249,7 +265,7 @@ impl SiteObserver for Emitter<'_> {
                 let (pre, yq) = (cal.q(self.pre), cal.q(id));
                 put_q(&mut self.out, pre);
                 put_q(&mut self.out, yq);
-                self.dequantized(w, b, cal.q(input), spec.c_out);
+                self.dequantized(w, b, cal.q(input), spec.c_out, Some(spec));
                 put_f32s(&mut self.out, gamma.iter().chain(beta.iter()));
                 let table = lookup_table(pre, yq, mish);
                 self.out.extend(table.iter().map(|&v| v as u8));
@@ -266,14 +282,14 @@ impl SiteObserver for Emitter<'_> {
                 let id = self.ids.id(out);
                 put_q(&mut self.out, cal.q(cid));
                 put_q(&mut self.out, cal.q(id));
-                self.dequantized(w, b, cal.q(cid), b.len());
+                self.dequantized(w, b, cal.q(cid), b.len(), None);
                 id
             }
             Site::Residual { x, conv, out, .. } => {
                 let id = self.ids.id(out);
                 put_q(&mut self.out, cal.q(id));
                 if let Some((w, b)) = conv {
-                    self.dequantized(w, b, cal.q(x), b.len());
+                    self.dequantized(w, b, cal.q(x), b.len(), None);
                 }
                 id
             }
@@ -298,7 +314,10 @@ impl SiteObserver for Emitter<'_> {
                     transposed_weights_by_phase(spec, &q, &mut by_phase);
                     (by_phase, sw)
                 } else {
-                    quantize_weights(w, c, c * k, |o, j| o * c * k + j)
+                    let (q, sw) = quantize_weights(w, c, c * k, |o, j| o * c * k + j);
+                    let mut tap_major = vec![0u8; q.len()];
+                    conv1d_weights_tap_major(spec, &q, &mut tap_major);
+                    (tap_major, sw)
                 };
                 self.out.extend_from_slice(&q);
                 put_i32s(
@@ -319,7 +338,7 @@ impl SiteObserver for Emitter<'_> {
                 id
             }
             Site::Output { input, w, b } => {
-                self.dequantized(w, b, cal.q(input), b.len());
+                self.dequantized(w, b, cal.q(input), b.len(), None);
                 0
             }
         }
@@ -647,7 +666,10 @@ impl EncoderObserver for EncoderEmitter<'_> {
                 let xq = cal.q(input);
                 let per = geom.c_in * geom.kernel * geom.kernel;
                 let (q, sw) = quantize_weights(w, geom.c_out, per, |o, j| o * per + j);
-                self.out.extend_from_slice(&q);
+                // The int8 kernel reads trunk weights tap-major.
+                let mut tap_major = vec![0u8; q.len()];
+                conv2d_weights_tap_major(geom, &q, &mut tap_major);
+                self.out.extend_from_slice(&tap_major);
                 let bias = |o: usize| b.map_or(0.0, |b| b.get(o));
                 put_i32s(
                     &mut self.out,

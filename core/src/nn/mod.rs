@@ -14,10 +14,11 @@ pub use activation::{mish, mish_in_place};
 pub use conv::{conv1d, conv_transpose1d, Conv1dSpec};
 pub use conv2d::{conv2d, max_pool_3s2, spatial_softmax};
 pub use int8::{
-    apply_table, column_words, conv1d_s8, conv1d_s8_scratch_len, conv2d_s8, conv2d_s8_scratch_len,
-    conv_transpose1d_s8, conv_transpose1d_s8_scratch_len, dequantize_channels, dsp, group_norm_acc,
-    linear_s8, linear_s8_scratch_len, requantize_channels, spatial_softmax_s8,
-    transposed_weights_by_phase, I32Slice, I8Slice,
+    apply_table, column_words, conv1d_s8, conv1d_s8_scratch_len, conv1d_weights_tap_major,
+    conv2d_s8, conv2d_s8_scratch_len, conv2d_weights_tap_major, conv_transpose1d_s8,
+    conv_transpose1d_s8_scratch_len, dequantize_channels, dsp, group_norm_acc, linear_s8,
+    linear_s8_scratch_len, requantize_channels, spatial_softmax_s8, transposed_weights_by_phase,
+    I32Slice, I8Slice, NormAct,
 };
 pub use linear::linear;
 pub use norm::{group_norm_act, group_norm_mish, relu};

@@ -1,21 +1,43 @@
 //! int8 1-D convolution (the U-Net's k5 block convs, 1x1 residuals, the stride-2 downsample and
-//! the output conv): the input once as `x - zp_x` in int32 with its zero padding written out,
-//! then for each four output positions an im2col quad gathered through a tap-offset table and
-//! every weight row against it.
+//! the output conv).
+//!
+//! **Weight layout (model format 4): tap-major**, `(c_out, kernel, c_in)`
+//! ([`conv1d_weights_tap_major`]), so the im2col column of an output position is the input
+//! window `x[.., s..s + kernel]` read time-major. The input is first written once as `x - zp_x`
+//! with its zero padding: when `c_in` is a multiple of 4, time-major and already packed
+//! (`mat_mult` docs), so each column is a plain copy of `kernel c_in / 2` words; otherwise
+//! channel-major in int32, gathered through a tap-offset table. Then every weight row against
+//! each quad of four output positions.
 
 use super::mat_mult::{pack_gather_i32, quad_words, rows_times_columns};
 use super::{I32Slice, I8Slice};
+use crate::nn::dsp::pack16;
 use crate::nn::Conv1dSpec;
 
+/// Reorders conv1d weights from PyTorch's `(c_out, c_in, kernel)` (`src`) into the tap-major
+/// `(c_out, kernel, c_in)` the int8 kernel reads (`dst`, the same length): the one definition
+/// of that layout, used by the exporter and the tests.
+pub fn conv1d_weights_tap_major<T: Copy>(spec: Conv1dSpec, src: &[T], dst: &mut [T]) {
+    let (c_in, kernel) = (spec.c_in, spec.kernel);
+    for o in 0..spec.c_out {
+        for kk in 0..kernel {
+            for i in 0..c_in {
+                dst[(o * kernel + kk) * c_in + i] = src[(o * c_in + i) * kernel + kk];
+            }
+        }
+    }
+}
+
 /// Words of scratch [`conv1d_s8`] needs for inputs of length `len_in`: a quad of
-/// `c_in * kernel` values, the layer's tap offsets and the padded input.
+/// `c_in * kernel` values and the padded input (with, for `c_in` not a multiple of 4, the
+/// layer's tap offsets).
 pub const fn conv1d_s8_scratch_len(spec: Conv1dSpec, len_in: usize) -> usize {
     let k = spec.c_in * spec.kernel;
     quad_words(k) + k + spec.c_in * (len_in + 2 * spec.padding)
 }
 
-/// `acc (c_out, out_len) = bias + conv1d(x - zp_x)`, weights `(c_out, c_in, kernel)` int8;
-/// `cols` holds [`conv1d_s8_scratch_len`] words.
+/// `acc (c_out, out_len) = bias + conv1d(x - zp_x)`, weights tap-major
+/// ([`conv1d_weights_tap_major`]) int8; `cols` holds [`conv1d_s8_scratch_len`] words.
 #[allow(clippy::too_many_arguments)]
 pub fn conv1d_s8(
     spec: Conv1dSpec,
@@ -37,25 +59,56 @@ pub fn conv1d_s8(
     let len_out = spec.out_len(len_in);
     let (k, lp) = (c_in * kernel, len_in + 2 * padding);
     let (quad, rest) = cols[..conv1d_s8_scratch_len(spec, len_in)].split_at_mut(quad_words(k));
-    let (offsets, padded) = rest.split_at_mut(k);
-    for (row, xi) in padded.chunks_exact_mut(lp).zip(x.chunks_exact(len_in)) {
-        let (head, tail) = row.split_at_mut(padding);
-        head.fill(0);
-        let (body, tail) = tail.split_at_mut(len_in);
-        for (p, &v) in body.iter_mut().zip(xi) {
-            *p = v as i32 - zp_x;
-        }
-        tail.fill(0);
-    }
-    for (j, o) in offsets.iter_mut().enumerate() {
-        *o = ((j / kernel) * lp + j % kernel) as i32;
-    }
+    let x = &x[..c_in * len_in];
     let w = &w.as_bytes()[..spec.c_out * k];
+    let packed = c_in % 4 == 0;
+    let (offsets, padded) = rest.split_at_mut(if packed { 0 } else { k });
+    if packed {
+        // Time-major, two words per four channels: the column of output `t` is the words
+        // `t stride c_in / 2 ..` of length `kernel c_in / 2`, already in packed order.
+        let step = c_in / 2;
+        let padded = &mut padded[..lp * step];
+        for (s, words) in padded.chunks_exact_mut(step).enumerate() {
+            match (s.checked_sub(padding)).filter(|&s| s < len_in) {
+                Some(s) => {
+                    let v = |i: usize| x[i * len_in + s] as i32 - zp_x;
+                    for (g, w) in words.chunks_exact_mut(2).enumerate() {
+                        let i = 4 * g;
+                        w[0] = pack16(v(i), v(i + 2)) as i32;
+                        w[1] = pack16(v(i + 1), v(i + 3)) as i32;
+                    }
+                }
+                None => words.fill(0),
+            }
+        }
+    } else {
+        for (row, xi) in padded.chunks_exact_mut(lp).zip(x.chunks_exact(len_in)) {
+            let (head, tail) = row.split_at_mut(padding);
+            head.fill(0);
+            let (body, tail) = tail.split_at_mut(len_in);
+            for (p, &v) in body.iter_mut().zip(xi) {
+                *p = v as i32 - zp_x;
+            }
+            tail.fill(0);
+        }
+        for (j, o) in offsets.iter_mut().enumerate() {
+            *o = ((j % c_in) * lp + j / c_in) as i32;
+        }
+    }
     let mut t = 0;
     while t < len_out {
         let n = (len_out - t).min(4);
         for lane in 0..n {
-            pack_gather_i32(padded, (t + lane) * stride, offsets, quad, lane);
+            let s0 = (t + lane) * stride;
+            if packed {
+                let src = &padded[s0 * c_in / 2..(s0 + kernel) * c_in / 2];
+                for (dst, src) in quad.chunks_exact_mut(8).zip(src.chunks_exact(2)) {
+                    dst[2 * lane] = src[0];
+                    dst[2 * lane + 1] = src[1];
+                }
+            } else {
+                pack_gather_i32(padded, s0, offsets, quad, lane);
+            }
         }
         let pos = [t, t + 1, t + 2, t + 3];
         rows_times_columns(
@@ -105,7 +158,18 @@ mod tests {
         acc: &mut [i32],
     ) {
         let mut cols = vec![0i32; conv1d_s8_scratch_len(spec, len)];
-        conv1d_s8(spec, x, len, zp, w, b, acc, &mut cols);
+        let mut tap_major = vec![0u8; w.len()];
+        conv1d_weights_tap_major(spec, w.as_bytes(), &mut tap_major);
+        conv1d_s8(
+            spec,
+            x,
+            len,
+            zp,
+            I8Slice::new(&tap_major),
+            b,
+            acc,
+            &mut cols,
+        );
     }
 
     /// Direct definition, written independently of the kernels: every output position sums
@@ -144,7 +208,7 @@ mod tests {
         /// lengths 1 to 32, the U-Net's kernels and strides, every padding up to the kernel's.
         #[test]
         fn fast_conv1d_equals_the_direct_kernel(
-            c_in in 1usize..12, c_out in 1usize..10, kernel in prop::sample::select(vec![1usize, 2, 3, 5]),
+            c_in in 1usize..14, c_out in 1usize..10, kernel in prop::sample::select(vec![1usize, 2, 3, 5]),
             stride in 1usize..3, pad in 0usize..3, len in 1usize..33, zp in -128i32..128, seed in any::<u32>(),
         ) {
             let padding = pad.min(kernel - 1);

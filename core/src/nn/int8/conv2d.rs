@@ -1,18 +1,45 @@
-//! int8 2-D convolution on square maps (the encoder's trunk: 3x3 stride 1 and 2, 1x1): im2col
-//! of two output pixels, then every weight row against them.
+//! int8 2-D convolution on square maps (the encoder's trunk: 3x3 stride 1 and 2, 1x1).
+//!
+//! **Weight layout (model format 4): tap-major**, `(c_out, k, k, c_in)`
+//! ([`conv2d_weights_tap_major`]), so a pixel's im2col column is `k` runs of `k c_in` values,
+//! one per kernel row, each contiguous in a channel-last copy of the input. When `c_in` is a
+//! multiple of 4, the `k` input rows under each output row are written once, channel-last,
+//! padded and packed (`mat_mult` docs), and each column is copied out of that band; otherwise
+//! (the 3-channel first conv) columns are gathered through a tap-offset table. Then every
+//! weight row against each quad of four pixels of the output row.
 
 use super::mat_mult::{pack_gather, quad_words, rows_times_columns, Packer};
 use super::{I32Slice, I8Slice};
 use crate::config::Conv2dGeom;
+use crate::nn::dsp::pack16;
 
-/// Words of column scratch [`conv2d_s8`] needs: a quad of `c_in k k` values and the layer's
-/// tap offsets.
-pub const fn conv2d_s8_scratch_len(g: Conv2dGeom) -> usize {
-    quad_words(g.c_in * g.kernel * g.kernel) + g.c_in * g.kernel * g.kernel
+/// Reorders conv2d weights from PyTorch's `(c_out, c_in, k, k)` (`src`) into the tap-major
+/// `(c_out, k, k, c_in)` the int8 kernel reads (`dst`, the same length): the one definition of
+/// that layout, used by the exporter and the tests.
+pub fn conv2d_weights_tap_major<T: Copy>(g: Conv2dGeom, src: &[T], dst: &mut [T]) {
+    let (c_in, k) = (g.c_in, g.kernel);
+    for o in 0..g.c_out {
+        for ky in 0..k {
+            for kx in 0..k {
+                for i in 0..c_in {
+                    dst[((o * k + ky) * k + kx) * c_in + i] =
+                        src[((o * c_in + i) * k + ky) * k + kx];
+                }
+            }
+        }
+    }
 }
 
-/// `acc (c_out, s_out, s_out) = bias + conv2d(x - zp_x)` on square maps, weights
-/// `(c_out, c_in, k, k)` int8; `cols` holds [`conv2d_s8_scratch_len`] words.
+/// Words of scratch [`conv2d_s8`] needs on inputs of side `s_in`: a quad of `c_in k k` values
+/// and the packed band of input rows (or, for `c_in` not a multiple of 4, the tap offsets).
+pub const fn conv2d_s8_scratch_len(g: Conv2dGeom, s_in: usize) -> usize {
+    let k = g.c_in * g.kernel * g.kernel;
+    let band = g.kernel * (s_in + 2 * g.padding) * g.c_in / 2;
+    quad_words(k) + if band > k { band } else { k }
+}
+
+/// `acc (c_out, s_out, s_out) = bias + conv2d(x - zp_x)` on square maps, weights tap-major
+/// ([`conv2d_weights_tap_major`]) int8; `cols` holds [`conv2d_s8_scratch_len`] words.
 #[allow(clippy::too_many_arguments)]
 pub fn conv2d_s8(
     g: Conv2dGeom,
@@ -27,13 +54,19 @@ pub fn conv2d_s8(
     let s_out = g.out_size(s_in);
     let plane = s_out * s_out;
     let k = g.c_in * g.kernel * g.kernel;
-    let (quad, offsets) = cols[..conv2d_s8_scratch_len(g)].split_at_mut(quad_words(k));
-    let kk = g.kernel * g.kernel;
+    let (quad, rest) = cols[..conv2d_s8_scratch_len(g, s_in)].split_at_mut(quad_words(k));
+    let w = &w.as_bytes()[..g.c_out * k];
+    let x = &x[..g.c_in * s_in * s_in];
+    if g.c_in % 4 == 0 {
+        banded(g, x, s_in, zp_x, w, &bias, acc, quad, rest);
+        return;
+    }
+    let offsets = &mut rest[..k];
+    let (kw, c_in) = (g.kernel, g.c_in);
     for (j, o) in offsets.iter_mut().enumerate() {
-        let (i, ky, kx) = (j / kk, j % kk / g.kernel, j % g.kernel);
+        let (ky, kx, i) = (j / c_in / kw, j / c_in % kw, j % c_in);
         *o = (i * s_in * s_in + ky * s_in + kx) as i32;
     }
-    let w = &w.as_bytes()[..g.c_out * k];
     let mut p = 0;
     while p < plane {
         let n = (plane - p).min(4);
@@ -47,8 +80,66 @@ pub fn conv2d_s8(
     }
 }
 
+/// The `c_in % 4 == 0` path: a band of `k` input rows a output row, channel-last and packed.
+#[allow(clippy::too_many_arguments)]
+fn banded(
+    g: Conv2dGeom,
+    x: &[i8],
+    s_in: usize,
+    zp_x: i32,
+    w: &[u8],
+    bias: &I32Slice<'_>,
+    acc: &mut [i32],
+    quad: &mut [i32],
+    band: &mut [i32],
+) {
+    let (c_in, kw, pad) = (g.c_in, g.kernel, g.padding);
+    let (s_out, step, width) = (g.out_size(s_in), c_in / 2, s_in + 2 * pad);
+    let (k, plane_in, plane) = (c_in * kw * kw, s_in * s_in, s_out * s_out);
+    let band = &mut band[..kw * width * step];
+    let run = kw * step;
+    for oy in 0..s_out {
+        for (ky, row) in band.chunks_exact_mut(width * step).enumerate() {
+            let iy = (oy * g.stride + ky).checked_sub(pad).filter(|&v| v < s_in);
+            for (xx, words) in row.chunks_exact_mut(step).enumerate() {
+                match (iy, xx.checked_sub(pad).filter(|&v| v < s_in)) {
+                    (Some(iy), Some(ix)) => {
+                        let at = iy * s_in + ix;
+                        let v = |i: usize| x[i * plane_in + at] as i32 - zp_x;
+                        for (gi, w) in words.chunks_exact_mut(2).enumerate() {
+                            let i = 4 * gi;
+                            w[0] = pack16(v(i), v(i + 2)) as i32;
+                            w[1] = pack16(v(i + 1), v(i + 3)) as i32;
+                        }
+                    }
+                    _ => words.fill(0),
+                }
+            }
+        }
+        let mut ox = 0;
+        while ox < s_out {
+            let n = (s_out - ox).min(4);
+            for lane in 0..n {
+                let x0 = (ox + lane) * g.stride;
+                for ky in 0..kw {
+                    let src = &band[(ky * width + x0) * step..][..run];
+                    let dst = &mut quad[ky * run * 4..(ky + 1) * run * 4];
+                    for (d, s) in dst.chunks_exact_mut(8).zip(src.chunks_exact(2)) {
+                        d[2 * lane] = s[0];
+                        d[2 * lane + 1] = s[1];
+                    }
+                }
+            }
+            let p = oy * s_out + ox;
+            let pos = [p, p + 1, p + 2, p + 3];
+            rows_times_columns(w, g.c_out, k, |o| bias.get(o), quad, pos, n, plane, acc);
+            ox += 4;
+        }
+    }
+}
+
 /// Packs column `lane` of the quad: output pixel `(oy, ox)`'s `x[i, iy, ix] - zp_x` over
-/// `(i, ky, kx)`, 0 in the padding.
+/// `(ky, kx, i)`, 0 in the padding.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn column(
@@ -72,16 +163,15 @@ fn column(
         // A pixel at the border: the taps that fall in the padding contribute 0.
         let at = |v0: usize, kk: usize| (v0 + kk).checked_sub(g.padding).filter(|&v| v < s_in);
         let mut p = Packer::new(out, lane, 4);
-        for xi in x[..g.c_in * plane].chunks_exact(plane) {
-            for ky in 0..k {
-                match at(y0, ky) {
-                    Some(iy) => {
-                        let row = &xi[iy * s_in..(iy + 1) * s_in];
-                        for kx in 0..k {
-                            p.push(at(x0, kx).map_or(0, |ix| row[ix] as i32 - zp_x));
+        for ky in 0..k {
+            for kx in 0..k {
+                match (at(y0, ky), at(x0, kx)) {
+                    (Some(iy), Some(ix)) => {
+                        for i in 0..g.c_in {
+                            p.push(x[i * plane + iy * s_in + ix] as i32 - zp_x);
                         }
                     }
-                    None => (0..k).for_each(|_| p.push(0)),
+                    _ => (0..g.c_in).for_each(|_| p.push(0)),
                 }
             }
         }
@@ -118,8 +208,10 @@ mod tests {
         b: I32Slice<'_>,
         acc: &mut [i32],
     ) {
-        let mut cols = vec![0i32; conv2d_s8_scratch_len(g)];
-        conv2d_s8(g, x, side, zp, w, b, acc, &mut cols);
+        let mut cols = vec![0i32; conv2d_s8_scratch_len(g, side)];
+        let mut tap_major = vec![0u8; w.len()];
+        conv2d_weights_tap_major(g, w.as_bytes(), &mut tap_major);
+        conv2d_s8(g, x, side, zp, I8Slice::new(&tap_major), b, acc, &mut cols);
     }
 
     proptest! {
@@ -128,7 +220,7 @@ mod tests {
         /// odd channel counts, sides 1 to 17, every padding up to the kernel's.
         #[test]
         fn fast_conv2d_equals_the_direct_kernel(
-            c_in in 1usize..7, c_out in 1usize..8, kernel in prop::sample::select(vec![1usize, 2, 3]),
+            c_in in 1usize..10, c_out in 1usize..8, kernel in prop::sample::select(vec![1usize, 2, 3]),
             stride in 1usize..3, pad in 0usize..2, side in 1usize..18, zp in -128i32..128, seed in any::<u32>(),
         ) {
             let padding = pad.min(kernel - 1);

@@ -22,14 +22,14 @@ pub(crate) mod reference;
 mod requantize;
 mod softmax;
 
-pub use conv1d::{conv1d_s8, conv1d_s8_scratch_len};
-pub use conv2d::{conv2d_s8, conv2d_s8_scratch_len};
+pub use conv1d::{conv1d_s8, conv1d_s8_scratch_len, conv1d_weights_tap_major};
+pub use conv2d::{conv2d_s8, conv2d_s8_scratch_len, conv2d_weights_tap_major};
 pub use conv_transpose1d::{
     conv_transpose1d_s8, conv_transpose1d_s8_scratch_len, transposed_weights_by_phase,
 };
 pub use linear::{linear_s8, linear_s8_scratch_len};
 pub use mat_mult::column_words;
-pub use norm::group_norm_acc;
+pub use norm::{group_norm_acc, NormAct};
 pub use requantize::{apply_table, dequantize_channels, requantize_channels};
 pub use softmax::spatial_softmax_s8;
 

@@ -1,10 +1,21 @@
 //! GroupNorm straight from int32 accumulators (the conv blocks' and the trunk's norms).
 
 use crate::nn::F32Slice;
-use crate::quant::QParams;
+use crate::quant::{CodeMap, QParams};
+
+/// The activation after a GroupNorm of [`group_norm_acc`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum NormAct {
+    /// None (the U-Net's Mish follows as a table on the codes).
+    Identity,
+    /// ReLU (the encoder's trunk): on codes, the maximum with the output's zero point.
+    Relu,
+}
 
 /// GroupNorm (PyTorch semantics, as [`crate::nn::group_norm_act`]) over the real values of
 /// channel-major accumulators (`acc * scale[c]`), then `act`, quantized to `outq` into `out`.
+/// The statistics are those of the f32 definition, in its order of operations; the output is
+/// one [`CodeMap`] a channel (`acc * s a + b` folded into one multiply-add).
 #[allow(clippy::too_many_arguments)]
 pub fn group_norm_acc(
     acc: &[i32],
@@ -14,7 +25,7 @@ pub fn group_norm_acc(
     groups: usize,
     gamma: F32Slice<'_>,
     beta: F32Slice<'_>,
-    act: impl Fn(f32) -> f32,
+    act: NormAct,
     outq: QParams,
     out: &mut [i8],
 ) {
@@ -42,11 +53,15 @@ pub fn group_norm_acc(
             }
         }
         let inv = 1.0 / libm::sqrtf(dev / n + 1e-5);
+        let floor = match act {
+            NormAct::Identity => -128,
+            NormAct::Relu => outq.zero_point.clamp(-128, 127) as i8,
+        };
         for (row, c) in channels_of() {
-            let (s, a) = (scale.get(c), gamma.get(c) * inv);
-            let b = beta.get(c) - mean * a;
+            let a = gamma.get(c) * inv;
+            let map = CodeMap::new(scale.get(c) * a, beta.get(c) - mean * a, outq);
             for (&v, o) in row.iter().zip(&mut out[c * len..(c + 1) * len]) {
-                *o = outq.quantize(act(v as f32 * s * a + b));
+                *o = map.code(v as f32).max(floor);
             }
         }
     }
@@ -81,25 +96,36 @@ mod tests {
             F32Slice::new(&gb).unwrap(),
             F32Slice::new(&bb).unwrap(),
         );
-        let mut real = [0f32; 96];
-        dequantize_channels(&acc, len, scale, &mut real);
-        crate::nn::group_norm_act(&mut real, c, len, groups, gamma, beta, crate::nn::relu);
-        let q = QParams::from_range(0.0, 4.0);
-        let mut out = [0i8; 96];
-        group_norm_acc(
-            &acc,
-            scale,
-            c,
-            len,
-            groups,
-            gamma,
-            beta,
-            crate::nn::relu,
-            q,
-            &mut out,
-        );
-        for (o, r) in out.iter().zip(&real) {
-            assert_eq!(*o, q.quantize(*r));
+        for (act, f, q) in [
+            (
+                NormAct::Relu,
+                crate::nn::relu as fn(f32) -> f32,
+                QParams::from_range(0.0, 4.0),
+            ),
+            (
+                NormAct::Identity,
+                (|v| v) as fn(f32) -> f32,
+                QParams::from_range(-2.5, 3.0),
+            ),
+            (
+                NormAct::Relu,
+                crate::nn::relu as fn(f32) -> f32,
+                QParams::from_range(-1.0, 3.0),
+            ),
+        ] {
+            let mut real = [0f32; 96];
+            dequantize_channels(&acc, len, scale, &mut real);
+            crate::nn::group_norm_act(&mut real, c, len, groups, gamma, beta, f);
+            let mut out = [0i8; 96];
+            group_norm_acc(&acc, scale, c, len, groups, gamma, beta, act, q, &mut out);
+            // The folded output map rounds as `quantize` but within float noise of a half.
+            let mut exact = 0;
+            for (o, r) in out.iter().zip(&real) {
+                let want = q.quantize(*r);
+                assert!((*o as i32 - want as i32).abs() <= 1, "{o} vs {want} ({r})");
+                exact += usize::from(*o == want);
+            }
+            assert!(exact >= 94, "{exact} of 96 exact");
         }
     }
 }
