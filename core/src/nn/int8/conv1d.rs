@@ -111,17 +111,7 @@ pub fn conv1d_s8(
             }
         }
         let pos = [t, t + 1, t + 2, t + 3];
-        rows_times_columns(
-            w,
-            spec.c_out,
-            k,
-            |o| bias.get(o),
-            quad,
-            pos,
-            n,
-            len_out,
-            acc,
-        );
+        rows_times_columns(w, spec.c_out, k, bias, quad, pos, n, len_out, acc);
         t += 4;
     }
 }

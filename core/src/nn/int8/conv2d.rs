@@ -75,7 +75,7 @@ pub fn conv2d_s8(
             column(g, x, s_in, zp_x, q / s_out, q % s_out, offsets, quad, lane);
         }
         let pos = [p, p + 1, p + 2, p + 3];
-        rows_times_columns(w, g.c_out, k, |o| bias.get(o), quad, pos, n, plane, acc);
+        rows_times_columns(w, g.c_out, k, bias, quad, pos, n, plane, acc);
         p += 4;
     }
 }
@@ -132,7 +132,7 @@ fn banded(
             }
             let p = oy * s_out + ox;
             let pos = [p, p + 1, p + 2, p + 3];
-            rows_times_columns(w, g.c_out, k, |o| bias.get(o), quad, pos, n, plane, acc);
+            rows_times_columns(w, g.c_out, k, *bias, quad, pos, n, plane, acc);
             ox += 4;
         }
     }

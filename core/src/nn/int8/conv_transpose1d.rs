@@ -103,7 +103,7 @@ pub fn conv_transpose1d_s8(
                 }
                 p.finish();
             }
-            rows_times_columns(phase, c_out, k, |o| bias.get(o), quad, ts, n, len_out, acc);
+            rows_times_columns(phase, c_out, k, bias, quad, ts, n, len_out, acc);
             j0 += 4;
         }
     }

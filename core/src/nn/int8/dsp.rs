@@ -108,6 +108,46 @@ pub fn dot_2x1_groups(r0: &[u8], r1: &[u8], col: &[i32], groups: usize, acc: [i3
     }
 }
 
+/// `acc[o * out_stride + j] = bias[o] + row_o . column_j` for `rows` rows of `w` (row `o` at
+/// byte `o * row_step`, each read for `4 groups` bytes) against all four columns of `quad`
+/// (`8 groups` words), the four results of a row stored side by side at `acc[o * out_stride..]`.
+/// On Arm the row loop runs inside the asm too, so a row costs about 25 instructions around
+/// its products instead of the 80 a Rust loop around [`dot_1x4_groups`] spends saving and
+/// restoring the registers the asm takes.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub fn rows_x4(
+    w: &[u8],
+    row_step: usize,
+    rows: usize,
+    groups: usize,
+    bias: &[u8],
+    quad: &[i32],
+    acc: &mut [i32],
+    out_stride: usize,
+) {
+    if rows == 0 {
+        return;
+    }
+    let quad = &quad[..8 * groups];
+    // Every access of the loops below, checked once.
+    let _ = &w[(rows - 1) * row_step..(rows - 1) * row_step + 4 * groups];
+    let _ = &bias[..4 * rows];
+    let _ = &acc[(rows - 1) * out_stride..(rows - 1) * out_stride + 4];
+    #[cfg(crossway_dsp)]
+    if groups > 0 {
+        arm::rows_x4(w, row_step, rows, groups, bias, quad, acc, out_stride);
+        return;
+    }
+    for o in 0..rows {
+        let b = &bias[4 * o..4 * o + 4];
+        let b = i32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+        let row = &w[o * row_step..o * row_step + 4 * groups];
+        let r = dot_1x4_groups(row, quad, groups, [b; 4]);
+        acc[o * out_stride..o * out_stride + 4].copy_from_slice(&r);
+    }
+}
+
 /// Two signed halfwords in one word, `lo` in bits 0..16.
 #[inline(always)]
 pub fn pack16(lo: i32, hi: i32) -> u32 {
@@ -208,6 +248,157 @@ mod arm {
             );
         }
         [a0, a1]
+    }
+
+    /// The state of [`rows_x4`]'s row loop, in memory: the asm holds one register for it.
+    #[repr(C)]
+    struct RowJob {
+        w: *const u8,
+        row_step: usize,
+        bias: *const u8,
+        out: *mut i32,
+        out_step: usize,
+        rows: usize,
+        quad: *const i32,
+        quad_end: *const i32,
+        odd: usize,
+    }
+
+    /// See [`super::rows_x4`], which checked every bound: `w` holds `rows` rows of `row_step`
+    /// bytes, the last readable for `quad.len() / 2` bytes; `bias` `4 rows` bytes; `acc` four
+    /// words at each `o * out_stride`; `quad.len()` is a positive multiple of 8.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    pub fn rows_x4(
+        w: &[u8],
+        row_step: usize,
+        rows: usize,
+        groups: usize,
+        bias: &[u8],
+        quad: &[i32],
+        acc: &mut [i32],
+        out_stride: usize,
+    ) {
+        assert!(rows > 0 && groups > 0 && quad.len() == 8 * groups);
+        assert!((rows - 1) * row_step + 4 * groups <= w.len() && 4 * rows <= bias.len());
+        assert!((rows - 1) * out_stride + 4 <= acc.len());
+        let mut job = RowJob {
+            w: w.as_ptr(),
+            row_step,
+            bias: bias.as_ptr(),
+            out: acc.as_mut_ptr(),
+            out_step: 4 * out_stride,
+            rows,
+            quad: quad.as_ptr(),
+            quad_end: quad.as_ptr_range().end,
+            odd: groups % 2,
+        };
+        // SAFETY: per row the loop reads 4 bias bytes (LDR, unaligned allowed), `4 groups`
+        // bytes of the row from `w + o row_step` (LDR) and the whole quad (LDRD, word-aligned
+        // `[i32]`), then writes four words at `acc + o out_stride` (STR, word-aligned), for
+        // `o < rows`; the assertions keep all of these inside `w`, `bias`, `quad` and `acc`,
+        // which `acc`'s `&mut` makes exclusive. `job` is only read and written through `jp`.
+        // Registers and flags only besides those; no stack.
+        unsafe {
+            asm!(
+                "3:",
+                "ldr {w}, [{jp}, #8]",
+                "ldr {a0}, [{w}], #4",
+                "str {w}, [{jp}, #8]",
+                "mov {a1}, {a0}",
+                "mov {a2}, {a0}",
+                "mov {a3}, {a0}",
+                "ldr {wp}, [{jp}]",
+                "ldr {cp}, [{jp}, #24]",
+                "ldr {end}, [{jp}, #28]",
+                "ldr {w}, [{jp}, #32]",
+                "cmp {w}, #0",
+                "beq 4f",
+                // One group when the count is odd.
+                "ldr {w}, [{wp}], #4",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "sxtb16 {e}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {e}, {xa}, {a0}",
+                "smlad {a0}, {w}, {xb}, {a0}",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "smlad {a1}, {e}, {xa}, {a1}",
+                "smlad {a1}, {w}, {xb}, {a1}",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "smlad {a2}, {e}, {xa}, {a2}",
+                "smlad {a2}, {w}, {xb}, {a2}",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "smlad {a3}, {e}, {xa}, {a3}",
+                "smlad {a3}, {w}, {xb}, {a3}",
+                "4:",
+                "cmp {cp}, {end}",
+                "beq 5f",
+                "2:",
+                "ldr {w}, [{wp}], #4",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "sxtb16 {e}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {e}, {xa}, {a0}",
+                "smlad {a0}, {w}, {xb}, {a0}",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "smlad {a1}, {e}, {xa}, {a1}",
+                "smlad {a1}, {w}, {xb}, {a1}",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "smlad {a2}, {e}, {xa}, {a2}",
+                "smlad {a2}, {w}, {xb}, {a2}",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "smlad {a3}, {e}, {xa}, {a3}",
+                "smlad {a3}, {w}, {xb}, {a3}",
+                "ldr {w}, [{wp}], #4",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "sxtb16 {e}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {e}, {xa}, {a0}",
+                "smlad {a0}, {w}, {xb}, {a0}",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "smlad {a1}, {e}, {xa}, {a1}",
+                "smlad {a1}, {w}, {xb}, {a1}",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "smlad {a2}, {e}, {xa}, {a2}",
+                "smlad {a2}, {w}, {xb}, {a2}",
+                "ldrd {xa}, {xb}, [{cp}], #8",
+                "smlad {a3}, {e}, {xa}, {a3}",
+                "smlad {a3}, {w}, {xb}, {a3}",
+                "cmp {cp}, {end}",
+                "bne 2b",
+                "5:",
+                // Store the row's four results, then step the row, output and count.
+                "ldr {w}, [{jp}, #12]",
+                "str {a0}, [{w}]",
+                "str {a1}, [{w}, #4]",
+                "str {a2}, [{w}, #8]",
+                "str {a3}, [{w}, #12]",
+                "ldr {e}, [{jp}, #16]",
+                "add {w}, {w}, {e}",
+                "str {w}, [{jp}, #12]",
+                "ldr {w}, [{jp}]",
+                "ldr {e}, [{jp}, #4]",
+                "add {w}, {w}, {e}",
+                "str {w}, [{jp}]",
+                "ldr {w}, [{jp}, #20]",
+                "subs {w}, {w}, #1",
+                "str {w}, [{jp}, #20]",
+                "bne 3b",
+                jp = in(reg) core::ptr::addr_of_mut!(job),
+                wp = out(reg) _,
+                cp = out(reg) _,
+                end = out(reg) _,
+                a0 = out(reg) _,
+                a1 = out(reg) _,
+                a2 = out(reg) _,
+                a3 = out(reg) _,
+                w = out(reg) _,
+                e = out(reg) _,
+                xa = out(reg) _,
+                xb = out(reg) _,
+                options(nostack),
+            );
+        }
     }
 
     /// [`dot_1x4`] two groups an iteration.

@@ -11,7 +11,8 @@
 //! **quad** interleaves four packed columns group by group (eight words a group), so the
 //! inner loop walks one pointer.
 
-use super::dsp::{dot_1x4_groups, pack16, smlad, sxtb16, sxtb16_ror8};
+use super::dsp::{dot_1x4_groups, pack16, rows_x4, smlad, sxtb16, sxtb16_ror8};
+use super::I32Slice;
 
 /// Words of one packed column of `k` values.
 pub const fn column_words(k: usize) -> usize {
@@ -180,7 +181,7 @@ pub(crate) fn rows_times_columns(
     w: &[u8],
     rows: usize,
     k: usize,
-    bias: impl Fn(usize) -> i32,
+    bias: I32Slice<'_>,
     quad: &[i32],
     pos: [usize; 4],
     n: usize,
@@ -189,22 +190,29 @@ pub(crate) fn rows_times_columns(
 ) {
     let groups = k.div_ceil(4);
     let quad = &quad[..8 * groups];
-    let contiguous = n == 4 && pos[3] == pos[0] + 3;
-    for o in 0..rows {
-        let (start, b) = (o * k, bias(o));
-        // A row followed by another is read on to a whole word: the extra bytes (the next
-        // row's) meet the quad's zero padding, and the tail costs nothing.
-        let r = match w.get(start..start + 4 * groups) {
-            Some(row) => dot_1x4_groups(row, quad, groups, [b; 4]),
-            None => dot_1x4(&w[start..start + k], quad, [b; 4]),
-        };
+    let w = &w[..rows * k];
+    let mut first = 0;
+    if n == 4 && pos[3] == pos[0] + 3 {
+        // Four results side by side: the whole row loop in one call. A row followed by
+        // another is read on to a whole word: the extra bytes (the next row's) meet the
+        // quad's zero padding, so only the last rows within a word of the end are left.
+        first = rows.saturating_sub((4 * groups - k).div_ceil(k));
+        rows_x4(
+            w,
+            k,
+            first,
+            groups,
+            bias.as_bytes(),
+            quad,
+            &mut acc[pos[0]..],
+            stride,
+        );
+    }
+    for o in first..rows {
+        let r = dot_1x4(&w[o * k..(o + 1) * k], quad, [bias.get(o); 4]);
         let out = &mut acc[o * stride..];
-        if contiguous {
-            out[pos[0]..pos[0] + 4].copy_from_slice(&r);
-        } else {
-            for j in 0..n {
-                out[pos[j]] = r[j];
-            }
+        for j in 0..n {
+            out[pos[j]] = r[j];
         }
     }
 }

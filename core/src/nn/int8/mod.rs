@@ -80,4 +80,8 @@ impl<'a> I32Slice<'a> {
         let b = &self.bytes[4 * i..4 * i + 4];
         i32::from_le_bytes([b[0], b[1], b[2], b[3]])
     }
+    /// The raw little-endian bytes.
+    pub fn as_bytes(&self) -> &'a [u8] {
+        self.bytes
+    }
 }
