@@ -1,4 +1,4 @@
-//! The integer arithmetic of TensorFlow Lite Micro and CMSIS-NN (../shared/reference/int8.md),
+//! The integer arithmetic of TensorFlow Lite Micro and CMSIS-NN (docs/int8-kernels.md),
 //! so int8 results can be compared with theirs: symmetric per-channel int8 weights, asymmetric
 //! per-tensor int8 activations, int32 accumulators and biases, and requantization by a Q31
 //! fixed-point multiplier with a power-of-two shift ("double rounding").

@@ -6,8 +6,8 @@
 //! point; the accumulator of output channel `o` is `bias[o] + sum w (x - zp_x)`, whose real value
 //! is `acc * s_x * s_w[o]`.
 //!
-//! Every kernel with MACs is an im2col into int16 columns followed by [`mat_mult`]'s blocked
-//! SMLAD products (docs/int8-kernels.md). Each takes its column buffer from the caller and says
+//! Every kernel with MACs is an im2col into int16 columns followed by blocked
+//! SMLAD products (`mat_mult`, docs/int8-kernels.md). Each takes its column buffer from the caller and says
 //! how many words it needs (`*_scratch_len`), CMSIS-NN style. One file per operation.
 
 mod conv1d;
