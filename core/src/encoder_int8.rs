@@ -16,7 +16,7 @@
 //!   bias-free convs), f32 dequantization scale `s_x s_w`, f32 gamma, f32 beta;
 //! - a ResNet block's residual sum: `q`;
 //! - the head: `q` of the keypoint maps, i8 weight `(K, C)`, i32 bias, i32 multiplier, i32
-//!   shift per keypoint, f32 exp table [256], f32 fc weight `(F, 2 K)`, f32 fc bias.
+//!   shift per keypoint, f32 exp table `[256]`, f32 fc weight `(F, 2 K)`, f32 fc bias.
 
 use crate::config::{Conv2dGeom, EncoderConfig, ImageEncoderConfig, Trunk, TRUNK_GROUP_CHANNELS};
 use crate::encoder::{encode_image, image_act_scratch_len, EncoderKernels};

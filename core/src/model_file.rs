@@ -611,7 +611,7 @@ impl Configs<'_> {
     }
 }
 
-/// Bytes [`write`] needs for a model without an encoder.
+/// Bytes [`write()`] needs for a model without an encoder.
 pub fn encoded_len(
     unet: &UnetConfig,
     schedule: &ScheduleConfig,

@@ -23,7 +23,7 @@
 //! - conv block: `q` of the GroupNorm output, `q` of the block output, i8 weight `(o, k, i)`
 //!   (tap-major, [`crate::nn::conv1d_weights_tap_major`]; so the downsample's too),
 //!   i32 bias, f32 dequantization scale per channel (`s_x s_w`), f32 gamma, f32 beta, i8 Mish
-//!   table [256];
+//!   table `[256]`;
 //! - FiLM: `q` of the condition, `q` of the output, i8 weight, i32 bias, f32 scale;
 //! - residual: `q` of the sum, then (only when channels change) i8 weight `(o, i)`, i32 bias,
 //!   f32 scale;
