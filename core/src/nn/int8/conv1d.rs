@@ -120,22 +120,12 @@ pub fn conv1d_s8(
 mod tests {
     use super::*;
     use crate::nn::int8::reference;
+    use crate::nn::int8::reference::{bytes_i32, lcg};
     use crate::nn::int8::{dequantize_channels, requantize_channels};
     use crate::nn::F32Slice;
     use crate::quant::{multiply_by_quantized_multiplier, quantize_multiplier, QParams};
     use proptest::prelude::*;
     use std::{vec, vec::Vec};
-
-    fn lcg(seed: &mut u32) -> u32 {
-        *seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-        *seed >> 8
-    }
-
-    fn bytes_i32(v: &[i32], buf: &mut [u8]) {
-        for (c, x) in buf.chunks_exact_mut(4).zip(v) {
-            c.copy_from_slice(&x.to_le_bytes());
-        }
-    }
 
     /// [`conv1d_s8`] with its column scratch.
     fn conv1d(

@@ -113,19 +113,9 @@ pub fn conv_transpose1d_s8(
 mod tests {
     use super::*;
     use crate::nn::int8::reference;
+    use crate::nn::int8::reference::{bytes_i32, lcg};
     use proptest::prelude::*;
     use std::{vec, vec::Vec};
-
-    fn lcg(seed: &mut u32) -> u32 {
-        *seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-        *seed >> 8
-    }
-
-    fn bytes_i32(v: &[i32], buf: &mut [u8]) {
-        for (c, x) in buf.chunks_exact_mut(4).zip(v) {
-            c.copy_from_slice(&x.to_le_bytes());
-        }
-    }
 
     /// [`conv_transpose1d_s8`] with its scratch.
     #[allow(clippy::too_many_arguments)]

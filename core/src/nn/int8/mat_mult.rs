@@ -93,20 +93,11 @@ impl<'o> Packer<'o> {
     }
 }
 
-/// Packs column `lane` of `lanes` from `x[base + offsets[j]] - zp_x` for every `j`, then zeros:
-/// the im2col of a column whose taps are all inside the input, through a table of tap offsets
-/// computed once per layer.
+/// Packs column `lane` of a quad from `value(offsets[j])` for every `j`, then zeros: the im2col
+/// of a column through a table of tap offsets computed once per layer.
 #[inline(always)]
-pub(crate) fn pack_gather(
-    x: &[i8],
-    base: usize,
-    offsets: &[i32],
-    zp_x: i32,
-    out: &mut [i32],
-    lane: usize,
-) {
-    let x = &x[base..];
-    let v = |o: i32| x[o as usize] as i32 - zp_x;
+fn pack_by_offsets(offsets: &[i32], out: &mut [i32], lane: usize, value: impl Fn(usize) -> i32) {
+    let v = |o: i32| value(o as usize);
     let full = offsets.len() / 4;
     for (o, w) in offsets.chunks_exact(4).zip(out.chunks_exact_mut(8)) {
         w[2 * lane] = pack16(v(o[0]), v(o[2])) as i32;
@@ -121,8 +112,22 @@ pub(crate) fn pack_gather(
     }
 }
 
-/// [`pack_gather`] from values already widened and offset (`x - zp_x` in int32, with the
-/// zero padding written out, so every column is interior).
+/// Column `lane` from `x[base + offsets[j]] - zp_x`: a column whose taps all lie inside `x`.
+#[inline(always)]
+pub(crate) fn pack_gather(
+    x: &[i8],
+    base: usize,
+    offsets: &[i32],
+    zp_x: i32,
+    out: &mut [i32],
+    lane: usize,
+) {
+    let x = &x[base..];
+    pack_by_offsets(offsets, out, lane, |o| x[o] as i32 - zp_x);
+}
+
+/// Column `lane` from `x[base + offsets[j]]`, values already widened and offset (`x - zp_x` in
+/// int32, with the zero padding written out, so every column is interior).
 #[inline(always)]
 pub(crate) fn pack_gather_i32(
     x: &[i32],
@@ -132,19 +137,7 @@ pub(crate) fn pack_gather_i32(
     lane: usize,
 ) {
     let x = &x[base..];
-    let v = |o: i32| x[o as usize];
-    let full = offsets.len() / 4;
-    for (o, w) in offsets.chunks_exact(4).zip(out.chunks_exact_mut(8)) {
-        w[2 * lane] = pack16(v(o[0]), v(o[2])) as i32;
-        w[2 * lane + 1] = pack16(v(o[1]), v(o[3])) as i32;
-    }
-    let rest = offsets.chunks_exact(4).remainder();
-    if !rest.is_empty() {
-        let t = |j: usize| rest.get(j).map_or(0, |&o| v(o));
-        let w = &mut out[8 * full..8 * full + 8];
-        w[2 * lane] = pack16(t(0), t(2)) as i32;
-        w[2 * lane + 1] = pack16(t(1), t(3)) as i32;
-    }
+    pack_by_offsets(offsets, out, lane, |o| x[o]);
 }
 
 /// The last `k % 4` bytes of a row as a word, zero-filled.

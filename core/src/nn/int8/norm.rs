@@ -71,11 +71,7 @@ pub fn group_norm_acc(
 mod tests {
     use super::*;
     use crate::nn::int8::dequantize_channels;
-
-    fn lcg(seed: &mut u32) -> u32 {
-        *seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-        *seed >> 8
-    }
+    use crate::nn::int8::reference::lcg;
 
     #[test]
     fn group_norm_from_accumulators_equals_the_f32_group_norm() {

@@ -3,6 +3,19 @@
 //! int32 accumulators.
 
 use crate::config::Conv2dGeom;
+
+/// The tests' pseudo-random numbers (a 32-bit LCG, top 24 bits).
+pub(crate) fn lcg(seed: &mut u32) -> u32 {
+    *seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+    *seed >> 8
+}
+
+/// `v` as little-endian bytes into `buf` (int32 biases as a model file holds them).
+pub(crate) fn bytes_i32(v: &[i32], buf: &mut [u8]) {
+    for (c, x) in buf.chunks_exact_mut(4).zip(v) {
+        c.copy_from_slice(&x.to_le_bytes());
+    }
+}
 use crate::nn::conv::{for_each_tap, for_each_transposed_tap, Conv1dSpec};
 use crate::nn::conv2d::for_each_tap_row;
 use crate::nn::int8::{I32Slice, I8Slice};

@@ -26,12 +26,8 @@ pub fn spatial_softmax_s8(x: &[i8], k: usize, s: usize, table: F32Slice<'_>, out
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nn::int8::reference::lcg;
     use crate::quant::QParams;
-
-    fn lcg(seed: &mut u32) -> u32 {
-        *seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-        *seed >> 8
-    }
 
     #[test]
     fn int8_spatial_softmax_tracks_the_f32_one() {
