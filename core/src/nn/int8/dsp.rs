@@ -285,7 +285,8 @@ mod arm {
         rows: usize,
         quad: *const i32,
         quad_end: *const i32,
-        odd: usize,
+        /// `groups % 8`: the groups before the unrolled loop.
+        rest: usize,
     }
 
     /// See [`super::rows_x4`], which checked every bound: `w` holds `rows` rows of `row_step`
@@ -315,7 +316,7 @@ mod arm {
             rows,
             quad: quad.as_ptr(),
             quad_end: quad.as_ptr_range().end,
-            odd: groups % 2,
+            rest: groups % 8,
         };
         // SAFETY: per row the loop reads 4 bias bytes (LDR, unaligned allowed), `4 groups`
         // bytes of the row from `w + o row_step` (LDR) and the whole quad (LDRD, word-aligned
@@ -335,15 +336,36 @@ mod arm {
                 "ldr {wp}, [{jp}]",
                 "ldr {cp}, [{jp}, #24]",
                 "ldr {end}, [{jp}, #28]",
+                // The groups past a multiple of 8: 1, 2 and 4 of them by the count's bits.
                 "ldr {w}, [{jp}, #32]",
-                "cmp {w}, #0",
+                "tst {w}, #1",
+                "beq 6f",
+                group_1x4!(),
+                "6:",
+                "ldr {w}, [{jp}, #32]",
+                "tst {w}, #2",
+                "beq 7f",
+                group_1x4!(),
+                group_1x4!(),
+                "7:",
+                "ldr {w}, [{jp}, #32]",
+                "tst {w}, #4",
                 "beq 4f",
-                // One group when the count is odd.
+                group_1x4!(),
+                group_1x4!(),
+                group_1x4!(),
                 group_1x4!(),
                 "4:",
                 "cmp {cp}, {end}",
                 "beq 5f",
+                // Eight groups an iteration.
                 "2:",
+                group_1x4!(),
+                group_1x4!(),
+                group_1x4!(),
+                group_1x4!(),
+                group_1x4!(),
+                group_1x4!(),
                 group_1x4!(),
                 group_1x4!(),
                 "cmp {cp}, {end}",
