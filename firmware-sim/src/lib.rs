@@ -576,6 +576,9 @@ pub struct FirmwareOutput {
     pub ticks: Vec<InputTicks>,
     /// The int8 firmware's per-operation profile (`None` for f32).
     pub profile: Option<Profile>,
+    /// Random cases on which the firmware checked the core's Arm DSP assembly against its
+    /// portable twin at boot (it stops with a `PANIC` line on a difference).
+    pub dsp_selftest: Option<u64>,
     pub outputs: Vec<Vec<f32>>,
     pub stack_used: u64,
     pub stack_total: u64,
@@ -624,6 +627,7 @@ pub fn parse_output(raw: &str) -> Result<FirmwareOutput> {
                     .with_context(|| format!("firmware output line {line:?}"))?;
                 o.outputs.push(vals);
             }
+            Some("selftest") => o.dsp_selftest = Some(field(line, "cases")?),
             Some("prof") => {
                 let p = o.profile.get_or_insert_with(Profile::default);
                 match words.next() {
@@ -1077,6 +1081,12 @@ impl Report {
             self.instructions_per_tick(),
             Machine::NOMINAL_INSTRUCTIONS_PER_TICK
         );
+        if let Some(n) = self.output.dsp_selftest {
+            let _ = writeln!(
+                t,
+                "selftest the core's Arm DSP assembly (SXTB16, SMLAD, the conv and Linear loops) equals its portable twin on {n} random cases"
+            );
+        }
         let _ = writeln!(t);
         let _ = writeln!(
             t,
@@ -1270,6 +1280,7 @@ impl Report {
                 "max_abs_normalized": a.max_abs,
                 "mean_abs_normalized": a.mean_abs,
             })),
+            "dsp_selftest_cases": self.output.dsp_selftest,
             "ops": self.op_rows().into_iter().map(|(part, op, ins, macs, calls)| serde_json::json!({
                 "part": part, "op": op, "instructions": ins, "macs": macs, "calls": calls,
                 "instructions_per_mac": if macs > 0 { Some(ins / macs as f64) } else { None },
@@ -1423,6 +1434,39 @@ mod tests {
         assert_eq!(o.ticks[0].encode, Some(10));
         assert_eq!(o.outputs, vec![vec![1.0, -1.0]]);
         assert_eq!((o.stack_used, o.stack_total), (1024, 4096));
+        assert_eq!(o.dsp_selftest, None);
+        assert!(o.profile.is_none());
+    }
+
+    #[test]
+    fn parses_the_int8_profile_and_selftest() {
+        let raw = "CROSSWAY-FW 1 part=stm32h743 flash=1 ram=1 precision=int8\n\
+                   calib loop_instructions=20000000 ticks=500000\n\
+                   selftest dsp cases=1000\n\
+                   meas 0 encode=10 act=100 step0=40 steps_rest=50 steps_rest_n=2\n\
+                   out 0 3f800000\n\
+                   prof encoder total=30\n\
+                   op encoder conv2d ticks=20 macs=800 calls=5\n\
+                   prof unet total=12\n\
+                   op unet conv_k ticks=8 macs=300 calls=3\n\
+                   mem stack_used=1 stack_total=2\n\
+                   done\n";
+        let o = parse_output(raw).unwrap();
+        assert_eq!(o.dsp_selftest, Some(1000));
+        let p = o.profile.unwrap();
+        assert_eq!((p.encoder_total, p.unet_total), (30, 12));
+        assert_eq!(
+            p.ops[1],
+            OpTicks {
+                part: "unet".into(),
+                op: "conv_k".into(),
+                ticks: 8,
+                macs: 300,
+                calls: 3
+            }
+        );
+        let e = parse_output("op unet conv_k ticks=1\ndone\n").unwrap_err();
+        assert!(e.to_string().contains("macs"), "{e}");
         // The int8 firmware times no encoder call of its own.
         let raw = raw
             .replace("precision=f32", "precision=int8")

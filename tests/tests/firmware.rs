@@ -217,6 +217,8 @@ fn check_int8(report: &Report, steps: u32) {
     let raw = &report.output.raw;
     assert!(raw.contains("precision=int8"), "{name}: {raw}");
     assert!(raw.contains("meas 0 encode="), "{name}: {raw}");
+    // The Arm assembly was checked against its portable twin at boot.
+    assert_eq!(report.output.dsp_selftest, Some(1000), "{name}: {raw}");
     assert!(
         report.bit_identical && report.parity_ok(),
         "{name}: int8 firmware vs host Int8Policy differ (max |diff| {})",

@@ -12,6 +12,7 @@
 //! ```text
 //! CROSSWAY-FW 1 part=stm32h743 precision=f32
 //! calib loop_instructions=N ticks=T
+//! selftest dsp cases=N             (the Arm DSP assembly matched its portable twin)
 //! meas I encode=T act=T step0=T steps_rest=T steps_rest_n=N
 //! out I HEX HEX ...              (action values as f32 bit patterns, row-major)
 //! prof PART total=T                (int8: one encoder frame / one U-Net forward, profiled)
@@ -316,6 +317,17 @@ fn main() -> ! {
         2 * u64::from(inputs.calib_iters),
         t1 - t0
     );
+
+    // The core's SMLAD/SXTB16 assembly against its portable twin, on random inputs.
+    const DSP_CASES: u32 = 1000;
+    if let Err(case) = crossway_core::nn::dsp::arm_matches_portable(DSP_CASES) {
+        fail(
+            &mut out,
+            "selftest",
+            &format_args!("the Arm DSP kernels differ from the portable ones on case {case}"),
+        );
+    }
+    let _ = writeln!(out, "selftest dsp cases={DSP_CASES}");
 
     // `PRECISION` is a build-time constant: the other path is not linked.
     match (PRECISION, inputs.precision) {

@@ -89,22 +89,7 @@ pub fn dot_2x1_groups(r0: &[u8], r1: &[u8], col: &[i32], groups: usize, acc: [i3
     }
     #[cfg(not(crossway_dsp))]
     {
-        let word = |w: &[u8]| u32::from_le_bytes([w[0], w[1], w[2], w[3]]);
-        let mut a = acc;
-        for ((w0, w1), x) in r0
-            .chunks_exact(4)
-            .zip(r1.chunks_exact(4))
-            .zip(col.chunks_exact(2))
-        {
-            for (a, w) in a.iter_mut().zip([word(w0), word(w1)]) {
-                *a = smlad(
-                    sxtb16_ror8(w),
-                    x[1] as u32,
-                    smlad(sxtb16(w), x[0] as u32, *a),
-                );
-            }
-        }
-        a
+        portable::dot_2x1(r0, r1, col, acc)
     }
 }
 
@@ -148,6 +133,65 @@ pub fn rows_x4(
     }
 }
 
+/// Runs the Arm instructions and assembly loops against their portable twins on `cases`
+/// pseudo-random inputs (group counts 1 to 24, 1 to 5 rows, odd row and output strides): the
+/// first case that differs, if any. The firmware runs it at boot, so every QEMU run checks the
+/// assembly directly, not only through a model's outputs.
+#[cfg(crossway_dsp)]
+pub fn arm_matches_portable(cases: u32) -> Result<(), u32> {
+    let mut seed = 0x2545_f491u32;
+    let mut next = || {
+        seed ^= seed << 13;
+        seed ^= seed >> 17;
+        seed ^= seed << 5;
+        seed
+    };
+    let word = |w: &[u8]| u32::from_le_bytes([w[0], w[1], w[2], w[3]]);
+    for case in 0..cases {
+        let (a, b, c) = (next(), next(), next() as i32);
+        if arm::sxtb16(a) != portable::sxtb16(a)
+            || arm::sxtb16_ror8(a) != portable::sxtb16(a.rotate_right(8))
+            || arm::smlad(a, b, c) != portable::smlad(a, b, c)
+        {
+            return Err(case);
+        }
+        let (g, rows) = (1 + case as usize % 24, 1 + case as usize % 5);
+        let step = 4 * g + case as usize % 3;
+        let out_stride = 4 + case as usize % 4;
+        let mut w = [0u8; 5 * (4 * 24 + 2) + 4 * 24];
+        let mut quad = [0i32; 8 * 24];
+        w.iter_mut().for_each(|v| *v = next() as u8);
+        quad.iter_mut().for_each(|v| *v = next() as i32);
+        let (row, quad) = (&w[..4 * g], &quad[..8 * g]);
+        let acc = [c, c ^ 1, c ^ 2, c ^ 3];
+        let want = portable::dot_1x4(row.chunks_exact(4).map(word), quad, acc);
+        if arm::dot_1x4_bytes(row, quad, acc) != want {
+            return Err(case);
+        }
+        let (r1, col) = (&w[4 * g..8 * g], &quad[..2 * g]);
+        if arm::dot_2x1(row, r1, col, [c, !c]) != portable::dot_2x1(row, r1, col, [c, !c]) {
+            return Err(case);
+        }
+        let bias: [u8; 20] = core::array::from_fn(|i| w[i * 7 % w.len()]);
+        let mut got = [0i32; 5 * 8];
+        arm::rows_x4(&w, step, rows, g, &bias, quad, &mut got, out_stride);
+        for o in 0..rows {
+            let bo = i32::from_le_bytes([
+                bias[4 * o],
+                bias[4 * o + 1],
+                bias[4 * o + 2],
+                bias[4 * o + 3],
+            ]);
+            let row = &w[o * step..o * step + 4 * g];
+            let want = portable::dot_1x4(row.chunks_exact(4).map(word), quad, [bo; 4]);
+            if got[o * out_stride..o * out_stride + 4] != want {
+                return Err(case);
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Two signed halfwords in one word, `lo` in bits 0..16.
 #[inline(always)]
 pub fn pack16(lo: i32, hi: i32) -> u32 {
@@ -168,6 +212,23 @@ mod portable {
         let lo = (a as i16 as i32) * (b as i16 as i32);
         let hi = ((a >> 16) as i16 as i32) * ((b >> 16) as i16 as i32);
         acc.wrapping_add(lo).wrapping_add(hi)
+    }
+
+    #[inline(always)]
+    pub fn dot_2x1(r0: &[u8], r1: &[u8], col: &[i32], acc: [i32; 2]) -> [i32; 2] {
+        let word = |w: &[u8]| u32::from_le_bytes([w[0], w[1], w[2], w[3]]);
+        let mut a = acc;
+        for ((w0, w1), x) in r0
+            .chunks_exact(4)
+            .zip(r1.chunks_exact(4))
+            .zip(col.chunks_exact(2))
+        {
+            for (a, w) in a.iter_mut().zip([word(w0), word(w1)]) {
+                let (e, o) = (sxtb16(w), sxtb16(w.rotate_right(8)));
+                *a = smlad(o, x[1] as u32, smlad(e, x[0] as u32, *a));
+            }
+        }
+        a
     }
 
     #[inline(always)]
