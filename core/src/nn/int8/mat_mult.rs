@@ -7,7 +7,8 @@
 //! multiple of 4, as two words per group of four: `(c[4g], c[4g+2])` and `(c[4g+1], c[4g+3])`
 //! (low halfword first; held in `i32` scratch, read as bits). That order matches what `SXTB16`
 //! and `SXTB16 ROR #8` make of four weight bytes, so a weight row is read straight from flash,
-//! one word per four values, with no reordering of the model's `(out, in...)` layout. A
+//! one word per four values, with no reordering at run time (the model stores each row in
+//! its column's order: the kernels' layout functions). A
 //! **quad** interleaves four packed columns group by group (eight words a group), so the
 //! inner loop walks one pointer.
 
