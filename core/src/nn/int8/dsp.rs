@@ -49,29 +49,32 @@ pub fn smlad(a: u32, b: u32, acc: i32) -> i32 {
     }
 }
 
-/// `acc[j] + row . column_j` over `groups` groups of four: `row` holds `4 groups` int8
-/// weights, `quad` four packed columns interleaved, eight words a group (`mat_mult` docs).
-/// The inner loop of every conv: on Arm one LDR, two SXTB16, four LDRD and eight SMLAD per
-/// sixteen MACs, in registers (LLVM's own allocation of the same loop spilled).
+/// `bias + row . column_j` for the four columns of `quad` over `groups` groups of four: `row`
+/// holds `4 groups` int8 weights, `quad` four packed columns interleaved, eight words a group
+/// (`mat_mult` docs). On Arm this is one row of [`rows_x4`]'s assembly.
 #[inline(always)]
-pub fn dot_1x4_groups(row: &[u8], quad: &[i32], groups: usize, acc: [i32; 4]) -> [i32; 4] {
+pub fn dot_1x4_groups(row: &[u8], quad: &[i32], groups: usize, bias: i32) -> [i32; 4] {
     let (row, quad) = (&row[..4 * groups], &quad[..8 * groups]);
     if groups == 0 {
-        return acc;
+        return [bias; 4];
     }
     #[cfg(crossway_dsp)]
     {
-        arm::dot_1x4_bytes(row, quad, acc)
+        let mut out = [0i32; 4];
+        arm::rows_x4(row, 0, 1, groups, &bias.to_le_bytes(), quad, &mut out, 4);
+        out
     }
     #[cfg(not(crossway_dsp))]
     {
-        portable::dot_1x4(
-            row.chunks_exact(4)
-                .map(|w| u32::from_le_bytes([w[0], w[1], w[2], w[3]])),
-            quad,
-            acc,
-        )
+        portable::dot_1x4(portable::words(row), quad, [bias; 4])
     }
+}
+
+/// `acc + w . (x0, x1)`: four weight bytes (one word) against one group of a packed column
+/// (its two words), two SMLADs.
+#[inline(always)]
+pub fn dot4(w: u32, x0: u32, x1: u32, acc: i32) -> i32 {
+    smlad(sxtb16_ror8(w), x1, smlad(sxtb16(w), x0, acc))
 }
 
 /// `acc + [r0 . c, r1 . c]` over `groups` groups of four: two int8 rows of `4 groups` bytes
@@ -128,7 +131,7 @@ pub fn rows_x4(
         let b = &bias[4 * o..4 * o + 4];
         let b = i32::from_le_bytes([b[0], b[1], b[2], b[3]]);
         let row = &w[o * row_step..o * row_step + 4 * groups];
-        let r = dot_1x4_groups(row, quad, groups, [b; 4]);
+        let r = dot_1x4_groups(row, quad, groups, b);
         acc[o * out_stride..o * out_stride + 4].copy_from_slice(&r);
     }
 }
@@ -146,7 +149,6 @@ pub fn arm_matches_portable(cases: u32) -> Result<(), u32> {
         seed ^= seed << 5;
         seed
     };
-    let word = |w: &[u8]| u32::from_le_bytes([w[0], w[1], w[2], w[3]]);
     for case in 0..cases {
         let (a, b, c) = (next(), next(), next() as i32);
         if arm::sxtb16(a) != portable::sxtb16(a)
@@ -163,9 +165,8 @@ pub fn arm_matches_portable(cases: u32) -> Result<(), u32> {
         w.iter_mut().for_each(|v| *v = next() as u8);
         quad.iter_mut().for_each(|v| *v = next() as i32);
         let (row, quad) = (&w[..4 * g], &quad[..8 * g]);
-        let acc = [c, c ^ 1, c ^ 2, c ^ 3];
-        let want = portable::dot_1x4(row.chunks_exact(4).map(word), quad, acc);
-        if arm::dot_1x4_bytes(row, quad, acc) != want {
+        let want = portable::dot_1x4(portable::words(row), quad, [c; 4]);
+        if dot_1x4_groups(row, quad, g, c) != want {
             return Err(case);
         }
         let (r1, col) = (&w[4 * g..8 * g], &quad[..2 * g]);
@@ -183,7 +184,7 @@ pub fn arm_matches_portable(cases: u32) -> Result<(), u32> {
                 bias[4 * o + 3],
             ]);
             let row = &w[o * step..o * step + 4 * g];
-            let want = portable::dot_1x4(row.chunks_exact(4).map(word), quad, [bo; 4]);
+            let want = portable::dot_1x4(portable::words(row), quad, [bo; 4]);
             if got[o * out_stride..o * out_stride + 4] != want {
                 return Err(case);
             }
@@ -214,30 +215,39 @@ mod portable {
         acc.wrapping_add(lo).wrapping_add(hi)
     }
 
+    /// The little-endian words of a row of `4 g` bytes.
+    #[inline(always)]
+    pub fn words(row: &[u8]) -> impl Iterator<Item = u32> + '_ {
+        row.chunks_exact(4)
+            .map(|w| u32::from_le_bytes([w[0], w[1], w[2], w[3]]))
+    }
+
+    /// `acc + w . (x0, x1)`, as `super::dot4`.
+    #[inline(always)]
+    fn dot4(w: u32, x0: i32, x1: i32, acc: i32) -> i32 {
+        smlad(
+            sxtb16(w.rotate_right(8)),
+            x1 as u32,
+            smlad(sxtb16(w), x0 as u32, acc),
+        )
+    }
+
     #[inline(always)]
     pub fn dot_2x1(r0: &[u8], r1: &[u8], col: &[i32], acc: [i32; 2]) -> [i32; 2] {
-        let word = |w: &[u8]| u32::from_le_bytes([w[0], w[1], w[2], w[3]]);
-        let mut a = acc;
-        for ((w0, w1), x) in r0
-            .chunks_exact(4)
-            .zip(r1.chunks_exact(4))
-            .zip(col.chunks_exact(2))
-        {
-            for (a, w) in a.iter_mut().zip([word(w0), word(w1)]) {
-                let (e, o) = (sxtb16(w), sxtb16(w.rotate_right(8)));
-                *a = smlad(o, x[1] as u32, smlad(e, x[0] as u32, *a));
-            }
+        let [mut a0, mut a1] = acc;
+        for ((w0, w1), x) in words(r0).zip(words(r1)).zip(col.chunks_exact(2)) {
+            a0 = dot4(w0, x[0], x[1], a0);
+            a1 = dot4(w1, x[0], x[1], a1);
         }
-        a
+        [a0, a1]
     }
 
     #[inline(always)]
     pub fn dot_1x4(row: impl Iterator<Item = u32>, quad: &[i32], acc: [i32; 4]) -> [i32; 4] {
         let mut a = acc;
         for (w, x) in row.zip(quad.chunks_exact(8)) {
-            let (e, o) = (sxtb16(w), sxtb16(w.rotate_right(8)));
             for (j, a) in a.iter_mut().enumerate() {
-                *a = smlad(o, x[2 * j + 1] as u32, smlad(e, x[2 * j] as u32, *a));
+                *a = dot4(w, x[2 * j], x[2 * j + 1], *a);
             }
         }
         a
@@ -271,26 +281,6 @@ mod arm {
                 "smlad {a3}, {w}, {xb}, {a3}",
             )
         };
-    }
-
-    /// [`dot_1x4`] over a byte row of exactly half as many bytes as `quad` has words: pairs
-    /// of groups through the unrolled loop, then the odd group.
-    #[inline(always)]
-    pub fn dot_1x4_bytes(row: &[u8], quad: &[i32], acc: [i32; 4]) -> [i32; 4] {
-        assert!(2 * row.len() == quad.len() && quad.len() % 8 == 0 && !quad.is_empty());
-        let pairs = quad.len() / 16;
-        let mut a = acc;
-        if pairs > 0 {
-            // SAFETY: `row` has `quad.len() / 2` bytes, so `8 pairs` for the first
-            // `16 pairs` words of `quad`, a positive multiple of 16.
-            a = unsafe { dot_1x4_x2(row.as_ptr(), &quad[..16 * pairs], a) };
-        }
-        if quad.len() % 16 != 0 {
-            let (row, quad) = (&row[8 * pairs..], &quad[16 * pairs..]);
-            // SAFETY: one group left: `row` has 4 bytes, `quad` 8 words.
-            a = unsafe { dot_1x4(row.as_ptr(), quad, a) };
-        }
-        a
     }
 
     /// Two rows against one packed column; all three hold `g > 0` groups (checked).
@@ -354,7 +344,8 @@ mod arm {
     /// bytes, the last readable for `quad.len() / 2` bytes; `bias` `4 rows` bytes; `acc` four
     /// words at each `o * out_stride`; `quad.len()` is a positive multiple of 8.
     #[allow(clippy::too_many_arguments)]
-    #[inline(always)]
+    // One copy of the loop (about 1.3 KB) serves every caller; a call is a few instructions.
+    #[inline(never)]
     pub fn rows_x4(
         w: &[u8],
         row_step: usize,
@@ -466,76 +457,6 @@ mod arm {
         }
     }
 
-    /// [`dot_1x4`] two groups an iteration.
-    ///
-    /// # Safety
-    /// `row` points to `quad.len() / 2` readable bytes, and `quad.len()` is a positive
-    /// multiple of 16.
-    #[inline(always)]
-    unsafe fn dot_1x4_x2(row: *const u8, quad: &[i32], acc: [i32; 4]) -> [i32; 4] {
-        let [mut a0, mut a1, mut a2, mut a3] = acc;
-        let end = quad.as_ptr_range().end;
-        // SAFETY: as `dot_1x4`, two groups (2 row words, 16 quad words) an iteration; the
-        // caller's contract makes the count of pairs exact.
-        unsafe {
-            asm!(
-                "2:",
-                group_1x4!(),
-                group_1x4!(),
-                "cmp {cp}, {end}",
-                "bne 2b",
-                wp = inout(reg) row => _,
-                cp = inout(reg) quad.as_ptr() => _,
-                end = in(reg) end,
-                a0 = inout(reg) a0,
-                a1 = inout(reg) a1,
-                a2 = inout(reg) a2,
-                a3 = inout(reg) a3,
-                w = out(reg) _,
-                e = out(reg) _,
-                xa = out(reg) _,
-                xb = out(reg) _,
-                options(nostack, readonly),
-            );
-        }
-        [a0, a1, a2, a3]
-    }
-
-    /// # Safety
-    /// `row` points to `quad.len() / 2` readable bytes, and `quad.len()` is a positive
-    /// multiple of 8.
-    #[inline(always)]
-    unsafe fn dot_1x4(row: *const u8, quad: &[i32], acc: [i32; 4]) -> [i32; 4] {
-        let [mut a0, mut a1, mut a2, mut a3] = acc;
-        let end = quad.as_ptr_range().end;
-        // SAFETY: the loop reads `row` one word at a time (LDR; Armv7E-M allows unaligned LDR
-        // on normal memory) and `quad` two words at a time (LDRD; `quad` is `[i32]`, so
-        // word-aligned), advancing both until `quad`'s end: `quad.len() / 8` groups, at least
-        // one, and `row` has four bytes for each (the caller's contract), so no access leaves
-        // either. Only the listed registers and the flags (CMP) are written; nothing is stored.
-        unsafe {
-            asm!(
-                "2:",
-                group_1x4!(),
-                "cmp {cp}, {end}",
-                "bne 2b",
-                wp = inout(reg) row => _,
-                cp = inout(reg) quad.as_ptr() => _,
-                end = in(reg) end,
-                a0 = inout(reg) a0,
-                a1 = inout(reg) a1,
-                a2 = inout(reg) a2,
-                a3 = inout(reg) a3,
-                w = out(reg) _,
-                e = out(reg) _,
-                xa = out(reg) _,
-                xb = out(reg) _,
-                options(nostack, readonly),
-            );
-        }
-        [a0, a1, a2, a3]
-    }
-
     #[inline(always)]
     pub fn sxtb16(x: u32) -> u32 {
         let r: u32;
@@ -607,7 +528,7 @@ mod tests {
         // The 1x4 loop: each lane is the dot product of the row with that packed column.
         let row: [u8; 12] = core::array::from_fn(|_| lcg(&mut seed) as u8);
         let quad: [i32; 24] = core::array::from_fn(|_| lcg(&mut seed) as i32);
-        let got = dot_1x4_groups(&row, &quad, 3, [1, 2, 3, 4]);
+        let got = dot_1x4_groups(&row, &quad, 3, 5);
         let _: [i32; 3] = core::array::from_fn(|g| {
             i32::from_le_bytes([row[4 * g], row[4 * g + 1], row[4 * g + 2], row[4 * g + 3]])
         });
@@ -630,7 +551,7 @@ mod tests {
         };
         assert_eq!(two, [(5 + dot(&row)) as i32, (6 + dot(&rev)) as i32]);
         for (j, g) in got.iter().enumerate() {
-            let mut want = [1, 2, 3, 4][j] as i64;
+            let mut want = 5i64;
             for (i, &w) in row.iter().enumerate() {
                 let word = quad[8 * (i / 4) + 2 * j + (i % 2)] as u32;
                 let half = if i % 4 < 2 {

@@ -1,7 +1,7 @@
 //! int8 Linear (the FiLM projections): the input widened once into a packed column, then two
 //! weight rows at a time against it (each weight is used once, so the rows are the stream).
 
-use super::dsp::{dot_2x1_groups, smlad, sxtb16, sxtb16_ror8};
+use super::dsp::{dot4, dot_2x1_groups};
 use super::mat_mult::{column_words, pack_column, tail_word};
 use super::{I32Slice, I8Slice};
 
@@ -33,12 +33,7 @@ pub fn linear_s8(
         if n % 4 != 0 {
             let x = &col[2 * full..2 * full + 2];
             for (a, r) in a.iter_mut().zip([r0, r1]) {
-                let t = tail_word(r);
-                *a = smlad(
-                    sxtb16_ror8(t),
-                    x[1] as u32,
-                    smlad(sxtb16(t), x[0] as u32, *a),
-                );
+                *a = dot4(tail_word(r), x[0] as u32, x[1] as u32, *a);
             }
         }
         acc[o] = a[0];

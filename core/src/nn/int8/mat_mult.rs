@@ -12,8 +12,15 @@
 //! **quad** interleaves four packed columns group by group (eight words a group), so the
 //! inner loop walks one pointer.
 
-use super::dsp::{dot_1x4_groups, pack16, rows_x4, smlad, sxtb16, sxtb16_ror8};
+use super::dsp::{dot4, dot_1x4_groups, pack16, rows_x4};
 use super::I32Slice;
+
+/// One group of a packed column: four values as the two words the module docs describe,
+/// `(v0, v2)` then `(v1, v3)`. The one definition of the packed order.
+#[inline(always)]
+pub(crate) fn pack_group([v0, v1, v2, v3]: [i32; 4]) -> [i32; 2] {
+    [pack16(v0, v2) as i32, pack16(v1, v3) as i32]
+}
 
 /// Words of one packed column of `k` values.
 pub const fn column_words(k: usize) -> usize {
@@ -35,12 +42,8 @@ pub(crate) fn pack_column(
     lanes: usize,
 ) {
     for w in out.chunks_exact_mut(2 * lanes) {
-        let v0 = values.next().unwrap_or(0);
-        let v1 = values.next().unwrap_or(0);
-        let v2 = values.next().unwrap_or(0);
-        let v3 = values.next().unwrap_or(0);
-        w[2 * lane] = pack16(v0, v2) as i32;
-        w[2 * lane + 1] = pack16(v1, v3) as i32;
+        let v = core::array::from_fn(|_| values.next().unwrap_or(0));
+        w[2 * lane..2 * lane + 2].copy_from_slice(&pack_group(v));
     }
 }
 
@@ -77,9 +80,7 @@ impl<'o> Packer<'o> {
 
     #[inline(always)]
     fn flush(&mut self) {
-        let [v0, v1, v2, v3] = self.buf;
-        self.out[self.word] = pack16(v0, v2) as i32;
-        self.out[self.word + 1] = pack16(v1, v3) as i32;
+        self.out[self.word..self.word + 2].copy_from_slice(&pack_group(self.buf));
         self.word += self.stride;
         self.buf = [0; 4];
         self.n = 0;
@@ -101,15 +102,13 @@ fn pack_by_offsets(offsets: &[i32], out: &mut [i32], lane: usize, value: impl Fn
     let v = |o: i32| value(o as usize);
     let full = offsets.len() / 4;
     for (o, w) in offsets.chunks_exact(4).zip(out.chunks_exact_mut(8)) {
-        w[2 * lane] = pack16(v(o[0]), v(o[2])) as i32;
-        w[2 * lane + 1] = pack16(v(o[1]), v(o[3])) as i32;
+        w[2 * lane..2 * lane + 2].copy_from_slice(&pack_group([o[0], o[1], o[2], o[3]].map(v)));
     }
     let rest = offsets.chunks_exact(4).remainder();
     if !rest.is_empty() {
         let t = |j: usize| rest.get(j).map_or(0, |&o| v(o));
         let w = &mut out[8 * full..8 * full + 8];
-        w[2 * lane] = pack16(t(0), t(2)) as i32;
-        w[2 * lane + 1] = pack16(t(1), t(3)) as i32;
+        w[2 * lane..2 * lane + 2].copy_from_slice(&pack_group(core::array::from_fn(t)));
     }
 }
 
@@ -150,18 +149,17 @@ pub(crate) fn tail_word(row: &[u8]) -> u32 {
     u32::from_le_bytes(b)
 }
 
-/// `acc + [r . c0, r . c1, r . c2, r . c3]` for an int8 row `r` of `k` bytes and a quad of
+/// `bias + [r . c0, r . c1, r . c2, r . c3]` for an int8 row `r` of `k` bytes and a quad of
 /// [`quad_words`]`(k)` words.
 #[inline(always)]
-pub(crate) fn dot_1x4(r: &[u8], quad: &[i32], acc: [i32; 4]) -> [i32; 4] {
+pub(crate) fn dot_1x4(r: &[u8], quad: &[i32], bias: i32) -> [i32; 4] {
     let full = r.len() / 4;
-    let mut a = dot_1x4_groups(r, quad, full, acc);
+    let mut a = dot_1x4_groups(r, quad, full, bias);
     if r.len() % 4 != 0 {
         let w = tail_word(r);
-        let (e, o) = (sxtb16(w), sxtb16_ror8(w));
         let x = &quad[8 * full..8 * full + 8];
         for (j, a) in a.iter_mut().enumerate() {
-            *a = smlad(o, x[2 * j + 1] as u32, smlad(e, x[2 * j] as u32, *a));
+            *a = dot4(w, x[2 * j] as u32, x[2 * j + 1] as u32, *a);
         }
     }
     a
@@ -203,7 +201,7 @@ pub(crate) fn rows_times_columns(
         );
     }
     for o in first..rows {
-        let r = dot_1x4(&w[o * k..(o + 1) * k], quad, [bias.get(o); 4]);
+        let r = dot_1x4(&w[o * k..(o + 1) * k], quad, bias.get(o));
         let out = &mut acc[o * stride..];
         for j in 0..n {
             out[pos[j]] = r[j];
@@ -238,8 +236,8 @@ mod tests {
             for (lane, v) in vals.iter().enumerate() {
                 pack_column(v[..k].iter().copied(), &mut quad[..quad_words(k)], lane, 4);
             }
-            let got = dot_1x4(&rows[0][..k], &quad[..quad_words(k)], [1, 2, 3, 4]);
-            let want: [i32; 4] = core::array::from_fn(|j| 1 + j as i32 + dot(&rows[0], &vals[j]));
+            let got = dot_1x4(&rows[0][..k], &quad[..quad_words(k)], 7);
+            let want: [i32; 4] = core::array::from_fn(|j| 7 + dot(&rows[0], &vals[j]));
             assert_eq!(got, want, "k {k}");
         }
     }
