@@ -9,9 +9,8 @@
 //! channel-major in int32, gathered through a tap-offset table. Then every weight row against
 //! each quad of four output positions.
 
-use super::mat_mult::{pack_gather_i32, quad_words, rows_times_columns};
+use super::mat_mult::{pack_gather_i32, pack_group, quad_words, rows_times_columns};
 use super::{I32Slice, I8Slice};
-use crate::nn::dsp::pack16;
 use crate::nn::Conv1dSpec;
 
 /// Reorders conv1d weights from PyTorch's `(c_out, c_in, kernel)` (`src`) into the tap-major
@@ -73,9 +72,7 @@ pub fn conv1d_s8(
                 Some(s) => {
                     let v = |i: usize| x[i * len_in + s] as i32 - zp_x;
                     for (g, w) in words.chunks_exact_mut(2).enumerate() {
-                        let i = 4 * g;
-                        w[0] = pack16(v(i), v(i + 2)) as i32;
-                        w[1] = pack16(v(i + 1), v(i + 3)) as i32;
+                        w.copy_from_slice(&pack_group(core::array::from_fn(|j| v(4 * g + j))));
                     }
                 }
                 None => words.fill(0),
@@ -125,7 +122,7 @@ mod tests {
     use crate::nn::F32Slice;
     use crate::quant::{multiply_by_quantized_multiplier, quantize_multiplier, QParams};
     use proptest::prelude::*;
-    use std::{vec, vec::Vec};
+    use std::vec;
 
     /// [`conv1d_s8`] with its column scratch.
     fn conv1d(
@@ -194,12 +191,7 @@ mod tests {
             let padding = pad.min(kernel - 1);
             prop_assume!(len + 2 * padding >= kernel);
             let spec = Conv1dSpec { c_in, c_out, kernel, stride, padding };
-            let mut s = seed;
-            let x: Vec<i8> = (0..c_in * len).map(|_| lcg(&mut s) as i8).collect();
-            let w: Vec<u8> = (0..c_out * c_in * kernel).map(|_| lcg(&mut s) as u8).collect();
-            let b: Vec<i32> = (0..c_out).map(|_| lcg(&mut s) as i32 - (1 << 23)).collect();
-            let mut bb = vec![0u8; 4 * c_out];
-            bytes_i32(&b, &mut bb);
+            let (x, w, bb) = reference::random_layer(seed, c_in * len, c_out * c_in * kernel, c_out);
             let n = c_out * spec.out_len(len);
             let (mut fast, mut direct) = (vec![0i32; n], vec![0i32; n]);
             conv1d(spec, &x, len, zp, I8Slice::new(&w), I32Slice::new(&bb).unwrap(), &mut fast);

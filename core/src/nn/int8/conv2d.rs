@@ -8,10 +8,9 @@
 //! (the 3-channel first conv) columns are gathered through a tap-offset table. Then every
 //! weight row against each quad of four pixels of the output row.
 
-use super::mat_mult::{pack_gather, quad_words, rows_times_columns, Packer};
+use super::mat_mult::{pack_gather, pack_group, quad_words, rows_times_columns, Packer};
 use super::{I32Slice, I8Slice};
 use crate::config::Conv2dGeom;
-use crate::nn::dsp::pack16;
 
 /// Reorders conv2d weights from PyTorch's `(c_out, c_in, k, k)` (`src`) into the tap-major
 /// `(c_out, k, k, c_in)` the int8 kernel reads (`dst`, the same length): the one definition of
@@ -107,9 +106,7 @@ fn banded(
                         let at = iy * s_in + ix;
                         let v = |i: usize| x[i * plane_in + at] as i32 - zp_x;
                         for (gi, w) in words.chunks_exact_mut(2).enumerate() {
-                            let i = 4 * gi;
-                            w[0] = pack16(v(i), v(i + 2)) as i32;
-                            w[1] = pack16(v(i + 1), v(i + 3)) as i32;
+                            w.copy_from_slice(&pack_group(core::array::from_fn(|j| v(4 * gi + j))));
                         }
                     }
                     _ => words.fill(0),
@@ -185,7 +182,7 @@ mod tests {
     use crate::nn::int8::reference;
     use crate::nn::int8::reference::{bytes_i32, lcg};
     use proptest::prelude::*;
-    use std::{vec, vec::Vec};
+    use std::vec;
 
     /// [`conv2d_s8`] with its column scratch.
     #[allow(clippy::too_many_arguments)]
@@ -216,12 +213,7 @@ mod tests {
             let padding = pad.min(kernel - 1);
             prop_assume!(side + 2 * padding >= kernel);
             let g = Conv2dGeom { c_in, c_out, kernel, stride, padding };
-            let mut s = seed;
-            let x: Vec<i8> = (0..c_in * side * side).map(|_| lcg(&mut s) as i8).collect();
-            let w: Vec<u8> = (0..c_out * c_in * kernel * kernel).map(|_| lcg(&mut s) as u8).collect();
-            let b: Vec<i32> = (0..c_out).map(|_| lcg(&mut s) as i32 - (1 << 23)).collect();
-            let mut bb = vec![0u8; 4 * c_out];
-            bytes_i32(&b, &mut bb);
+            let (x, w, bb) = reference::random_layer(seed, c_in * side * side, c_out * c_in * kernel * kernel, c_out);
             let so = g.out_size(side);
             let n = c_out * so * so;
             let (mut fast, mut direct) = (vec![0i32; n], vec![0i32; n]);

@@ -115,7 +115,7 @@ mod tests {
     use crate::nn::int8::reference;
     use crate::nn::int8::reference::{bytes_i32, lcg};
     use proptest::prelude::*;
-    use std::{vec, vec::Vec};
+    use std::vec;
 
     /// [`conv_transpose1d_s8`] with its scratch.
     #[allow(clippy::too_many_arguments)]
@@ -155,12 +155,7 @@ mod tests {
             let padding = pad.min(kernel - 1);
             prop_assume!((len - 1) * stride + kernel > 2 * padding);
             let spec = Conv1dSpec { c_in, c_out, kernel, stride, padding };
-            let mut s = seed;
-            let x: Vec<i8> = (0..c_in * len).map(|_| lcg(&mut s) as i8).collect();
-            let w: Vec<u8> = (0..c_out * c_in * kernel).map(|_| lcg(&mut s) as u8).collect();
-            let b: Vec<i32> = (0..c_out).map(|_| lcg(&mut s) as i32 - (1 << 23)).collect();
-            let mut bb = vec![0u8; 4 * c_out];
-            bytes_i32(&b, &mut bb);
+            let (x, w, bb) = reference::random_layer(seed, c_in * len, c_out * c_in * kernel, c_out);
             let n = c_out * spec.transposed_out_len(len);
             let (mut fast, mut direct) = (vec![0i32; n], vec![0i32; n]);
             conv_transpose1d(spec, &x, len, zp, I8Slice::new(&w), I32Slice::new(&bb).unwrap(), &mut fast);

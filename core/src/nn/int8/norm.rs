@@ -32,6 +32,10 @@ pub fn group_norm_acc(
     let per_group = channels / groups;
     let n = (per_group * len) as f32;
     let acc = &acc[..channels * len];
+    let floor = match act {
+        NormAct::Identity => -128,
+        NormAct::Relu => outq.zero_code(),
+    };
     // The same f32 operations in the same order as the definition (a sum over the group in
     // channel-major order, then the squared deviations), with the scale read once a channel.
     for (g, accs) in acc.chunks_exact(per_group * len).enumerate() {
@@ -53,10 +57,6 @@ pub fn group_norm_acc(
             }
         }
         let inv = 1.0 / libm::sqrtf(dev / n + 1e-5);
-        let floor = match act {
-            NormAct::Identity => -128,
-            NormAct::Relu => outq.zero_point.clamp(-128, 127) as i8,
-        };
         for (row, c) in channels_of() {
             let a = gamma.get(c) * inv;
             let map = CodeMap::new(scale.get(c) * a, beta.get(c) - mean * a, outq);

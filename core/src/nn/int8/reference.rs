@@ -10,6 +10,23 @@ pub(crate) fn lcg(seed: &mut u32) -> u32 {
     *seed >> 8
 }
 
+/// A random layer for the property tests: `n_x` int8 inputs, `n_w` int8 weights (as bytes)
+/// and `c_out` int32 biases around 0 (as little-endian bytes), from `seed`.
+pub(crate) fn random_layer(
+    seed: u32,
+    n_x: usize,
+    n_w: usize,
+    c_out: usize,
+) -> (std::vec::Vec<i8>, std::vec::Vec<u8>, std::vec::Vec<u8>) {
+    let mut s = seed;
+    let x = (0..n_x).map(|_| lcg(&mut s) as i8).collect();
+    let w = (0..n_w).map(|_| lcg(&mut s) as u8).collect();
+    let b: std::vec::Vec<i32> = (0..c_out).map(|_| lcg(&mut s) as i32 - (1 << 23)).collect();
+    let mut bb = std::vec![0u8; 4 * c_out];
+    bytes_i32(&b, &mut bb);
+    (x, w, bb)
+}
+
 /// `v` as little-endian bytes into `buf` (int32 biases as a model file holds them).
 pub(crate) fn bytes_i32(v: &[i32], buf: &mut [u8]) {
     for (c, x) in buf.chunks_exact_mut(4).zip(v) {
