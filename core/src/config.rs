@@ -193,18 +193,24 @@ impl UnetConfig {
             + self.cond_scratch_len_unchecked()
     }
 
+    /// Sequence length inside the blocks of `stage` (the horizon halved once per level down).
+    pub fn stage_len(&self, stage: crate::params::Stage) -> usize {
+        use crate::params::Stage;
+        let (t, last) = (self.horizon as usize, self.levels() - 1);
+        match stage {
+            Stage::Down(i) => t >> i,
+            Stage::Mid => t >> last,
+            Stage::Up(j) => t >> (last - j as usize),
+        }
+    }
+
     /// Multiply-accumulates of one U-Net evaluation (convolutions and linear layers;
     /// ConvTranspose counted at every input position, padding taps included).
     pub fn macs(&self) -> u64 {
         use crate::params::{for_each_unet_layer, Layer, Stage};
         let t = self.horizon as u64;
-        let last = self.levels() - 1;
         // Output positions per use of each weight, from where the layer sits.
-        let block_len = |s: Stage| match s {
-            Stage::Down(i) => t >> i,
-            Stage::Mid => t >> last,
-            Stage::Up(j) => t >> (last - j as usize),
-        };
+        let block_len = |s: Stage| self.stage_len(s) as u64;
         let mut total = 0u64;
         let _ = for_each_unet_layer(self, &mut |layer, w, _| {
             let uses = match layer {

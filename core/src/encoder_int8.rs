@@ -200,7 +200,7 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
         let (zy, zs) = (yq.zero_point as f32, sq.zero_point as f32);
         let my = CodeMap::new(yq.scale, -zy * yq.scale - zs * sq.scale, out);
         let ms = CodeMap::new(sq.scale, 0.0, out);
-        let floor = out.zero_point.clamp(-128, 127) as i8;
+        let floor = out.zero_code();
         for (v, &s) in y[..n].iter_mut().zip(&shortcut[..n]) {
             *v = my.code2(*v as f32, &ms, s as f32).max(floor);
         }

@@ -40,6 +40,12 @@ impl QParams {
         q.clamp(-128, 127) as i8
     }
 
+    /// The code of real 0 (the floor of a ReLU on codes).
+    #[inline]
+    pub fn zero_code(&self) -> i8 {
+        self.zero_point.clamp(-128, 127) as i8
+    }
+
     #[inline]
     pub fn dequantize(&self, q: i8) -> f32 {
         (q as i32 - self.zero_point) as f32 * self.scale

@@ -127,13 +127,7 @@ pub fn int8_blob_len(cfg: &UnetConfig) -> usize {
 /// Words of im2col column scratch the int8 kernels need: the most any layer asks for
 /// (`nn::*_scratch_len` of its shape).
 pub fn int8_columns_len(cfg: &UnetConfig) -> usize {
-    let t = cfg.horizon as usize;
-    let last = cfg.levels() - 1;
-    let len = |s: Stage| match s {
-        Stage::Down(i) => t >> i,
-        Stage::Mid => t >> last,
-        Stage::Up(j) => t >> (last - j as usize),
-    };
+    let (t, len) = (cfg.horizon as usize, |s: Stage| cfg.stage_len(s));
     let mut m = linear_s8_scratch_len(cfg.cond_dim());
     let _ = for_each_unet_layer(cfg, &mut |layer, w, _| {
         let d = w.dims();
@@ -270,21 +264,9 @@ impl UnetKernels for Int8Kernels<'_, '_> {
         let gamma = self.blob.f32s(c_out)?;
         let beta = self.blob.f32s(c_out)?;
         let table = self.blob.i8s(TABLE_LEN)?;
-        let n = c_out * len;
-        let acc = &mut self.s.acc[..n];
-        self.prof.begin();
-        conv1d_s8(
-            spec,
-            &x[..c_in * len],
-            len,
-            xq.zero_point,
-            w,
-            bias,
-            acc,
-            self.s.cols,
-        );
         let class = if kernel == 1 { Op::Conv1x1 } else { Op::ConvK };
-        self.prof.end(class, (n * c_in * kernel) as u64);
+        let n = self.conv1d(spec, x, len, xq.zero_point, w, bias, class);
+        let acc = &self.s.acc[..n];
         self.prof.begin();
         let y = &mut y[..n];
         group_norm_acc(
@@ -381,19 +363,8 @@ impl UnetKernels for Int8Kernels<'_, '_> {
         let w = self.blob.i8s(c_out * c_in)?;
         let bias = self.blob.i32s(c_out)?;
         let scale = self.blob.f32s(c_out)?;
-        let acc = &mut self.s.acc[..n];
-        self.prof.begin();
-        conv1d_s8(
-            spec,
-            &x[..c_in * len],
-            len,
-            xq.zero_point,
-            w,
-            bias,
-            acc,
-            self.s.cols,
-        );
-        self.prof.end(Op::Conv1x1, (n * c_in) as u64);
+        self.conv1d(spec, x, len, xq.zero_point, w, bias, Op::Conv1x1);
+        let acc = &self.s.acc[..n];
         self.prof.begin();
         let my = CodeMap::new(yq.scale, -(yq.zero_point as f32) * yq.scale, out);
         for (c, (yr, ar)) in y
@@ -451,25 +422,14 @@ impl UnetKernels for Int8Kernels<'_, '_> {
             stride: 1,
             padding: 0,
         };
-        let acc = &mut self.s.acc[..action_dim * len];
-        self.prof.begin();
-        conv1d_s8(
-            spec,
-            &x[..c_in * len],
-            len,
-            xq.zero_point,
-            w,
-            bias,
-            acc,
-            self.s.cols,
-        );
+        let n = self.conv1d(spec, x, len, xq.zero_point, w, bias, Op::Conv1x1);
+        let acc = &self.s.acc[..n];
         // Channel-major accumulators to the sample's (time, action) order.
         for (ti, row) in eps.chunks_exact_mut(action_dim).enumerate() {
             for (ai, e) in row.iter_mut().enumerate() {
                 *e = acc[ai * len + ti] as f32 * scale.get(ai);
             }
         }
-        self.prof.end(Op::Conv1x1, (action_dim * len * c_in) as u64);
         Ok(())
     }
 
@@ -499,6 +459,27 @@ impl UnetKernels for Int8Kernels<'_, '_> {
 }
 
 impl Int8Kernels<'_, '_> {
+    /// [`conv1d_s8`] of `x` (`spec.c_in` channels of `len`) into the first
+    /// `c_out * out_len` accumulators, reported to the profiler as `op`; that count.
+    #[allow(clippy::too_many_arguments)]
+    fn conv1d(
+        &mut self,
+        spec: Conv1dSpec,
+        x: &[i8],
+        len: usize,
+        zp_x: i32,
+        w: I8Slice<'_>,
+        bias: I32Slice<'_>,
+        op: Op,
+    ) -> usize {
+        let n = spec.c_out * spec.out_len(len);
+        let (x, acc) = (&x[..spec.c_in * len], &mut self.s.acc[..n]);
+        self.prof.begin();
+        conv1d_s8(spec, x, len, zp_x, w, bias, acc, self.s.cols);
+        self.prof.end(op, (n * spec.c_in * spec.kernel) as u64);
+        n
+    }
+
     fn resample(
         &mut self,
         x: &[i8],
@@ -520,18 +501,18 @@ impl Int8Kernels<'_, '_> {
             spec.out_len(len)
         };
         let n = channels * len_out;
-        let acc = &mut self.s.acc[..n];
-        let x = &x[..channels * len];
-        self.prof.begin();
         if up {
+            self.prof.begin();
+            let acc = &mut self.s.acc[..n];
+            let x = &x[..channels * len];
             conv_transpose1d_s8(spec, x, len, xq.zero_point, w, bias, acc, self.s.cols);
             // Every input meets every tap once: the MACs of the dense transposed conv.
             self.prof
                 .end(Op::Up, (channels * channels * spec.kernel * len) as u64);
         } else {
-            conv1d_s8(spec, x, len, xq.zero_point, w, bias, acc, self.s.cols);
-            self.prof.end(Op::Down, (n * channels * spec.kernel) as u64);
+            self.conv1d(spec, x, len, xq.zero_point, w, bias, Op::Down);
         }
+        let acc = &self.s.acc[..n];
         self.prof.begin();
         requantize_channels(acc, len_out, mult, shift, out.zero_point, &mut y[..n]);
         self.prof.end(Op::Requantize, 0);
