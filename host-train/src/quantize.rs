@@ -170,6 +170,13 @@ fn put_i32s(out: &mut Vec<u8>, v: impl IntoIterator<Item = i32>) {
         out.extend_from_slice(&x.to_le_bytes());
     }
 }
+/// `q` reordered into a kernel's layout by one of the core's layout functions.
+fn reordered(q: &[u8], layout: impl Fn(&[u8], &mut [u8])) -> Vec<u8> {
+    let mut out = vec![0u8; q.len()];
+    layout(q, &mut out);
+    out
+}
+
 fn put_q(out: &mut Vec<u8>, q: QParams) {
     out.extend_from_slice(&q.scale.to_le_bytes());
     out.extend_from_slice(&q.zero_point.to_le_bytes());
@@ -214,9 +221,7 @@ impl Emitter<'_> {
         let per = w.len() / rows;
         let (mut q, sw) = quantize_weights(w, rows, per, |o, j| o * per + j);
         if let Some(spec) = conv {
-            let mut tap_major = vec![0u8; q.len()];
-            conv1d_weights_tap_major(spec, &q, &mut tap_major);
-            q = tap_major;
+            q = reordered(&q, |s, d| conv1d_weights_tap_major(spec, s, d));
         }
         self.out.extend_from_slice(&q);
         put_i32s(
@@ -310,14 +315,16 @@ impl SiteObserver for Emitter<'_> {
                     let (q, sw) =
                         quantize_weights(w, c, c * k, |o, j| ((j / k) * c + o) * k + j % k);
                     // The int8 kernel reads the upsampling weights by output phase.
-                    let mut by_phase = vec![0u8; q.len()];
-                    transposed_weights_by_phase(spec, &q, &mut by_phase);
-                    (by_phase, sw)
+                    (
+                        reordered(&q, |s, d| transposed_weights_by_phase(spec, s, d)),
+                        sw,
+                    )
                 } else {
                     let (q, sw) = quantize_weights(w, c, c * k, |o, j| o * c * k + j);
-                    let mut tap_major = vec![0u8; q.len()];
-                    conv1d_weights_tap_major(spec, &q, &mut tap_major);
-                    (tap_major, sw)
+                    (
+                        reordered(&q, |s, d| conv1d_weights_tap_major(spec, s, d)),
+                        sw,
+                    )
                 };
                 self.out.extend_from_slice(&q);
                 put_i32s(
@@ -667,9 +674,8 @@ impl EncoderObserver for EncoderEmitter<'_> {
                 let per = geom.c_in * geom.kernel * geom.kernel;
                 let (q, sw) = quantize_weights(w, geom.c_out, per, |o, j| o * per + j);
                 // The int8 kernel reads trunk weights tap-major.
-                let mut tap_major = vec![0u8; q.len()];
-                conv2d_weights_tap_major(geom, &q, &mut tap_major);
-                self.out.extend_from_slice(&tap_major);
+                let q = reordered(&q, |s, d| conv2d_weights_tap_major(geom, s, d));
+                self.out.extend_from_slice(&q);
                 let bias = |o: usize| b.map_or(0.0, |b| b.get(o));
                 put_i32s(
                     &mut self.out,
