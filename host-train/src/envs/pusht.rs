@@ -1,8 +1,9 @@
 //! The Push-T environment (gym-pusht 0.1.8 / diffusion_policy's `PushTEnv`): a kinematic agent
 //! under a PD law pushes a T block towards a goal pose; reward is the goal coverage.
 //!
-//! Semantics follow ../shared/reference/pusht.md and docs/pusht-physics.md: 10 Hz actions, 10
-//! physics sub-steps of 0.01 s each, success at coverage > 0.95, 300 steps per episode.
+//! Semantics follow docs/pusht.md (the task) and docs/pusht-physics.md (the physics step): 10 Hz
+//! actions, 10 physics sub-steps of 0.01 s each, success at coverage > 0.95, 300 steps per
+//! episode.
 
 use super::geometry::{self, Pose};
 use super::np_random::RandomState;
