@@ -256,7 +256,13 @@ pub fn run(preset: Preset, model: Option<&Path>, seconds: f64, steps: u32) -> Re
 
 /// Seconds per optimizer step (forward, backward, AdamW) of a training preset on `backend`,
 /// on synthetic batches of the preset's shapes (96x96 frames, 2-D actions, agent_pos).
-pub fn train_throughput(preset: &str, backend: &str, batch: usize, seconds: f64) -> Result<()> {
+pub fn train_throughput(
+    preset: &str,
+    backend: &str,
+    design: &str,
+    batch: usize,
+    seconds: f64,
+) -> Result<()> {
     use burn::optim::{AdamWConfig, GradientsParams};
     use burn::tensor::{Distribution, Tensor};
 
@@ -264,6 +270,13 @@ pub fn train_throughput(preset: &str, backend: &str, batch: usize, seconds: f64)
 
     let mut cfg = crate::train::config::preset(preset)?;
     cfg.train.backend = backend.into();
+    if design != "preset" {
+        cfg.decoder.design = serde_json::from_value(serde_json::Value::String(design.into()))
+            .map_err(|_| {
+                anyhow::anyhow!("--design {design:?}: expected preset, baseline, a, b, c or d")
+            })?;
+    }
+    let design = format!("{:?}", cfg.decoder.design).to_lowercase();
     let frame = if cfg.model.trunk == "none" { 0 } else { 96 };
     let low = if cfg.data.image_key.is_none() { 20 } else { 2 };
     let (unet, encoder) = cfg.core_configs(2, low, frame)?;
@@ -275,7 +288,13 @@ pub fn train_throughput(preset: &str, backend: &str, batch: usize, seconds: f64)
     };
     let device = crate::train::device_of(backend)?.autodiff();
     let mut model = Crossway::seeded(shape.clone(), &device, 0);
-    let mut opt = AdamWConfig::new().init();
+    let tc = &cfg.train;
+    let mut opt = AdamWConfig::new()
+        .with_beta_1(tc.betas[0])
+        .with_beta_2(tc.betas[1])
+        .with_epsilon(tc.eps)
+        .with_weight_decay(tc.weight_decay)
+        .init();
     let n = batch * shape.n_obs;
     let crop = encoder.image.as_ref().map_or(0, |i| i.crop_size as usize);
     let (t, a) = (unet.horizon as usize, unet.action_dim as usize);
@@ -300,15 +319,62 @@ pub fn train_throughput(preset: &str, backend: &str, batch: usize, seconds: f64)
             Some(target_low.clone()),
         );
         let grads = GradientsParams::from_grads(l.total.backward(), &model);
-        model = opt.step(1e-4, model.clone(), grads);
+        let (grads, _) = crate::train::clip_global(&model, grads, tc.grad_clip);
+        model = opt.step(tc.lr, model.clone(), grads);
         Ok(())
     };
     let (dt, runs) = measure(Duration::from_secs_f64(seconds), &mut step)?;
     println!(
-        "train {preset:<6} {backend:<8} batch {batch:>3}: {:>8.3} s/step  {:>7.1} samples/s  ({runs} steps; {} trainable values)",
+        "train {preset:<6} {design:<8} {backend:<8} batch {batch:>3}: {:>8.3} s/step  {:>7.1} samples/s  ({runs} steps; {} trainable values)",
         dt.as_secs_f64(),
         batch as f64 / dt.as_secs_f64(),
         model.core.specs.iter().map(|s| s.shape.iter().product::<usize>()).sum::<usize>()
+    );
+    if let (Ok(spec), "edge") = (std::env::var(TORCH_ENV), preset) {
+        compare_train_with_torch(dt.as_secs_f64(), &spec, &design, batch, seconds)?;
+    }
+    Ok(())
+}
+
+/// Runs `tests/golden/bench_train_torch.py` (the same model, batch and step in PyTorch eager,
+/// with torch's own thread count) and prints its step time beside ours.
+fn compare_train_with_torch(
+    ours_s: f64,
+    python: &str,
+    design: &str,
+    batch: usize,
+    seconds: f64,
+) -> Result<()> {
+    use anyhow::Context;
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/golden/bench_train_torch.py");
+    let out = std::process::Command::new(python)
+        .arg(&script)
+        .args(["--json", "--design", design, "--batch", &batch.to_string()])
+        .args(["--seconds", &seconds.to_string()])
+        .output()
+        .with_context(|| format!("running {python} {}", script.display()))?;
+    anyhow::ensure!(
+        out.status.success(),
+        "{} failed: {}",
+        script.display(),
+        String::from_utf8_lossy(&out.stderr).trim()
+    );
+    let text = String::from_utf8(out.stdout)?;
+    let line = text.lines().rev().find(|l| l.trim_start().starts_with('{'));
+    let t: serde_json::Value = serde_json::from_str(line.context("no JSON in the PyTorch result")?)
+        .context("parsing the PyTorch result")?;
+    let torch_s = t["step_s"]
+        .as_f64()
+        .context("the PyTorch result has no number `step_s`")?;
+    println!(
+        "torch edge   {design:<8} pytorch {} ({} threads) batch {batch:>3}: {torch_s:>8.3} s/step  {:>7.1} samples/s",
+        t["torch"].as_str().unwrap_or("?"),
+        t["threads"],
+        batch as f64 / torch_s
+    );
+    println!(
+        "ratio        {design:<8} pytorch / crossway: {:.2}x (above 1: crossway is faster)",
+        torch_s / ours_s
     );
     Ok(())
 }

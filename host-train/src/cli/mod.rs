@@ -237,6 +237,9 @@ enum Command {
         /// Batch size for --train.
         #[arg(long, default_value_t = 64)]
         batch: usize,
+        /// Decoder designs for --train: the preset's, baseline, a, b, c, d, or a comma list.
+        #[arg(long, default_value = "preset")]
+        design: String,
         /// Benchmark the Push-T simulator, renderer and expert instead.
         #[arg(long)]
         pusht: bool,
@@ -421,6 +424,7 @@ fn run(cli: Cli) -> Result<()> {
             train,
             backend,
             batch,
+            design,
             pusht,
         } => match train {
             _ if pusht => bench::pusht(seconds),
@@ -429,8 +433,10 @@ fn run(cli: Cli) -> Result<()> {
                     "both" => vec!["flex", "ndarray"],
                     b => vec![b],
                 };
-                for b in backends {
-                    bench::train_throughput(&p, b, batch, seconds)?;
+                for d in design.split(',') {
+                    for b in &backends {
+                        bench::train_throughput(&p, b, d.trim(), batch, seconds)?;
+                    }
                 }
                 Ok(())
             }

@@ -7,6 +7,7 @@ use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig2d
 use burn::tensor::activation::mish;
 use burn::tensor::{Device, Tensor};
 
+use super::kernels::{self, group_norm, Activation};
 use super::ops::linspace;
 use serde::{Deserialize, Serialize};
 
@@ -132,8 +133,34 @@ impl ConvBlock2d {
         }
     }
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        mish(self.norm.forward(self.conv.forward(x)))
+        let pad = self.conv.kernel_size[0] / 2;
+        let h = conv(&self.conv, x, pad);
+        let (gamma, beta) = norm_affine(&self.norm);
+        group_norm(h, self.norm.num_groups, gamma, beta, Activation::Mish)
     }
+}
+
+/// A stride-1 `Conv2d` module through the trainer's kernels.
+fn conv(m: &Conv2d, x: Tensor<4>, pad: usize) -> Tensor<4> {
+    kernels::conv2d(
+        x,
+        m.weight.val(),
+        m.bias.as_ref().map(|b| b.val()),
+        [1, 1],
+        [pad, pad],
+    )
+}
+
+/// A GroupNorm module's affine parameters (every decoder norm is affine).
+fn norm_affine(m: &GroupNorm) -> (Tensor<1>, Tensor<1>) {
+    let c = m.num_channels;
+    let device = m.devices().into_iter().next().unwrap_or_default();
+    let ones = || Tensor::ones([c], &device);
+    let zeros = || Tensor::zeros([c], &device);
+    (
+        m.gamma.as_ref().map_or_else(ones, |g| g.val()),
+        m.beta.as_ref().map_or_else(zeros, |b| b.val()),
+    )
 }
 
 /// Two conv blocks plus a residual (a 1x1 conv when the width changes).
@@ -156,7 +183,7 @@ impl ResBlock2d {
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let h = self.b.forward(self.a.forward(x.clone()));
         match &self.shortcut {
-            Some(s) => h + s.forward(x),
+            Some(s) => h + conv(s, x, 0),
             None => h + x,
         }
     }
@@ -312,10 +339,16 @@ impl StateDecoder {
             for blk in &st.blocks {
                 h = blk.forward(h);
             }
-            h = st.up.forward(h);
+            h = kernels::conv_transpose2d(
+                h,
+                st.up.weight.val(),
+                st.up.bias.as_ref().map(|b| b.val()),
+                st.up.stride,
+                st.up.padding,
+            );
             side *= 2;
         }
-        let image = self.out.forward(self.head.forward(h));
+        let image = conv(&self.out, self.head.forward(h), 0);
         Reconstruction {
             image: Some(image),
             low_dim,

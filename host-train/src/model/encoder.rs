@@ -8,21 +8,24 @@ use burn::tensor::Tensor;
 use crossway_core::config::{ImageEncoderConfig, Trunk, RESNET18_STAGES, TRUNK_GROUP_CHANNELS};
 use crossway_core::params::Layer;
 
-use super::ops::{conv2d_at, group_norm_2d, linear, linspace};
+use super::kernels::{group_norm, Activation};
+use super::ops::{conv2d_at, linear, linspace};
 use super::params::{CoreParams, Cursor};
 
+/// Conv2d -> GroupNorm (16 channels a group) -> `act`.
 fn conv_norm(
     x: Tensor<4>,
     c: &mut Cursor<'_>,
     stride: usize,
     padding: usize,
     bias: bool,
+    act: Activation,
 ) -> Tensor<4> {
     let y = conv2d_at(x, c, stride, padding, bias);
     let ch = y.dims()[1];
     let gamma = c.take();
     let beta = c.take();
-    group_norm_2d(y, ch / TRUNK_GROUP_CHANNELS as usize, gamma, beta)
+    group_norm(y, ch / TRUNK_GROUP_CHANNELS as usize, gamma, beta, act)
 }
 
 /// Image features `(N, feature_dim)` of cropped frames `(N, 3, crop, crop)` already mapped to
@@ -37,17 +40,18 @@ pub fn encode_images(img: &ImageEncoderConfig, params: &CoreParams, x: Tensor<4>
             ..
         } => {
             for &s in strides {
-                x = relu(conv_norm(
+                x = conv_norm(
                     x,
                     &mut c,
                     s as usize,
                     *kernel_size as usize / 2,
                     true,
-                ));
+                    Activation::Relu,
+                );
             }
         }
         Trunk::ResNet18 => {
-            x = relu(conv_norm(x, &mut c, 2, 3, false));
+            x = conv_norm(x, &mut c, 2, 3, false, Activation::Relu);
             x = max_pool2d(
                 x,
                 MaxPoolOptions::new([3, 3])
@@ -58,10 +62,10 @@ pub fn encode_images(img: &ImageEncoderConfig, params: &CoreParams, x: Tensor<4>
             for &(w, stride) in RESNET18_STAGES.iter() {
                 for block in 0..2 {
                     let s = if block == 0 { stride as usize } else { 1 };
-                    let h = relu(conv_norm(x.clone(), &mut c, s, 1, false));
-                    let h = conv_norm(h, &mut c, 1, 1, false);
+                    let h = conv_norm(x.clone(), &mut c, s, 1, false, Activation::Relu);
+                    let h = conv_norm(h, &mut c, 1, 1, false, Activation::Identity);
                     let shortcut = if s != 1 || ch != w as usize {
-                        conv_norm(x, &mut c, s, 0, false)
+                        conv_norm(x, &mut c, s, 0, false, Activation::Identity)
                     } else {
                         x
                     };

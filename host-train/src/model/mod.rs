@@ -6,6 +6,7 @@
 
 pub mod decoder;
 pub mod encoder;
+pub mod kernels;
 pub mod ops;
 pub mod params;
 pub mod unet;

@@ -3,12 +3,11 @@
 //! the intersection (the mid-block output) for the Crossway state decoder.
 
 use burn::tensor::activation::mish;
-use burn::tensor::module::{conv1d, conv_transpose1d};
-use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
 use burn::tensor::{Int, Tensor};
 use crossway_core::config::UnetConfig;
 use crossway_core::params::Layer;
 
+use super::kernels::{conv1d, conv_transpose1d};
 use super::ops::{conv1d_block, linear};
 use super::params::{CoreParams, Cursor};
 
@@ -62,7 +61,7 @@ pub fn forward(
         if c_in != c_out {
             let w: Tensor<3> = c.take();
             let b: Tensor<1> = c.take();
-            h + conv1d(x, w, Some(b), ConvOptions::new([1], [0], [1], 1))
+            h + conv1d(x, w, Some(b), 1, 0)
         } else {
             h + x
         }
@@ -80,7 +79,7 @@ pub fn forward(
         if i + 1 < levels {
             let w: Tensor<3> = c.take();
             let b: Tensor<1> = c.take();
-            x = conv1d(x, w, Some(b), ConvOptions::new([2], [1], [1], 1));
+            x = conv1d(x, w, Some(b), 2, 1);
         }
     }
     for _ in 0..2 {
@@ -97,17 +96,12 @@ pub fn forward(
         ch = di;
         let w: Tensor<3> = c.take();
         let b: Tensor<1> = c.take();
-        x = conv_transpose1d(
-            x,
-            w,
-            Some(b),
-            ConvTransposeOptions::new([2], [1], [0], [1], 1),
-        );
+        x = conv_transpose1d(x, w, Some(b), 2, 1);
     }
     x = conv1d_block(x, &mut c, groups);
     let w: Tensor<3> = c.take();
     let b: Tensor<1> = c.take();
-    let out = conv1d(x, w, Some(b), ConvOptions::new([1], [0], [1], 1));
+    let out = conv1d(x, w, Some(b), 1, 0);
     debug_assert!(c.peek().is_none(), "U-Net parameters left unread");
     UnetOutput {
         eps: out.swap_dims(1, 2),

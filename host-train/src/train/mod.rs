@@ -26,7 +26,13 @@ pub fn device_of(backend: &str) -> Result<Device> {
         "flex" => Ok(Device::flex()),
         #[allow(deprecated)]
         "ndarray" => Ok(Device::ndarray()),
-        other => anyhow::bail!("unknown backend {other:?} (flex or ndarray)"),
+        #[cfg(feature = "cuda")]
+        "cuda" => Ok(Device::cuda(0)),
+        #[cfg(not(feature = "cuda"))]
+        "cuda" => anyhow::bail!(
+            "backend \"cuda\" needs a crossway built with `cargo build --release --features cuda`"
+        ),
+        other => anyhow::bail!("unknown backend {other:?} (flex, ndarray or cuda)"),
     }
 }
 
@@ -150,27 +156,99 @@ pub struct Noised {
     pub noise: Tensor<3>,
 }
 
+/// A batch's noise, timesteps and noised actions, on the host.
+pub struct HostNoise {
+    pub noisy: Vec<f32>,
+    pub steps: Vec<usize>,
+    pub noise: Vec<f32>,
+}
+
+impl HostNoise {
+    /// Draws noise and timesteps for `actions` (`(b, t, a)`, normalized) and noises them.
+    pub fn draw(rng: &mut SplitRng, actions: &[f32], [b, t, a]: [usize; 3], acp: &[f32]) -> Self {
+        let (noise, steps) = draw_noise(rng, b, t, a, acp.len());
+        let noisy = noisy_actions(actions, &noise, &steps, acp);
+        HostNoise {
+            noisy,
+            steps,
+            noise,
+        }
+    }
+
+    pub fn to_tensors(self, [b, t, a]: [usize; 3], device: &Device) -> Noised {
+        let steps: Vec<f32> = self.steps.iter().map(|&s| s as f32).collect();
+        Noised {
+            noisy: Tensor::from_data(TensorData::new(self.noisy, [b, t, a]), device),
+            steps: Tensor::from_data(TensorData::new(steps, [b]), device),
+            noise: Tensor::from_data(TensorData::new(self.noise, [b, t, a]), device),
+        }
+    }
+}
+
 /// Draws noise and timesteps for `actions` (`(b, t, a)`, normalized) and noises them.
 pub fn noise_batch(
     rng: &mut SplitRng,
     actions: &[f32],
-    [b, t, a]: [usize; 3],
+    shape: [usize; 3],
     acp: &[f32],
     device: &Device,
 ) -> Noised {
-    let (noise, steps) = draw_noise(rng, b, t, a, acp.len());
-    let noisy = noisy_actions(actions, &noise, &steps, acp);
-    let steps: Vec<f32> = steps.iter().map(|&s| s as f32).collect();
-    Noised {
-        noisy: Tensor::from_data(TensorData::new(noisy, [b, t, a]), device),
-        steps: Tensor::from_data(TensorData::new(steps, [b]), device),
-        noise: Tensor::from_data(TensorData::new(noise, [b, t, a]), device),
+    HostNoise::draw(rng, actions, shape, acp).to_tensors(shape, device)
+}
+
+/// Everything a training step needs from the data, built before the step.
+struct Prepared {
+    batch: HostBatch,
+    noised: HostNoise,
+    /// The run's generator after this step's draws (what a checkpoint after it stores).
+    rng_after: SplitRng,
+}
+
+/// How the training loop draws its batches.
+#[derive(Clone, Copy)]
+struct BatchPlan<'a> {
+    ds: &'a Dataset,
+    seed: u64,
+    batch: usize,
+    per_epoch: usize,
+    crop: usize,
+    future: usize,
+    shape: [usize; 3],
+    acp: &'a [f32],
+}
+
+impl BatchPlan<'_> {
+    /// Step `step`'s batch: windows in the epoch's order, random crops, then noise, each drawn
+    /// from `rng` in that order.
+    /// `order` caches the current epoch's order (epoch, windows).
+    fn prepare(
+        &self,
+        step: usize,
+        rng: &mut SplitRng,
+        order: &mut Option<(usize, Vec<usize>)>,
+    ) -> Prepared {
+        let (epoch, i) = (step / self.per_epoch, step % self.per_epoch);
+        if order.as_ref().is_none_or(|(e, _)| *e != epoch) {
+            *order = Some((epoch, epoch_order(self.ds.train.len(), self.seed, epoch)));
+        }
+        let order = order.as_ref().map_or(&[][..], |(_, o)| &o[..]);
+        let windows: Vec<Window> = order[i * self.batch..(i + 1) * self.batch]
+            .iter()
+            .map(|&k| self.ds.train[k])
+            .collect();
+        let batch = self.ds.batch(&windows, self.crop, Some(rng), self.future);
+        let noised = HostNoise::draw(rng, &batch.actions, self.shape, self.acp);
+        Prepared {
+            batch,
+            noised,
+            rng_after: rng.clone(),
+        }
     }
 }
 
 /// Scales all gradients so that their global L2 norm is at most `max` (PyTorch's
 /// `clip_grad_norm_`; burn's own clipping is per parameter). Returns the norm before clipping.
-fn clip_global(model: &Crossway, grads: GradientsParams, max: f32) -> (GradientsParams, f32) {
+pub fn clip_global(model: &Crossway, grads: GradientsParams, max: f32) -> (GradientsParams, f32) {
     struct Visit<'a> {
         grads: &'a mut GradientsParams,
         sq: Option<Tensor<1>>,
@@ -443,7 +521,6 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     bar.set_position(state.step as u64);
-    let mut order = epoch_order(ds.train.len(), tc.seed, state.step / per_epoch.max(1));
     // A resumed run picks up the sums of the epoch it was stopped in.
     let mut epoch_sums = EpochSums::default();
     if state.step > 0 && per_epoch > 0 {
@@ -458,96 +535,121 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
     let mut last = Metric::default();
     let mut vals = Vec::new();
     let mut clock = std::time::Instant::now();
-    while state.step < total {
-        let epoch = state.step / per_epoch;
-        let i = state.step % per_epoch;
-        if i == 0 {
-            order = epoch_order(ds.train.len(), tc.seed, epoch);
+    // Batches (crops, normalization, noise) are assembled on another thread, two steps ahead,
+    // drawing from the run's generator in the order the serial loop did: the same run, with
+    // the step's thread left to the model.
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Prepared>(2);
+    let end = opts
+        .stop_after
+        .map_or(total, |s| s.clamp(state.step, total));
+    let plan = BatchPlan {
+        ds: &ds,
+        seed: tc.seed,
+        batch,
+        per_epoch,
+        crop,
+        future: cfg.decoder.future,
+        shape: [batch, t, a],
+        acp: &acp,
+    };
+    let (start, start_rng) = (state.step, state.rng.clone());
+    std::thread::scope(|scope| -> Result<()> {
+        scope.spawn(move || {
+            let (mut rng, mut order) = (start_rng, None);
+            for step in start..end {
+                if tx.send(plan.prepare(step, &mut rng, &mut order)).is_err() {
+                    break; // the training loop stopped early (an error)
+                }
+            }
+        });
+        while state.step < total {
+            let epoch = state.step / per_epoch;
+            let Ok(prep) = rx.recv() else {
+                anyhow::bail!("the batch thread stopped before step {}", state.step)
+            };
+            state.rng = prep.rng_after;
+            let hb = prep.batch;
+            let db = to_device(&hb, &shape, frame, cfg.decoder.image_size, &device);
+            let nb = prep.noised.to_tensors([batch, t, a], &device);
+            let losses = model.losses(
+                &db.inputs,
+                nb.noisy,
+                nb.steps,
+                nb.noise,
+                db.target_images,
+                db.target_low_dim,
+            );
+            let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>();
+            let m_loss = scalar(&losses.total);
+            anyhow::ensure!(
+                m_loss.is_finite(),
+                "loss became {m_loss} at step {}: lower train.lr or check the data",
+                state.step
+            );
+            let mut m = Metric {
+                step: state.step,
+                epoch,
+                kind: "train".into(),
+                loss: m_loss,
+                diffusion: scalar(&losses.diffusion),
+                recon_image: losses.recon_image.as_ref().map(scalar),
+                recon_low_dim: losses.recon_low_dim.as_ref().map(scalar),
+                lr: None,
+                grad_norm: None,
+            };
+            let grads = GradientsParams::from_grads(losses.total.backward(), &model);
+            let (grads, norm) = clip_global(&model, grads, tc.grad_clip);
+            let lr = learning_rate(tc.lr, state.step, tc.warmup_steps, total);
+            model = opt.step(lr, model, grads);
+            let decay = ema_decay(state.step, tc.ema_power, tc.ema_max);
+            for (e, p) in ema.iter_mut().zip(&model.core.tensors) {
+                *e = e.clone() * decay + p.val().inner() * (1.0 - decay);
+            }
+            state.step += 1;
+            m.lr = Some(lr);
+            m.grad_norm = Some(norm);
+            writeln!(metrics, "{}", serde_json::to_string(&m)?)?;
+            epoch_sums.add(&m);
+            bar.set_position(state.step as u64);
+            bar.set_message(format!(
+                "ep {epoch} loss {:.4} (eps {:.4}{}) lr {lr:.2e}",
+                m.loss,
+                m.diffusion,
+                m.recon_image
+                    .map_or(String::new(), |r| format!(", img {r:.4}"))
+            ));
+            if first.is_none() {
+                first = Some(m.clone());
+            }
+            last = m;
+            let epoch_end = state.step % per_epoch == 0;
+            if epoch_end {
+                // The epoch's mean training losses.
+                let e = std::mem::take(&mut epoch_sums).mean(state.step, epoch);
+                writeln!(metrics, "{}", serde_json::to_string(&e)?)?;
+            }
+            // Validation after every epoch and after the last step (the figures show the end).
+            if (epoch_end || state.step == total) && !ds.val.is_empty() && tc.val_batches > 0 {
+                let v = validate(
+                    &model, &ds, &shape, cfg, &acp, &device, epoch, state.step, &run,
+                )?;
+                writeln!(metrics, "{}", serde_json::to_string(&v)?)?;
+                vals.push(v);
+            }
+            let stop = opts.stop_after == Some(state.step);
+            if state.step % tc.checkpoint_every.max(1) == 0 || state.step == total || stop {
+                metrics.flush()?;
+                state.wall_s += clock.elapsed().as_secs_f64();
+                clock = std::time::Instant::now();
+                checkpoint::save(&run, &model, &opt, &ema, &state)?;
+                figures::loss_curves(&run.metrics(), &run.0.join("loss.png"))?;
+            }
+            if stop {
+                break;
+            }
         }
-        let windows: Vec<Window> = order[i * batch..(i + 1) * batch]
-            .iter()
-            .map(|&k| ds.train[k])
-            .collect();
-        let hb = ds.batch(&windows, crop, Some(&mut state.rng), cfg.decoder.future);
-        let db = to_device(&hb, &shape, frame, cfg.decoder.image_size, &device);
-        let nb = noise_batch(&mut state.rng, &hb.actions, [batch, t, a], &acp, &device);
-        let losses = model.losses(
-            &db.inputs,
-            nb.noisy,
-            nb.steps,
-            nb.noise,
-            db.target_images,
-            db.target_low_dim,
-        );
-        let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>();
-        let m_loss = scalar(&losses.total);
-        anyhow::ensure!(
-            m_loss.is_finite(),
-            "loss became {m_loss} at step {}: lower train.lr or check the data",
-            state.step
-        );
-        let mut m = Metric {
-            step: state.step,
-            epoch,
-            kind: "train".into(),
-            loss: m_loss,
-            diffusion: scalar(&losses.diffusion),
-            recon_image: losses.recon_image.as_ref().map(scalar),
-            recon_low_dim: losses.recon_low_dim.as_ref().map(scalar),
-            lr: None,
-            grad_norm: None,
-        };
-        let grads = GradientsParams::from_grads(losses.total.backward(), &model);
-        let (grads, norm) = clip_global(&model, grads, tc.grad_clip);
-        let lr = learning_rate(tc.lr, state.step, tc.warmup_steps, total);
-        model = opt.step(lr, model, grads);
-        let decay = ema_decay(state.step, tc.ema_power, tc.ema_max);
-        for (e, p) in ema.iter_mut().zip(&model.core.tensors) {
-            *e = e.clone() * decay + p.val().inner() * (1.0 - decay);
-        }
-        state.step += 1;
-        m.lr = Some(lr);
-        m.grad_norm = Some(norm);
-        writeln!(metrics, "{}", serde_json::to_string(&m)?)?;
-        epoch_sums.add(&m);
-        bar.set_position(state.step as u64);
-        bar.set_message(format!(
-            "ep {epoch} loss {:.4} (eps {:.4}{}) lr {lr:.2e}",
-            m.loss,
-            m.diffusion,
-            m.recon_image
-                .map_or(String::new(), |r| format!(", img {r:.4}"))
-        ));
-        if first.is_none() {
-            first = Some(m.clone());
-        }
-        last = m;
-        let epoch_end = state.step % per_epoch == 0;
-        if epoch_end {
-            // The epoch's mean training losses.
-            let e = std::mem::take(&mut epoch_sums).mean(state.step, epoch);
-            writeln!(metrics, "{}", serde_json::to_string(&e)?)?;
-        }
-        // Validation after every epoch and after the last step (the figures show the end).
-        if (epoch_end || state.step == total) && !ds.val.is_empty() && tc.val_batches > 0 {
-            let v = validate(
-                &model, &ds, &shape, cfg, &acp, &device, epoch, state.step, &run,
-            )?;
-            writeln!(metrics, "{}", serde_json::to_string(&v)?)?;
-            vals.push(v);
-        }
-        let stop = opts.stop_after == Some(state.step);
-        if state.step % tc.checkpoint_every.max(1) == 0 || state.step == total || stop {
-            metrics.flush()?;
-            state.wall_s += clock.elapsed().as_secs_f64();
-            clock = std::time::Instant::now();
-            checkpoint::save(&run, &model, &opt, &ema, &state)?;
-            figures::loss_curves(&run.metrics(), &run.0.join("loss.png"))?;
-        }
-        if stop {
-            break;
-        }
-    }
+        Ok(())
+    })?;
     bar.finish_and_clear();
     Ok(TrainSummary {
         steps: state.step,
