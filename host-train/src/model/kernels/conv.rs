@@ -7,9 +7,8 @@
 //! one column per output position), runs one `gemm` product on it, and scatters the result;
 //! chunks run in parallel on rayon's pool, each with its own scratch.
 
-use rayon::prelude::*;
-
 use super::gemm::{matmul, matmul_strided, MatRef};
+use super::par::{each_chunk, fold};
 
 /// Geometry of a convolution of `n` frames of `c_in x h x w` by `c_out` filters of
 /// `c_in x kh x kw` (PyTorch's weight layout `(c_out, c_in, kh, kw)`), no groups or dilation.
@@ -32,6 +31,10 @@ impl ConvGeom {
     }
     pub fn out_w(&self) -> usize {
         (self.w + 2 * self.pad[1] - self.kw) / self.stride[1] + 1
+    }
+    /// Multiply-adds of one pass.
+    fn macs(&self) -> usize {
+        self.n * self.out_frame() * self.taps()
     }
     /// Rows of the column matrix: one per input channel and tap.
     fn taps(&self) -> usize {
@@ -73,6 +76,10 @@ impl ConvGeom {
             stride: [1, 1],
             pad,
         })
+    }
+    /// A 1-D convolution with stride 1 (height 1): the joined path (below).
+    fn joined(&self) -> bool {
+        self.h == 1 && self.kh == 1 && self.pad[0] == 0 && self.stride == [1, 1] && self.kw > 1
     }
     /// Rows of the row-shift column matrix: one per input channel and horizontal tap.
     fn row_taps(&self) -> usize {
@@ -166,7 +173,7 @@ fn im2col(
                     // Columns lo.. read input columns lo * sw + kx - pw, + sw, ...: one phase.
                     let first = lo * sw + kx - pw;
                     let at = phase_start(g.w, sw, first % sw) + first / sw;
-                    d[lo..hi].copy_from_slice(&src[at..at + (hi - lo)]);
+                    copy_short(&mut d[lo..hi], &src[at..at + (hi - lo)]);
                 }
             }
         }
@@ -217,7 +224,9 @@ fn gather(t: &[f32], rows: usize, len: usize, frames: usize, out: &mut Vec<f32>)
     for f in 0..frames {
         for r in 0..rows {
             out[r * ld + f * len..r * ld + (f + 1) * len]
-                .copy_from_slice(&t[(f * rows + r) * len..(f * rows + r + 1) * len]);
+                .iter_mut()
+                .zip(&t[(f * rows + r) * len..(f * rows + r + 1) * len])
+                .for_each(|(d, s)| *d = *s);
         }
     }
 }
@@ -228,7 +237,9 @@ fn scatter(m: &[f32], rows: usize, len: usize, frames: usize, t: &mut [f32]) {
     for f in 0..frames {
         for r in 0..rows {
             t[(f * rows + r) * len..(f * rows + r + 1) * len]
-                .copy_from_slice(&m[r * ld + f * len..r * ld + (f + 1) * len]);
+                .iter_mut()
+                .zip(&m[r * ld + f * len..r * ld + (f + 1) * len])
+                .for_each(|(d, s)| *d = *s);
         }
     }
 }
@@ -274,7 +285,111 @@ fn shift_columns(g: &ConvGeom, x: &[f32], cols: &mut Vec<f32>) {
                 let src = &plane_in[(iyp - ph) * g.w..][..g.w];
                 d[..lo].fill(0.0);
                 d[hi..].fill(0.0);
-                d[lo..hi].copy_from_slice(&src[lo + kx - pw..hi + kx - pw]);
+                copy_short(&mut d[lo..hi], &src[lo + kx - pw..hi + kx - pw]);
+            }
+        }
+    }
+}
+
+/// `dst = src` for the short rows of the column matrices (tens of values): fixed-size block
+/// moves, where a slice copy of unknown length is a call to `memmove` per row.
+#[inline(always)]
+fn copy_short(dst: &mut [f32], src: &[f32]) {
+    let mut d = dst.chunks_exact_mut(8);
+    let mut s = src.chunks_exact(8);
+    for (d, s) in (&mut d).zip(&mut s) {
+        if let (Ok(d), Ok(s)) = (<&mut [f32; 8]>::try_from(d), <&[f32; 8]>::try_from(s)) {
+            *d = *s;
+        }
+    }
+    for (d, s) in d.into_remainder().iter_mut().zip(s.remainder()) {
+        *d = *s;
+    }
+}
+
+/// `dst = src` for a row of taps: fixed-size copies for the model's kernel widths, which
+/// compile to a few moves where a slice copy of unknown length calls `memmove`.
+#[inline(always)]
+fn copy_taps(dst: &mut [f32], src: &[f32]) {
+    fn fixed<const N: usize>(dst: &mut [f32], src: &[f32]) {
+        if let (Ok(d), Ok(s)) = (<&mut [f32; N]>::try_from(dst), <&[f32; N]>::try_from(src)) {
+            *d = *s;
+        }
+    }
+    match dst.len() {
+        3 => fixed::<3>(dst, src),
+        5 => fixed::<5>(dst, src),
+        _ => dst.copy_from_slice(src),
+    }
+}
+
+/// The row-shift columns of one frame transposed: one row of `row_taps` per position of the
+/// padded-height plane (`padded_h * out_w x row_taps`). The weight pass's product reads this
+/// layout as it is, where the other would be repacked.
+fn shift_rows(g: &ConvGeom, x: &[f32], out: &mut Vec<f32>) {
+    let (hp, wo, kp, pw, ph) = (g.padded_h(), g.out_w(), g.row_taps(), g.pad[1], g.pad[0]);
+    out.resize(hp * wo * kp, 0.0);
+    for (iyp, rows) in out.chunks_mut(wo * kp).enumerate() {
+        if iyp < ph || iyp - ph >= g.h {
+            rows.fill(0.0);
+            continue;
+        }
+        let iy = iyp - ph;
+        for (ox, row) in rows.chunks_mut(kp).enumerate() {
+            for ci in 0..g.c_in {
+                let src = &x[(ci * g.h + iy) * g.w..][..g.w];
+                let taps = &mut row[ci * g.kw..(ci + 1) * g.kw];
+                if ox >= pw && ox - pw + g.kw <= g.w {
+                    copy_taps(taps, &src[ox - pw..ox - pw + g.kw]);
+                } else {
+                    for (kx, t) in taps.iter_mut().enumerate() {
+                        let ix = ox + kx;
+                        *t = if ix < pw || ix - pw >= g.w {
+                            0.0
+                        } else {
+                            src[ix - pw]
+                        };
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The transpose of [`columns`]: frames `f0..f0 + frames` of `x` as one row of taps per output
+/// position (`frames * positions x taps`), read by the weight pass's product as it is.
+fn rows(g: &ConvGeom, x: &[f32], f0: usize, frames: usize, out: &mut Vec<f32>) {
+    let (ho, wo, k, inf) = (g.out_h(), g.out_w(), g.taps(), g.in_frame());
+    let [sh, sw] = g.stride;
+    let [ph, pw] = g.pad;
+    out.resize(frames * ho * wo * k, 0.0);
+    for (f, frame_rows) in out.chunks_mut(ho * wo * k).enumerate() {
+        let frame = &x[(f0 + f) * inf..(f0 + f + 1) * inf];
+        for (pos, row) in frame_rows.chunks_mut(k).enumerate() {
+            let (oy, ox) = (pos / wo, pos % wo);
+            let x0 = ox * sw;
+            for ci in 0..g.c_in {
+                for ky in 0..g.kh {
+                    let taps = &mut row[(ci * g.kh + ky) * g.kw..][..g.kw];
+                    let iy = oy * sh + ky;
+                    if iy < ph || iy - ph >= g.h {
+                        taps.fill(0.0);
+                        continue;
+                    }
+                    let src = &frame[(ci * g.h + iy - ph) * g.w..][..g.w];
+                    if x0 >= pw && x0 - pw + g.kw <= g.w {
+                        copy_taps(taps, &src[x0 - pw..x0 - pw + g.kw]);
+                    } else {
+                        for (kx, t) in taps.iter_mut().enumerate() {
+                            let ix = x0 + kx;
+                            *t = if ix < pw || ix - pw >= g.w {
+                                0.0
+                            } else {
+                                src[ix - pw]
+                            };
+                        }
+                    }
+                }
             }
         }
     }
@@ -344,41 +459,46 @@ fn flipped_weights(g: &ConvGeom, w: &[f32]) -> Vec<f32> {
 fn forward_shifted(g: &ConvGeom, x: &[f32], w: &[f32], y: &mut [f32]) {
     let (p, inf, kp) = (g.positions(), g.in_frame(), g.row_taps());
     let wr = weights_by_row(g, w);
-    y.par_chunks_mut(g.out_frame())
-        .enumerate()
-        .for_each_init(Vec::new, |cols, (f, yf)| {
-            shift_columns(g, &x[f * inf..(f + 1) * inf], cols);
-            for ky in 0..g.kh {
-                let wk = MatRef::rows(&wr[ky * g.c_out * kp..(ky + 1) * g.c_out * kp], g.c_out, kp);
-                // y^T = cols^T w^T: the positions run down gemm's tall micro-tiles.
-                matmul_strided(yf, [1, p], ky > 0, shift_view(g, cols, ky).t(), wk.t());
-            }
-        });
+    each_chunk(y, g.out_frame(), g.macs(), Vec::new, |cols, f, yf| {
+        shift_columns(g, &x[f * inf..(f + 1) * inf], cols);
+        for ky in 0..g.kh {
+            let wk = MatRef::rows(&wr[ky * g.c_out * kp..(ky + 1) * g.c_out * kp], g.c_out, kp);
+            // y^T = cols^T w^T: the positions run down gemm's tall micro-tiles.
+            matmul_strided(yf, [1, p], ky > 0, shift_view(g, cols, ky).t(), wk.t());
+        }
+    });
 }
 
 /// [`backward_weight`] on the row-shift path: the weight gradient by vertical tap.
 fn weight_shifted(g: &ConvGeom, x: &[f32], dy: &[f32]) -> (Vec<f32>, Vec<f32>) {
     let (p, inf, of, kp) = (g.positions(), g.in_frame(), g.out_frame(), g.row_taps());
     let zero = || (vec![0.0f32; g.c_out * g.kh * kp], vec![0.0f32; g.c_out]);
-    let (dwr, db) = (0..g.n)
-        .into_par_iter()
-        .fold(
-            || (zero(), Vec::new()),
-            |((mut dwr, mut db), mut cols), f| {
-                shift_columns(g, &x[f * inf..(f + 1) * inf], &mut cols);
-                let dyf = MatRef::rows(&dy[f * of..(f + 1) * of], g.c_out, p);
-                for ky in 0..g.kh {
-                    let d = &mut dwr[ky * g.c_out * kp..(ky + 1) * g.c_out * kp];
-                    matmul_strided(d, [1, kp], true, shift_view(g, &cols, ky), dyf.t());
-                }
-                for (d, row) in db.iter_mut().zip(dyf.data.chunks(p)) {
-                    *d += row.iter().sum::<f32>();
-                }
-                ((dwr, db), cols)
-            },
-        )
-        .map(|(sums, _)| sums)
-        .reduce(zero, add_pairs);
+    let ((dwr, db), _) = fold(
+        g.n,
+        g.macs(),
+        || (zero(), Vec::new()),
+        |((mut dwr, mut db), mut cols), f| {
+            shift_rows(g, &x[f * inf..(f + 1) * inf], &mut cols);
+            let dyf = MatRef::rows(&dy[f * of..(f + 1) * of], g.c_out, p);
+            for ky in 0..g.kh {
+                let d = &mut dwr[ky * g.c_out * kp..(ky + 1) * g.c_out * kp];
+                // dw^T = cols dy^T, cols column-major: tap ky starts ky rows down.
+                let view = MatRef {
+                    data: &cols[ky * g.out_w() * kp..],
+                    rows: kp,
+                    cols: p,
+                    row_stride: 1,
+                    col_stride: kp,
+                };
+                matmul_strided(d, [1, kp], true, view, dyf.t());
+            }
+            for (d, row) in db.iter_mut().zip(dyf.data.chunks(p)) {
+                *d += row.iter().sum::<f32>();
+            }
+            ((dwr, db), cols)
+        },
+        |(a, cols), (b, _)| (add_pairs(a, b), cols),
+    );
     (weights_from_rows(g, &dwr), db)
 }
 
@@ -391,14 +511,148 @@ fn add_pairs(
     (a, b)
 }
 
+// The joined path (1-D, stride 1). A chunk of sequences is laid end to end per channel, each
+// padded on both sides, so that tap `kx` of every output is the same offset `kx` into that
+// row: the convolution is `kw` products over the joined input itself, with no column matrix.
+// The outputs at the seams (the last `kw - 1` of each padded sequence) are computed and
+// dropped.
+
+/// Sequences `s0..s1` of `x` joined per channel: `c_in x (s1 - s0) * padded + kw` (the tail
+/// keeps the last tap's view in bounds).
+fn join(g: &ConvGeom, x: &[f32], s0: usize, s1: usize, out: &mut Vec<f32>) -> usize {
+    let lp = g.w + 2 * g.pad[1];
+    let row = (s1 - s0) * lp + g.kw;
+    out.clear();
+    out.resize(g.c_in * row, 0.0);
+    for ci in 0..g.c_in {
+        for s in s0..s1 {
+            let src = &x[(s * g.c_in + ci) * g.w..][..g.w];
+            let at = ci * row + (s - s0) * lp + g.pad[1];
+            copy_short(&mut out[at..at + g.w], src);
+        }
+    }
+    row
+}
+
+/// Weights by tap, `[kx][c_out][c_in]`, from `(c_out, c_in, 1, kw)`.
+fn weights_by_tap(g: &ConvGeom, w: &[f32]) -> Vec<f32> {
+    let mut out = vec![0.0; w.len()];
+    for co in 0..g.c_out {
+        for ci in 0..g.c_in {
+            for kx in 0..g.kw {
+                out[(kx * g.c_out + co) * g.c_in + ci] = w[(co * g.c_in + ci) * g.kw + kx];
+            }
+        }
+    }
+    out
+}
+
+/// Sequences per chunk of the joined path: a few chunks per thread.
+fn joined_chunk(g: &ConvGeom) -> usize {
+    g.n.div_ceil(4 * rayon::current_num_threads().max(1)).max(1)
+}
+
+/// [`forward`] on the joined path.
+fn forward_joined(g: &ConvGeom, x: &[f32], w: &[f32], y: &mut [f32]) {
+    let (lo, of, lp) = (g.out_w(), g.out_frame(), g.w + 2 * g.pad[1]);
+    let wk = weights_by_tap(g, w);
+    let per = joined_chunk(g);
+    each_chunk(
+        y,
+        per * of,
+        g.macs(),
+        || (Vec::new(), Vec::new()),
+        |(joined, wide), c, ychunk| {
+            let (s0, s1) = (c * per, c * per + ychunk.len() / of);
+            let row = join(g, x, s0, s1, joined);
+            let m = (s1 - s0) * lp;
+            wide.resize(g.c_out * m, 0.0);
+            for kx in 0..g.kw {
+                let taps = MatRef {
+                    data: &joined[kx..],
+                    rows: m,
+                    cols: g.c_in,
+                    row_stride: 1,
+                    col_stride: row,
+                };
+                let wkx = MatRef::rows(
+                    &wk[kx * g.c_out * g.c_in..][..g.c_out * g.c_in],
+                    g.c_out,
+                    g.c_in,
+                );
+                // wide^T = joined^T w^T: the joined positions run down gemm's tall micro-tiles.
+                matmul_strided(wide, [1, m], kx > 0, taps, wkx.t());
+            }
+            for (i, yrow) in ychunk.chunks_mut(lo).enumerate() {
+                let (s, co) = (i / g.c_out, i % g.c_out);
+                copy_short(yrow, &wide[co * m + s * lp..][..lo]);
+            }
+        },
+    );
+}
+
+/// [`backward_weight`] on the joined path.
+fn weight_joined(g: &ConvGeom, x: &[f32], dy: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    let (lo, lp) = (g.out_w(), g.w + 2 * g.pad[1]);
+    let per = joined_chunk(g);
+    let zero = || (vec![0.0f32; g.c_out * g.c_in * g.kw], vec![0.0f32; g.c_out]);
+    let ((dwk, db), ..) = fold(
+        g.n.div_ceil(per),
+        g.macs(),
+        || (zero(), Vec::new(), Vec::new()),
+        |((mut dwk, mut db), mut joined, mut wide), c| {
+            let (s0, s1) = (c * per, (c * per + per).min(g.n));
+            let row = join(g, x, s0, s1, &mut joined);
+            let m = (s1 - s0) * lp;
+            // dy in the joined layout, zero at the seams.
+            wide.clear();
+            wide.resize(g.c_out * m, 0.0);
+            for s in s0..s1 {
+                for co in 0..g.c_out {
+                    let src = &dy[(s * g.c_out + co) * lo..][..lo];
+                    copy_short(&mut wide[co * m + (s - s0) * lp..][..lo], src);
+                    db[co] += src.iter().sum::<f32>();
+                }
+            }
+            let dym = MatRef::rows(&wide, g.c_out, m);
+            for kx in 0..g.kw {
+                let taps_t = MatRef {
+                    data: &joined[kx..],
+                    rows: m,
+                    cols: g.c_in,
+                    row_stride: 1,
+                    col_stride: row,
+                };
+                let d = &mut dwk[kx * g.c_out * g.c_in..][..g.c_out * g.c_in];
+                matmul(d, true, dym, taps_t);
+            }
+            ((dwk, db), joined, wide)
+        },
+        |(a, j, w), (b, ..)| (add_pairs(a, b), j, w),
+    );
+    let mut dw = vec![0.0; dwk.len()];
+    for co in 0..g.c_out {
+        for ci in 0..g.c_in {
+            for kx in 0..g.kw {
+                dw[(co * g.c_in + ci) * g.kw + kx] = dwk[(kx * g.c_out + co) * g.c_in + ci];
+            }
+        }
+    }
+    (dw, db)
+}
+
 /// `y = conv(x, w) + bias`: `x (n, c_in, h, w)`, `w (c_out, c_in, kh, kw)`, `y (n, c_out,
 /// out_h, out_w)`.
 pub fn forward(g: &ConvGeom, x: &[f32], w: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
     let (p, of, k) = (g.positions(), g.out_frame(), g.taps());
     let nb = g.chunk();
     let mut y = vec![0.0f32; g.n * of];
-    if g.row_shifted() {
-        forward_shifted(g, x, w, &mut y);
+    if g.row_shifted() || g.joined() {
+        if g.joined() {
+            forward_joined(g, x, w, &mut y);
+        } else {
+            forward_shifted(g, x, w, &mut y);
+        }
         if let Some(b) = bias {
             for (row, &bv) in y.chunks_mut(p).zip(b.iter().cycle()) {
                 row.iter_mut().for_each(|v| *v += bv);
@@ -407,9 +661,12 @@ pub fn forward(g: &ConvGeom, x: &[f32], w: &[f32], bias: Option<&[f32]>) -> Vec<
         return y;
     }
     let weights = MatRef::rows(w, g.c_out, k);
-    y.par_chunks_mut(nb * of).enumerate().for_each_init(
+    each_chunk(
+        &mut y,
+        nb * of,
+        g.macs(),
         || (Vec::new(), Vec::new(), Vec::new()),
-        |(cols, tmp, phased), (ci, ychunk)| {
+        |(cols, tmp, phased), ci, ychunk| {
             let f0 = ci * nb;
             let frames = ychunk.len() / of;
             if frames == 1 && g.pointwise() {
@@ -446,9 +703,12 @@ pub fn backward_data(g: &ConvGeom, dy: &[f32], w: &[f32]) -> Vec<f32> {
     let nb = g.chunk();
     let mut dx = vec![0.0f32; g.n * inf];
     let weights_t = MatRef::rows(w, g.c_out, k).t();
-    dx.par_chunks_mut(nb * inf).enumerate().for_each_init(
+    each_chunk(
+        &mut dx,
+        nb * inf,
+        g.macs(),
         || (Vec::new(), Vec::new()),
-        |(dyc, dcols), (ci, dxchunk)| {
+        |(dyc, dcols), ci, dxchunk| {
             let f0 = ci * nb;
             let frames = dxchunk.len() / inf;
             let dy_frames = &dy[f0 * of..(f0 + frames) * of];
@@ -489,40 +749,45 @@ pub fn backward_weight(g: &ConvGeom, x: &[f32], dy: &[f32]) -> (Vec<f32>, Vec<f3
     if g.row_shifted() {
         return weight_shifted(g, x, dy);
     }
+    // The joined weight pass beats the column one only while the channels are few (measured
+    // on the U-Net's layers; `conv_rates` below).
+    if g.joined() && g.c_in * g.c_out <= 64 * 64 {
+        return weight_joined(g, x, dy);
+    }
     let (p, of, k) = (g.positions(), g.out_frame(), g.taps());
     let nb = g.chunk();
     let chunks = g.n.div_ceil(nb);
     let zero = || (vec![0.0f32; g.c_out * k], vec![0.0f32; g.c_out]);
-    (0..chunks)
-        .into_par_iter()
-        .fold(
-            || (zero(), Vec::new(), Vec::new(), Vec::new()),
-            |((mut dw, mut db), mut cols, mut dyc, mut phased), ci| {
-                let f0 = ci * nb;
-                let frames = nb.min(g.n - f0);
-                let dy_frames = &dy[f0 * of..(f0 + frames) * of];
-                let dym = if frames == 1 {
-                    MatRef::rows(dy_frames, g.c_out, p)
-                } else {
-                    gather(dy_frames, g.c_out, p, frames, &mut dyc);
-                    MatRef::rows(&dyc, g.c_out, frames * p)
-                };
-                let xm = if frames == 1 && g.pointwise() {
-                    MatRef::rows(&x[f0 * g.in_frame()..(f0 + 1) * g.in_frame()], k, p)
-                } else {
-                    columns(g, x, f0, frames, &mut cols, &mut phased);
-                    MatRef::rows(&cols, k, frames * p)
-                };
-                // dw^T = cols dy^T: the long side (taps) runs down gemm's tall micro-tiles.
-                matmul_strided(&mut dw, [1, k], true, xm, dym.t());
-                for (d, row) in db.iter_mut().zip(dym.data.chunks(frames * p)) {
-                    *d += row.iter().sum::<f32>();
-                }
-                ((dw, db), cols, dyc, phased)
-            },
-        )
-        .map(|(sums, ..)| sums)
-        .reduce(zero, add_pairs)
+    fold(
+        chunks,
+        g.macs(),
+        || (zero(), Vec::new(), Vec::new()),
+        |((mut dw, mut db), mut cols, mut dyc), ci| {
+            let f0 = ci * nb;
+            let frames = nb.min(g.n - f0);
+            let dy_frames = &dy[f0 * of..(f0 + frames) * of];
+            let dym = if frames == 1 {
+                MatRef::rows(dy_frames, g.c_out, p)
+            } else {
+                gather(dy_frames, g.c_out, p, frames, &mut dyc);
+                MatRef::rows(&dyc, g.c_out, frames * p)
+            };
+            let xm = if frames == 1 && g.pointwise() {
+                MatRef::rows(&x[f0 * g.in_frame()..(f0 + 1) * g.in_frame()], k, p)
+            } else {
+                rows(g, x, f0, frames, &mut cols);
+                MatRef::rows(&cols, frames * p, k).t()
+            };
+            // dw^T = cols dy^T: the long side (taps) runs down gemm's tall micro-tiles.
+            matmul_strided(&mut dw, [1, k], true, xm, dym.t());
+            for (d, row) in db.iter_mut().zip(dym.data.chunks(frames * p)) {
+                *d += row.iter().sum::<f32>();
+            }
+            ((dw, db), cols, dyc)
+        },
+        |(a, c, d), (b, ..)| (add_pairs(a, b), c, d),
+    )
+    .0
 }
 
 #[cfg(test)]
@@ -590,6 +855,12 @@ mod tests {
                 pad: [0, 1],
                 ..g(40, 3, 1, 8, 5, 1, 3, 1, 0)
             },
+            ConvGeom {
+                h: 1,
+                kh: 1,
+                pad: [0, 2],
+                ..g(11, 3, 1, 7, 4, 1, 5, 1, 0)
+            },
         ]
     }
 
@@ -652,6 +923,13 @@ mod timing {
             stride: [1, 1],
             pad: [k / 2, k / 2],
         };
+        let seq = |n, c_in, l, c_out| ConvGeom {
+            h: 1,
+            w: l,
+            kh: 1,
+            pad: [0, 2],
+            ..g(n, c_in, 1, c_out, 5)
+        };
         let s2 = |n, c_in, h, c_out| ConvGeom {
             stride: [2, 2],
             pad: [1, 1],
@@ -665,6 +943,10 @@ mod timing {
             s2(128, 3, 84, 16),
             s2(128, 16, 42, 32),
             s2(128, 32, 21, 64),
+            seq(64, 32, 16, 32),
+            seq(64, 64, 8, 64),
+            seq(64, 128, 4, 128),
+            seq(64, 256, 4, 128),
         ] {
             let x = vec![0.5f32; g.n * g.c_in * g.h * g.w];
             let w = vec![0.25f32; g.c_out * g.c_in * g.kh * g.kw];

@@ -15,9 +15,13 @@ use burn_flex::{Flex, FlexTensor};
 use rayon::prelude::*;
 
 use super::lowering::{lower_all, raise, with_strategy, AutodiffFlex, Group, Lowered};
+use super::par::PARALLEL_MIN_WORK;
 use super::{flex_from, flex_values};
 
 const EPS: f32 = 1e-5;
+
+/// Rough operations per value, to weigh a call against [`PARALLEL_MIN_WORK`].
+const WORK_PER_VALUE: usize = 16;
 
 /// The activation applied after the normalization.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -188,16 +192,26 @@ fn forward_with<const A: u8>(
     let cpg = g.c / g.groups;
     let mut out = vec![0.0f32; x.len()];
     let mut stats = vec![0.0f32; 2 * g.n * g.groups];
-    out.par_chunks_mut(gl)
-        .zip(stats.par_chunks_mut(2))
-        .zip(x.par_chunks(gl))
-        .enumerate()
-        .for_each(|(i, ((o, st), xs))| {
-            let c = (i % g.groups) * cpg..(i % g.groups + 1) * cpg;
-            let (mean, rstd) = forward_group::<A>(g.len, xs, &gamma[c.clone()], &beta[c], o);
-            st[0] = mean;
-            st[1] = rstd;
-        });
+    type Item<'a> = (usize, ((&'a mut [f32], &'a mut [f32]), &'a [f32]));
+    let body = |(i, ((o, st), xs)): Item<'_>| {
+        let c = (i % g.groups) * cpg..(i % g.groups + 1) * cpg;
+        let (mean, rstd) = forward_group::<A>(g.len, xs, &gamma[c.clone()], &beta[c], o);
+        st[0] = mean;
+        st[1] = rstd;
+    };
+    if x.len() * WORK_PER_VALUE >= PARALLEL_MIN_WORK {
+        out.par_chunks_mut(gl)
+            .zip(stats.par_chunks_mut(2))
+            .zip(x.par_chunks(gl))
+            .enumerate()
+            .for_each(body);
+    } else {
+        out.chunks_mut(gl)
+            .zip(stats.chunks_mut(2))
+            .zip(x.chunks(gl))
+            .enumerate()
+            .for_each(body);
+    }
     (out, stats)
 }
 
@@ -255,29 +269,38 @@ fn backward_with<const A: u8>(
     let cpg = g.c / g.groups;
     let mut dx = vec![0.0f32; x.len()];
     let zero = || (vec![0.0f32; g.c], vec![0.0f32; g.c]);
-    let (dgamma, dbeta) = dx
-        .par_chunks_mut(gl)
-        .zip(x.par_chunks(gl))
-        .zip(dout.par_chunks(gl))
-        .enumerate()
-        .fold(zero, |(mut dg, mut db), (i, ((dxs, xs), ds))| {
-            let c = (i % g.groups) * cpg..(i % g.groups + 1) * cpg;
-            backward_group::<A>(
-                g.len,
-                [stats[2 * i], stats[2 * i + 1]],
-                xs,
-                ds,
-                [&gamma[c.clone()], &beta[c.clone()]],
-                dxs,
-                [&mut dg[c.clone()], &mut db[c]],
-            );
-            (dg, db)
-        })
-        .reduce(zero, |(mut a, mut b), (c, d)| {
-            a.iter_mut().zip(&c).for_each(|(x, y)| *x += y);
-            b.iter_mut().zip(&d).for_each(|(x, y)| *x += y);
-            (a, b)
-        });
+    type Item<'a> = (usize, ((&'a mut [f32], &'a [f32]), &'a [f32]));
+    let step = |(mut dg, mut db): (Vec<f32>, Vec<f32>), (i, ((dxs, xs), ds)): Item<'_>| {
+        let c = (i % g.groups) * cpg..(i % g.groups + 1) * cpg;
+        backward_group::<A>(
+            g.len,
+            [stats[2 * i], stats[2 * i + 1]],
+            xs,
+            ds,
+            [&gamma[c.clone()], &beta[c.clone()]],
+            dxs,
+            [&mut dg[c.clone()], &mut db[c]],
+        );
+        (dg, db)
+    };
+    let (dgamma, dbeta) = if x.len() * WORK_PER_VALUE >= PARALLEL_MIN_WORK {
+        dx.par_chunks_mut(gl)
+            .zip(x.par_chunks(gl))
+            .zip(dout.par_chunks(gl))
+            .enumerate()
+            .fold(zero, step)
+            .reduce(zero, |(mut a, mut b), (c, d)| {
+                a.iter_mut().zip(&c).for_each(|(x, y)| *x += y);
+                b.iter_mut().zip(&d).for_each(|(x, y)| *x += y);
+                (a, b)
+            })
+    } else {
+        dx.chunks_mut(gl)
+            .zip(x.chunks(gl))
+            .zip(dout.chunks(gl))
+            .enumerate()
+            .fold(zero(), step)
+    };
     (dx, dgamma, dbeta)
 }
 

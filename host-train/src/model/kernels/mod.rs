@@ -12,6 +12,7 @@ mod conv_op;
 mod gemm;
 mod group_norm;
 mod lowering;
+mod par;
 mod simd;
 #[cfg(test)]
 mod tests;
