@@ -18,14 +18,18 @@ default-initialised weights:
 
 One step is zero_grad, forward, loss, backward, clip_grad_norm_(10) and AdamW (lr 1e-4,
 betas 0.95/0.999, eps 1e-8, weight decay 1e-6), as the trainer runs it, on one fixed synthetic
-batch (inputs N(0, 0.5^2), timesteps U[0, 99)). After 2 warm-up steps it times steps for about
---seconds and prints the median and mean seconds per step and samples/s. (bench.rs's step has
-no clipping and uses burn's default AdamW settings; this follows the trainer.) Optional:
-nothing in the build or the tests needs Python.
+batch (inputs N(0, 0.5^2), timesteps U[0, 99)), as `crossway bench --train` does. After 2
+warm-up steps it times steps for about --seconds and prints the median and mean seconds per
+step and samples/s. Optional: nothing in the build or the tests needs Python.
 
     python3 -m venv .venv && .venv/bin/pip install -r requirements.txt   # plain PyPI
     .venv/bin/python bench_train_torch.py [--design a] [--batch 64] [--seconds 10] \
         [--threads N] [--json]
+
+`crossway bench --train edge` runs it itself when CROSSWAY_BENCH_TORCH names that Python:
+
+    CROSSWAY_BENCH_TORCH=tests/golden/.venv/bin/python \
+        target/release/crossway bench --train edge --backend flex --design baseline,a
 """
 import argparse
 import json
