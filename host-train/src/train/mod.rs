@@ -28,11 +28,17 @@ pub fn device_of(backend: &str) -> Result<Device> {
         "ndarray" => Ok(Device::ndarray()),
         #[cfg(feature = "cuda")]
         "cuda" => Ok(Device::cuda(0)),
+        #[cfg(feature = "wgpu")]
+        "wgpu" => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
         #[cfg(not(feature = "cuda"))]
         "cuda" => anyhow::bail!(
             "backend \"cuda\" needs a crossway built with `cargo build --release --features cuda`"
         ),
-        other => anyhow::bail!("unknown backend {other:?} (flex, ndarray or cuda)"),
+        #[cfg(not(feature = "wgpu"))]
+        "wgpu" => anyhow::bail!(
+            "backend \"wgpu\" needs a crossway built with `cargo build --release --features wgpu`"
+        ),
+        other => anyhow::bail!("unknown backend {other:?} (flex, ndarray, cuda or wgpu)"),
     }
 }
 
