@@ -146,37 +146,51 @@ fn bench_model(label: &str, model: &Model<'_>, seconds: f64, steps: u32) -> Resu
 /// `tests/golden/bench_unet_torch.py`) for the PyTorch comparison of the edge preset.
 const TORCH_ENV: &str = "CROSSWAY_BENCH_TORCH";
 
-/// PyTorch eager's figures for the edge U-Net: read from a JSON file, or measured now by
-/// running the script with the named Python (inheriting this process's CPU affinity).
-fn torch_figures(spec: &str, seconds: f64, steps: u32) -> Result<serde_json::Value> {
+/// Runs `tests/golden/<script>` with the Python `python` and `args` (inheriting this
+/// process's CPU affinity) and parses the last JSON object it prints.
+fn run_torch_script(python: &str, script: &str, args: &[String]) -> Result<serde_json::Value> {
     use anyhow::Context;
-    let text = if spec.ends_with(".json") {
-        std::fs::read_to_string(spec).with_context(|| format!("reading {spec}"))?
-    } else {
-        let script =
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/golden/bench_unet_torch.py");
-        let out = std::process::Command::new(spec)
-            .arg(&script)
-            .args([
-                "--json",
-                "--seconds",
-                &seconds.to_string(),
-                "--steps",
-                &steps.to_string(),
-            ])
-            .output()
-            .with_context(|| format!("running {spec} {}", script.display()))?;
-        anyhow::ensure!(
-            out.status.success(),
-            "{} failed: {}",
-            script.display(),
-            String::from_utf8_lossy(&out.stderr).trim()
-        );
-        String::from_utf8(out.stdout)?
-    };
+    let script = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../tests/golden")
+        .join(script);
+    let out = std::process::Command::new(python)
+        .arg(&script)
+        .args(args)
+        .output()
+        .with_context(|| format!("running {python} {}", script.display()))?;
+    anyhow::ensure!(
+        out.status.success(),
+        "{} failed: {}",
+        script.display(),
+        String::from_utf8_lossy(&out.stderr).trim()
+    );
+    parse_torch_json(&String::from_utf8(out.stdout)?)
+}
+
+/// The last JSON object line of a PyTorch script's output.
+fn parse_torch_json(text: &str) -> Result<serde_json::Value> {
+    use anyhow::Context;
     let line = text.lines().rev().find(|l| l.trim_start().starts_with('{'));
     serde_json::from_str(line.context("no JSON object in the PyTorch result")?)
         .context("parsing the PyTorch result")
+}
+
+/// PyTorch eager's figures for the edge U-Net: read from a JSON file, or measured now by
+/// running the script with the named Python.
+fn torch_figures(spec: &str, seconds: f64, steps: u32) -> Result<serde_json::Value> {
+    use anyhow::Context;
+    if spec.ends_with(".json") {
+        let text = std::fs::read_to_string(spec).with_context(|| format!("reading {spec}"))?;
+        return parse_torch_json(&text);
+    }
+    let args = [
+        "--json",
+        "--seconds",
+        &seconds.to_string(),
+        "--steps",
+        &steps.to_string(),
+    ];
+    run_torch_script(spec, "bench_unet_torch.py", &args.map(String::from))
 }
 
 /// Prints PyTorch eager's forward and sample times beside ours, with the ratios.
@@ -263,7 +277,7 @@ pub fn train_throughput(
     batch: usize,
     seconds: f64,
 ) -> Result<()> {
-    use burn::optim::{AdamWConfig, GradientsParams};
+    use burn::optim::GradientsParams;
     use burn::tensor::{Distribution, Tensor};
 
     use crate::model::{Crossway, Inputs, ModelShape};
@@ -289,12 +303,7 @@ pub fn train_throughput(
     let device = crate::train::device_of(backend)?.autodiff();
     let mut model = Crossway::seeded(shape.clone(), &device, 0);
     let tc = &cfg.train;
-    let mut opt = AdamWConfig::new()
-        .with_beta_1(tc.betas[0])
-        .with_beta_2(tc.betas[1])
-        .with_epsilon(tc.eps)
-        .with_weight_decay(tc.weight_decay)
-        .init();
+    let mut opt = tc.optimizer().init();
     let n = batch * shape.n_obs;
     let crop = encoder.image.as_ref().map_or(0, |i| i.crop_size as usize);
     let (t, a) = (unet.horizon as usize, unet.action_dim as usize);
@@ -346,23 +355,16 @@ fn compare_train_with_torch(
     seconds: f64,
 ) -> Result<()> {
     use anyhow::Context;
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/golden/bench_train_torch.py");
-    let out = std::process::Command::new(python)
-        .arg(&script)
-        .args(["--json", "--design", design, "--batch", &batch.to_string()])
-        .args(["--seconds", &seconds.to_string()])
-        .output()
-        .with_context(|| format!("running {python} {}", script.display()))?;
-    anyhow::ensure!(
-        out.status.success(),
-        "{} failed: {}",
-        script.display(),
-        String::from_utf8_lossy(&out.stderr).trim()
-    );
-    let text = String::from_utf8(out.stdout)?;
-    let line = text.lines().rev().find(|l| l.trim_start().starts_with('{'));
-    let t: serde_json::Value = serde_json::from_str(line.context("no JSON in the PyTorch result")?)
-        .context("parsing the PyTorch result")?;
+    let args = [
+        "--json",
+        "--design",
+        design,
+        "--batch",
+        &batch.to_string(),
+        "--seconds",
+        &seconds.to_string(),
+    ];
+    let t = run_torch_script(python, "bench_train_torch.py", &args.map(String::from))?;
     let torch_s = t["step_s"]
         .as_f64()
         .context("the PyTorch result has no number `step_s`")?;

@@ -58,6 +58,17 @@ pub struct TrainConfig {
     pub val_batches: usize,
 }
 
+impl TrainConfig {
+    /// The AdamW optimizer these settings describe (the learning rate is given per step).
+    pub fn optimizer(&self) -> burn::optim::AdamWConfig {
+        burn::optim::AdamWConfig::new()
+            .with_beta_1(self.betas[0])
+            .with_beta_2(self.betas[1])
+            .with_epsilon(self.eps)
+            .with_weight_decay(self.weight_decay)
+    }
+}
+
 /// A whole training configuration.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use burn::module::{Module, ModuleVisitor, Param, ParamId};
-use burn::optim::{AdamWConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor, TensorData};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
@@ -478,12 +478,7 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
     )?;
 
     let mut model = Crossway::seeded(shape.clone(), &device, tc.seed);
-    let mut opt = AdamWConfig::new()
-        .with_beta_1(tc.betas[0])
-        .with_beta_2(tc.betas[1])
-        .with_epsilon(tc.eps)
-        .with_weight_decay(tc.weight_decay)
-        .init();
+    let mut opt = tc.optimizer().init();
     let mut ema: Vec<Tensor<1>> = model.core.tensors.iter().map(|p| p.val().inner()).collect();
     let mut state = TrainState {
         step: 0,

@@ -145,8 +145,13 @@ impl<const N: usize> Backward<Flex, N> for ConvOp {
     }
 }
 
-/// Runs `op` on lowered inputs `[x, w]` or `[x, w, b]` (`b` as `(c, 1, 1, 1)`).
-fn apply(op: ConvOp, inputs: Vec<Tensor<4>>) -> Result<Tensor<4>, Vec<Tensor<4>>> {
+/// Runs `op` on lowered inputs `[x, w]` or `[x, w, b]` (`b` as `(c, 1, 1, 1)`); gives the
+/// inputs back when there is no op (a geometry the kernels do not take) or they are not on
+/// Flex.
+fn apply(op: Option<ConvOp>, inputs: Vec<Tensor<4>>) -> Result<Tensor<4>, Vec<Tensor<4>>> {
+    let Some(op) = op else {
+        return Err(inputs);
+    };
     fn go<const N: usize>(op: ConvOp, ts: [Tensor<4>; N]) -> Result<Tensor<4>, Vec<Tensor<4>>> {
         match lower_all(ts) {
             Ok(Group::Plain(p)) => Ok(raise(Lowered::Plain(op.run(&p[0], &p[1], p.get(2))))),
@@ -192,7 +197,8 @@ pub fn conv2d(
 ) -> Tensor<4> {
     let [n, c_in, h, wd] = x.dims();
     let [c_out, wc, kh, kw] = w.dims();
-    let op = ConvOp {
+    let fits = wc == c_in && h + 2 * padding[0] >= kh && wd + 2 * padding[1] >= kw;
+    let op = fits.then_some(ConvOp {
         geom: ConvGeom {
             n,
             c_in,
@@ -205,16 +211,10 @@ pub fn conv2d(
             pad: padding,
         },
         direction: Direction::Forward,
-    };
-    let fits = wc == c_in && h + 2 * padding[0] >= kh && wd + 2 * padding[1] >= kw;
-    let v = inputs(x, w, b);
-    let v = if fits {
-        match apply(op, v) {
-            Ok(y) => return y,
-            Err(v) => v,
-        }
-    } else {
-        v
+    });
+    let v = match apply(op, inputs(x, w, b)) {
+        Ok(y) => return y,
+        Err(v) => v,
     };
     let (x, w, b) = split(v);
     module::conv2d(x, w, b, ConvOptions::new(stride, padding, [1, 1], 1))
@@ -236,29 +236,26 @@ pub fn conv_transpose2d(
         side(h, stride[0], padding[0], kh),
         side(wd, stride[1], padding[1], kw),
     );
-    let v = inputs(x, w, b);
-    let v = match (oh, ow) {
-        (Some(oh), Some(ow)) if wc == c && h > 0 && wd > 0 && oh > 0 && ow > 0 => {
-            let op = ConvOp {
-                geom: ConvGeom {
-                    n,
-                    c_in: c_out,
-                    h: oh,
-                    w: ow,
-                    c_out: c,
-                    kh,
-                    kw,
-                    stride,
-                    pad: padding,
-                },
-                direction: Direction::Transposed,
-            };
-            match apply(op, v) {
-                Ok(y) => return y,
-                Err(v) => v,
-            }
-        }
-        _ => v,
+    let op = match (oh, ow) {
+        (Some(oh), Some(ow)) if wc == c && h > 0 && wd > 0 && oh > 0 && ow > 0 => Some(ConvOp {
+            geom: ConvGeom {
+                n,
+                c_in: c_out,
+                h: oh,
+                w: ow,
+                c_out: c,
+                kh,
+                kw,
+                stride,
+                pad: padding,
+            },
+            direction: Direction::Transposed,
+        }),
+        _ => None,
+    };
+    let v = match apply(op, inputs(x, w, b)) {
+        Ok(y) => return y,
+        Err(v) => v,
     };
     let (x, w, b) = split(v);
     module::conv_transpose2d(

@@ -53,6 +53,12 @@ fn im2col(
                 let row = (ci * g.kh + ky) * g.kw + kx;
                 let dst = &mut cols[row * ld + col0..row * ld + col0 + ho * wo];
                 let (lo, hi) = valid_range(g.w, wo, kx, sw, pw);
+                // Columns lo.. read input columns lo * sw + kx - pw, + sw, ...: one phase,
+                // starting at `at` in a row stored phase by phase.
+                let at = (hi > lo).then(|| {
+                    let first = lo * sw + kx - pw;
+                    phase_start(g.w, sw, first % sw) + first / sw
+                });
                 for oy in 0..ho {
                     let d = &mut dst[oy * wo..(oy + 1) * wo];
                     let iy = oy * sh + ky;
@@ -63,13 +69,9 @@ fn im2col(
                     let src = &plane[(iy - ph) * g.w..(iy - ph + 1) * g.w];
                     d[..lo].fill(0.0);
                     d[hi..].fill(0.0);
-                    if hi == lo {
-                        continue;
+                    if let Some(at) = at {
+                        copy_short(&mut d[lo..hi], &src[at..at + (hi - lo)]);
                     }
-                    // Columns lo.. read input columns lo * sw + kx - pw, + sw, ...: one phase.
-                    let first = lo * sw + kx - pw;
-                    let at = phase_start(g.w, sw, first % sw) + first / sw;
-                    copy_short(&mut d[lo..hi], &src[at..at + (hi - lo)]);
                 }
             }
         }

@@ -6,7 +6,7 @@
 
 use super::super::gemm::{matmul, matmul_strided, MatRef};
 use super::super::par::{each_chunk, fold};
-use super::{add_pairs, copy_short, ConvGeom};
+use super::{add_pairs, copy_short, weights_from, weights_to, ConvGeom};
 
 /// Sequences `s0..s1` of `x` joined per channel: `c_in x (s1 - s0) * padded + kw` (the tail
 /// keeps the last tap's view in bounds).
@@ -25,17 +25,21 @@ fn join(g: &ConvGeom, x: &[f32], s0: usize, s1: usize, out: &mut Vec<f32>) -> us
     row
 }
 
-/// Weights by tap, `[kx][c_out][c_in]`, from `(c_out, c_in, 1, kw)`.
-fn weights_by_tap(g: &ConvGeom, w: &[f32]) -> Vec<f32> {
-    let mut out = vec![0.0; w.len()];
-    for co in 0..g.c_out {
-        for ci in 0..g.c_in {
-            for kx in 0..g.kw {
-                out[(kx * g.c_out + co) * g.c_in + ci] = w[(co * g.c_in + ci) * g.kw + kx];
-            }
-        }
+/// Where weight `(co, ci, 0, kx)` sits in the joined layout, by tap: `[kx][c_out][c_in]`.
+fn by_tap(g: &ConvGeom) -> impl Fn(usize, usize, usize, usize) -> usize + '_ {
+    move |co, ci, _, kx| (kx * g.c_out + co) * g.c_in + ci
+}
+
+/// Tap `kx`'s view of joined rows of length `row`: `positions x c_in`, column-major (each
+/// channel's row is one column), so gemm reads it without repacking.
+fn tap_view(joined: &[f32], row: usize, positions: usize, c_in: usize, kx: usize) -> MatRef<'_> {
+    MatRef {
+        data: &joined[kx..],
+        rows: positions,
+        cols: c_in,
+        row_stride: 1,
+        col_stride: row,
     }
-    out
 }
 
 /// Sequences per chunk of the joined path: a few chunks per thread.
@@ -46,7 +50,7 @@ fn joined_chunk(g: &ConvGeom) -> usize {
 /// [`forward`](super::forward) on the joined path.
 pub(super) fn forward(g: &ConvGeom, x: &[f32], w: &[f32], y: &mut [f32]) {
     let (lo, of, lp) = (g.out_w(), g.out_frame(), g.w + 2 * g.pad[1]);
-    let wk = weights_by_tap(g, w);
+    let wk = weights_to(g, w, by_tap(g));
     let per = joined_chunk(g);
     each_chunk(
         y,
@@ -59,13 +63,7 @@ pub(super) fn forward(g: &ConvGeom, x: &[f32], w: &[f32], y: &mut [f32]) {
             let m = (s1 - s0) * lp;
             wide.resize(g.c_out * m, 0.0);
             for kx in 0..g.kw {
-                let taps = MatRef {
-                    data: &joined[kx..],
-                    rows: m,
-                    cols: g.c_in,
-                    row_stride: 1,
-                    col_stride: row,
-                };
+                let taps = tap_view(joined, row, m, g.c_in, kx);
                 let wkx = MatRef::rows(
                     &wk[kx * g.c_out * g.c_in..][..g.c_out * g.c_in],
                     g.c_out,
@@ -107,13 +105,7 @@ pub(super) fn backward_weight(g: &ConvGeom, x: &[f32], dy: &[f32]) -> (Vec<f32>,
             }
             let dym = MatRef::rows(&wide, g.c_out, m);
             for kx in 0..g.kw {
-                let taps_t = MatRef {
-                    data: &joined[kx..],
-                    rows: m,
-                    cols: g.c_in,
-                    row_stride: 1,
-                    col_stride: row,
-                };
+                let taps_t = tap_view(&joined, row, m, g.c_in, kx);
                 let d = &mut dwk[kx * g.c_out * g.c_in..][..g.c_out * g.c_in];
                 matmul(d, true, dym, taps_t);
             }
@@ -121,13 +113,5 @@ pub(super) fn backward_weight(g: &ConvGeom, x: &[f32], dy: &[f32]) -> (Vec<f32>,
         },
         |(a, j, w), (b, ..)| (add_pairs(a, b), j, w),
     );
-    let mut dw = vec![0.0; dwk.len()];
-    for co in 0..g.c_out {
-        for ci in 0..g.c_in {
-            for kx in 0..g.kw {
-                dw[(co * g.c_in + ci) * g.kw + kx] = dwk[(kx * g.c_out + co) * g.c_in + ci];
-            }
-        }
-    }
-    (dw, db)
+    (weights_from(g, &dwk, by_tap(g)), db)
 }

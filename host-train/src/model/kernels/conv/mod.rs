@@ -144,20 +144,47 @@ fn copy_taps(dst: &mut [f32], src: &[f32]) {
     }
 }
 
-/// The weights of [`ConvGeom::flipped`]: `(c_in, c_out, kh, kw)`, each kernel rotated by 180°.
-fn flipped_weights(g: &ConvGeom, w: &[f32]) -> Vec<f32> {
+/// `w`, in PyTorch's layout `(c_out, c_in, kh, kw)`, rearranged so that weight
+/// `(co, ci, ky, kx)` lands at `at(co, ci, ky, kx)`: the one definition of each path's layout.
+fn weights_to(
+    g: &ConvGeom,
+    w: &[f32],
+    at: impl Fn(usize, usize, usize, usize) -> usize,
+) -> Vec<f32> {
     let mut out = vec![0.0; w.len()];
+    for_each_weight(g, |i, co, ci, ky, kx| out[at(co, ci, ky, kx)] = w[i]);
+    out
+}
+
+/// The inverse of [`weights_to`]: PyTorch's layout from one described by `at`.
+fn weights_from(
+    g: &ConvGeom,
+    v: &[f32],
+    at: impl Fn(usize, usize, usize, usize) -> usize,
+) -> Vec<f32> {
+    let mut out = vec![0.0; v.len()];
+    for_each_weight(g, |i, co, ci, ky, kx| out[i] = v[at(co, ci, ky, kx)]);
+    out
+}
+
+/// `f(index, co, ci, ky, kx)` for every weight, `index` its place in PyTorch's layout.
+fn for_each_weight(g: &ConvGeom, mut f: impl FnMut(usize, usize, usize, usize, usize)) {
     for co in 0..g.c_out {
         for ci in 0..g.c_in {
             for ky in 0..g.kh {
                 for kx in 0..g.kw {
-                    out[((ci * g.c_out + co) * g.kh + (g.kh - 1 - ky)) * g.kw + (g.kw - 1 - kx)] =
-                        w[((co * g.c_in + ci) * g.kh + ky) * g.kw + kx];
+                    f(((co * g.c_in + ci) * g.kh + ky) * g.kw + kx, co, ci, ky, kx);
                 }
             }
         }
     }
-    out
+}
+
+/// The weights of [`ConvGeom::flipped`]: `(c_in, c_out, kh, kw)`, each kernel rotated by 180°.
+fn flipped_weights(g: &ConvGeom, w: &[f32]) -> Vec<f32> {
+    weights_to(g, w, |co, ci, ky, kx| {
+        ((ci * g.c_out + co) * g.kh + (g.kh - 1 - ky)) * g.kw + (g.kw - 1 - kx)
+    })
 }
 
 fn add_pairs(

@@ -6,7 +6,7 @@
 
 use super::super::gemm::{matmul_strided, MatRef};
 use super::super::par::{each_chunk, fold};
-use super::{add_pairs, copy_short, copy_taps, valid_range, ConvGeom};
+use super::{add_pairs, copy_short, copy_taps, valid_range, weights_from, weights_to, ConvGeom};
 
 /// The row-shift columns of one frame.
 fn shift_columns(g: &ConvGeom, x: &[f32], cols: &mut Vec<f32>) {
@@ -76,42 +76,16 @@ fn shift_view<'a>(g: &ConvGeom, cols: &'a [f32], ky: usize) -> MatRef<'a> {
     }
 }
 
-/// The weights by vertical tap, `[ky][c_out][c_in * kw + kx]`, from PyTorch's layout.
-fn weights_by_row(g: &ConvGeom, w: &[f32]) -> Vec<f32> {
-    let mut out = vec![0.0; w.len()];
-    for co in 0..g.c_out {
-        for ci in 0..g.c_in {
-            for ky in 0..g.kh {
-                for kx in 0..g.kw {
-                    out[(ky * g.c_out + co) * g.row_taps() + ci * g.kw + kx] =
-                        w[((co * g.c_in + ci) * g.kh + ky) * g.kw + kx];
-                }
-            }
-        }
-    }
-    out
-}
-
-/// The inverse of [`weights_by_row`].
-fn weights_from_rows(g: &ConvGeom, wr: &[f32]) -> Vec<f32> {
-    let mut out = vec![0.0; wr.len()];
-    for co in 0..g.c_out {
-        for ci in 0..g.c_in {
-            for ky in 0..g.kh {
-                for kx in 0..g.kw {
-                    out[((co * g.c_in + ci) * g.kh + ky) * g.kw + kx] =
-                        wr[(ky * g.c_out + co) * g.row_taps() + ci * g.kw + kx];
-                }
-            }
-        }
-    }
-    out
+/// Where weight `(co, ci, ky, kx)` sits in the row-shift layout, by vertical tap:
+/// `[ky][c_out][c_in * kw + kx]`.
+fn by_row(g: &ConvGeom) -> impl Fn(usize, usize, usize, usize) -> usize + '_ {
+    move |co, ci, ky, kx| (ky * g.c_out + co) * g.row_taps() + ci * g.kw + kx
 }
 
 /// [`forward`](super::forward) on the row-shift path, one frame per product.
 pub(super) fn forward(g: &ConvGeom, x: &[f32], w: &[f32], y: &mut [f32]) {
     let (p, inf, kp) = (g.positions(), g.in_frame(), g.row_taps());
-    let wr = weights_by_row(g, w);
+    let wr = weights_to(g, w, by_row(g));
     each_chunk(y, g.out_frame(), g.macs(), Vec::new, |cols, f, yf| {
         shift_columns(g, &x[f * inf..(f + 1) * inf], cols);
         for ky in 0..g.kh {
@@ -152,5 +126,5 @@ pub(super) fn backward_weight(g: &ConvGeom, x: &[f32], dy: &[f32]) -> (Vec<f32>,
         },
         |(a, cols), (b, _)| (add_pairs(a, b), cols),
     );
-    (weights_from_rows(g, &dwr), db)
+    (weights_from(g, &dwr, by_row(g)), db)
 }
