@@ -23,6 +23,8 @@ pub enum ConfigError {
     StageCount { widths: usize, strides: usize },
     /// The encoder's features for all observation frames differ from the U-Net's condition.
     CondMismatch { encoder: u64, unet: u32 },
+    /// The recorded low-dim layout describes another number of values than the encoder takes.
+    LowDimLayout { layout: usize, encoder: u32 },
     /// A size exceeds what the format or the int32 accumulators support.
     TooLarge {
         field: &'static str,
@@ -197,6 +199,10 @@ impl fmt::Display for ConfigError {
             ConfigError::CondMismatch { encoder, unet } => write!(
                 f,
                 "encoder gives {encoder} condition values for all frames, the U-Net's global_cond_dim is {unet}"
+            ),
+            ConfigError::LowDimLayout { layout, encoder } => write!(
+                f,
+                "the low-dim layout describes {layout} values a frame, the encoder takes {encoder}"
             ),
         }
     }

@@ -11,6 +11,7 @@
 //! - [`params`]: the single definition of parameter names, shapes and order.
 //! - [`quant`]: TFLite Micro / CMSIS-NN fixed-point arithmetic for the int8 kernels in [`nn`].
 //! - [`profile`]: per-operation hooks of the int8 graphs (the firmware's instruction counts).
+//! - [`observation`]: what the low-dim observation values are (agent position, keypoints).
 //! - [`rng`], [`normalizer`], [`config`], [`error`].
 //!
 //! ```
@@ -70,6 +71,7 @@ pub mod error;
 pub mod model_file;
 pub mod nn;
 pub mod normalizer;
+pub mod observation;
 pub mod params;
 pub mod policy;
 pub mod profile;

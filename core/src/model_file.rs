@@ -1,11 +1,11 @@
-//! The model file, format version 4 (versions 1, without an encoder, 2, f32 only, and 3,
-//! whose int8 U-Net stored its upsampling weights in another layout, are still read, but for
-//! version 3's int8 U-Net), read in place from a byte slice.
+//! The model file, format version 5, read in place from a byte slice. Older versions are
+//! still read: 1 (no encoder), 2 (f32 only), 3 (but for its int8 U-Net, whose upsampling
+//! weights had another layout) and 4 (no low-dim layout: [`LowDimLayout::Unrecorded`]).
 //!
 //! ```text
 //! offset  size  field
 //!      0     4  magic "CRWY"
-//!      4     2  format version (u16 LE) = 4
+//!      4     2  format version (u16 LE) = 5
 //!      6     2  flags, 0
 //!      8     4  header length H (u32 LE): postcard Header followed by H's tensor entries
 //!     12     4  data offset D (u32 LE), a multiple of 16
@@ -32,6 +32,7 @@ use crate::encoder::Encoder;
 use crate::error::{Error, ModelFileError};
 use crate::nn::F32Slice;
 use crate::normalizer::Normalizer;
+use crate::observation::LowDimLayout;
 use crate::params::{
     for_each_encoder_tensor, for_each_policy_tensor, for_each_unet_tensor, Layer, Param, Shape,
     TensorName,
@@ -41,10 +42,10 @@ use crate::unet::Unet;
 
 /// The first four bytes of every model file.
 pub const MAGIC: [u8; 4] = *b"CRWY";
-/// The format version this core writes; it also reads versions 1 to 3 (version 3 only with
+/// The format version this core writes; it also reads versions 1 to 4 (version 3 only with
 /// f32 U-Net weights: version 4 changed the int8 U-Net's upsampling layout, see
-/// [`crate::nn::transposed_weights_by_phase`]).
-pub const FORMAT_VERSION: u16 = 4;
+/// [`crate::nn::transposed_weights_by_phase`]; version 5 added the low-dim layout).
+pub const FORMAT_VERSION: u16 = 5;
 /// Name of the int8 U-Net's parameter blob in the tensor table.
 pub const INT8_UNET_TENSOR: &str = "unet.int8";
 /// Name of the int8 image encoder's parameter blob.
@@ -57,7 +58,7 @@ pub const DATA_ALIGN: usize = 16;
 pub const MAX_NAME_LEN: usize = 96;
 
 /// Configurations stored in the header.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Header {
     pub unet: UnetConfig,
     pub schedule: ScheduleConfig,
@@ -69,6 +70,8 @@ pub struct Header {
     pub unet_weights: WeightFormat,
     /// How the image encoder's weights are stored.
     pub encoder_weights: WeightFormat,
+    /// What the encoder's low-dim values are, for the controller that assembles them.
+    pub low_dim_layout: LowDimLayout,
 }
 
 /// Number format of the U-Net's stored weights.
@@ -78,6 +81,18 @@ pub enum WeightFormat {
     F32,
     /// The int8 parameter blob of [`crate::unet_int8`].
     Int8,
+}
+
+/// The version 3 and 4 header: no low-dim layout.
+#[derive(Deserialize)]
+struct HeaderV4 {
+    unet: UnetConfig,
+    schedule: ScheduleConfig,
+    policy: PolicyConfig,
+    encoder: Option<EncoderConfig>,
+    tensor_count: u32,
+    unet_weights: WeightFormat,
+    encoder_weights: WeightFormat,
 }
 
 /// The version 2 header: no weight format (always f32).
@@ -202,6 +217,7 @@ impl<'a> Model<'a> {
                 tensor_count: h.tensor_count,
                 unet_weights: WeightFormat::F32,
                 encoder_weights: WeightFormat::F32,
+                low_dim_layout: LowDimLayout::Unrecorded,
             };
             (header, t)
         } else if version == 2 {
@@ -215,6 +231,21 @@ impl<'a> Model<'a> {
                 tensor_count: h.tensor_count,
                 unet_weights: WeightFormat::F32,
                 encoder_weights: WeightFormat::F32,
+                low_dim_layout: LowDimLayout::Unrecorded,
+            };
+            (header, t)
+        } else if version < 5 {
+            let (h, t) = postcard::take_from_bytes::<HeaderV4>(raw)
+                .map_err(|_| ModelFileError::MalformedHeader)?;
+            let header = Header {
+                unet: h.unet,
+                schedule: h.schedule,
+                policy: h.policy,
+                encoder: h.encoder,
+                tensor_count: h.tensor_count,
+                unet_weights: h.unet_weights,
+                encoder_weights: h.encoder_weights,
+                low_dim_layout: LowDimLayout::Unrecorded,
             };
             (header, t)
         } else {
@@ -228,6 +259,7 @@ impl<'a> Model<'a> {
         header.policy.validate(&header.unet)?;
         if let Some(enc) = &header.encoder {
             enc.validate(header.policy.n_obs_steps, &header.unet)?;
+            header.low_dim_layout.validate(enc.low_dim)?;
         }
         let data = &bytes[data_offset..file_len];
         let model = Model {
@@ -590,6 +622,7 @@ pub struct Configs<'c> {
     pub schedule: &'c ScheduleConfig,
     pub policy: &'c PolicyConfig,
     pub encoder: Option<&'c EncoderConfig>,
+    pub low_dim_layout: &'c LowDimLayout,
 }
 
 impl Configs<'_> {
@@ -607,6 +640,7 @@ impl Configs<'_> {
             tensor_count: n as u32,
             unet_weights,
             encoder_weights,
+            low_dim_layout: self.low_dim_layout.clone(),
         }
     }
 }
@@ -623,6 +657,7 @@ pub fn encoded_len(
         schedule,
         policy,
         encoder: None,
+        low_dim_layout: &LowDimLayout::Unrecorded,
     };
     encoded_len_of(&configs, tensors)
 }
@@ -654,6 +689,7 @@ pub fn write(
         schedule,
         policy,
         encoder: None,
+        low_dim_layout: &LowDimLayout::Unrecorded,
     };
     write_configs(&configs, tensors, out)
 }

@@ -1,5 +1,5 @@
 //! The encoder kernels against direct definitions written here, the encoder configuration's
-//! checks, model files with an encoder, and version 1 files.
+//! checks, model files with an encoder and their low-dim layout, and version 1 and 4 files.
 
 mod common;
 
@@ -8,8 +8,9 @@ use crossway_core::config::{
 };
 use crossway_core::crc::Crc32;
 use crossway_core::error::{ConfigError, ModelFileError};
-use crossway_core::model_file::{self, Configs, DType, Model, TensorData, TensorEntry};
+use crossway_core::model_file::{self, Configs, DType, Model, TensorData, TensorEntry, WriteError};
 use crossway_core::nn::{self, F32Slice};
+use crossway_core::observation::{BlockKeypoints, LowDimLayout};
 use crossway_core::params::for_each_model_tensor;
 use serde::Serialize;
 
@@ -190,6 +191,11 @@ fn encoder_configs_are_checked() {
 
 /// A model file with a plain-trunk encoder, through the public writer.
 fn model_with_encoder() -> (Vec<u8>, EncoderConfig) {
+    model_with_layout(&LowDimLayout::Unrecorded).unwrap()
+}
+
+/// The same model, recording `layout`.
+fn model_with_layout(layout: &LowDimLayout) -> Result<(Vec<u8>, EncoderConfig), WriteError> {
     let mut unet = common::small_config();
     unet.global_cond_dim = 16;
     let enc = encoder(plain(&[16, 32], &[2, 2]));
@@ -219,10 +225,50 @@ fn model_with_encoder() -> (Vec<u8>, EncoderConfig) {
         schedule: &s,
         policy: &p,
         encoder: Some(&enc),
+        low_dim_layout: layout,
     };
-    let mut out = vec![0; model_file::encoded_len_of(&c, &views).unwrap()];
-    model_file::write_configs(&c, &views, &mut out).unwrap();
-    (out, enc)
+    let mut out = vec![0; model_file::encoded_len_of(&c, &views)?];
+    model_file::write_configs(&c, &views, &mut out)?;
+    Ok((out, enc))
+}
+
+#[test]
+fn the_low_dim_layout_is_recorded_checked_and_absent_from_version_4() {
+    let (file, _) = model_with_layout(&LowDimLayout::AgentPos).unwrap();
+    let model = Model::parse(&file).unwrap();
+    assert_eq!(model.header().low_dim_layout, LowDimLayout::AgentPos);
+
+    // Nine keypoints and agent_pos are 20 values: not what this encoder's 2 are.
+    let nine = LowDimLayout::KeypointsThenAgentPos(BlockKeypoints {
+        local: heapless::Vec::from_slice(&[[1.0, 2.0]; 9]).unwrap(),
+    });
+    assert_eq!(
+        model_with_layout(&nine).unwrap_err(),
+        WriteError::Invalid(ModelFileError::Config(ConfigError::LowDimLayout {
+            layout: 20,
+            encoder: 2
+        }))
+    );
+
+    // Version 4 is the same header without the layout (its last field): drop that byte, keep
+    // the data where it was, stamp version 4, reseal.
+    let header_len = postcard::to_allocvec(model.header()).unwrap().len();
+    let end = 24 + header_len;
+    let data_offset = u32::from_le_bytes(file[12..16].try_into().unwrap()) as usize;
+    let mut v4 = file.clone();
+    v4.remove(end - 1);
+    v4.insert(data_offset - 1, 0);
+    v4[4..6].copy_from_slice(&4u16.to_le_bytes());
+    let h = u32::from_le_bytes(v4[8..12].try_into().unwrap()) - 1;
+    v4[8..12].copy_from_slice(&h.to_le_bytes());
+    let mut crc = Crc32::default();
+    crc.update(&v4[..20]);
+    crc.update(&v4[24..]);
+    v4[20..24].copy_from_slice(&crc.finish().to_le_bytes());
+    let old = Model::parse(&v4).unwrap();
+    assert_eq!(old.header().low_dim_layout, LowDimLayout::Unrecorded);
+    assert_eq!(old.header().encoder, model.header().encoder);
+    assert!(old.tensors().zip(model.tensors()).all(|(a, b)| a == b));
 }
 
 #[test]
@@ -362,12 +408,12 @@ fn version_1_files_are_still_read() {
         .unwrap();
     assert_eq!(e1, e2);
     // A version from the future is refused by name.
-    f[4] = 5;
+    f[4] = 6;
     assert_eq!(
         Model::parse(&f).unwrap_err(),
         ModelFileError::UnsupportedVersion {
-            found: 5,
-            supported: 4
+            found: 6,
+            supported: 5
         }
     );
 }

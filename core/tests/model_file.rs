@@ -51,12 +51,12 @@ fn typed_errors() {
     f[0] = b'X';
     assert!(matches!(Model::parse(&f), Err(ModelFileError::BadMagic(_))));
     let mut f = good.clone();
-    f[4] = 5;
+    f[4] = 6;
     assert_eq!(
         Model::parse(&f).unwrap_err(),
         ModelFileError::UnsupportedVersion {
-            found: 5,
-            supported: 4
+            found: 6,
+            supported: 5
         }
     );
     assert!(matches!(

@@ -1409,6 +1409,7 @@ pub fn synthetic_model(
         schedule: &schedule,
         policy,
         encoder: Some(encoder),
+        low_dim_layout: &crossway_core::observation::LowDimLayout::Unrecorded,
     };
     let len = model_file::encoded_len_of(&configs, &views).map_err(|e| anyhow!("{e}"))?;
     let mut out = vec![0u8; len];

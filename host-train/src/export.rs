@@ -31,14 +31,13 @@ pub fn export_run(run_dir: &Path) -> Result<Vec<u8>> {
         &std::fs::read(run.core()).with_context(|| format!("reading {}", run.core().display()))?,
     )
     .with_context(|| format!("{}: invalid", run.core().display()))?;
-    let (unet, encoder) = (core.unet, core.encoder);
-    let specs = trainable_specs(&unet, Some(&encoder));
+    let specs = trainable_specs(&core.unet, Some(&core.encoder));
     let values = checkpoint::read_ema(&ck.join("ema.safetensors"), &specs)?;
     let policy = PolicyConfig {
         n_obs_steps: cfg.model.n_obs_steps,
         n_action_steps: cfg.model.n_action_steps,
     };
-    export_model(&CoreConfigs { unet, encoder }, &policy, &norms, values)
+    export_model(&core, &policy, &norms, values)
 }
 
 /// The int8 model file of a run: its f32 export with the encoder and the U-Net quantized,
@@ -97,6 +96,7 @@ pub fn export_model(
             schedule: &schedule,
             policy,
             encoder: Some(encoder),
+            low_dim_layout: &core.low_dim_layout,
         },
         &tensors,
     )

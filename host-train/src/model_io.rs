@@ -30,6 +30,7 @@ pub fn encode(
             schedule,
             policy,
             encoder: None,
+            low_dim_layout: &crossway_core::observation::LowDimLayout::Unrecorded,
         },
         tensors,
     )

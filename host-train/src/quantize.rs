@@ -581,6 +581,7 @@ fn write_quantized(
         schedule: &h.schedule,
         policy: &h.policy,
         encoder: h.encoder.as_ref(),
+        low_dim_layout: &h.low_dim_layout,
     };
     let parts = Int8Parts {
         encoder: encoder_blob,

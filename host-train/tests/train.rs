@@ -342,15 +342,10 @@ fn every_decoder_design_and_backend_trains() {
         ],
     ];
     for (i, extra) in cases.iter().enumerate() {
-        let mut extra = extra.to_vec();
-        // The lowdim preset has no image key: drop it from the data table.
         let lowdim = extra.iter().any(|e| e.contains("lowdim"));
+        let mut cfg = small_config(&data, 3, extra);
         if lowdim {
-            extra.retain(|e| !e.starts_with("data.image_key"));
-        }
-        let mut cfg = small_config(&data, 3, &extra);
-        if lowdim {
-            cfg.data.image_key = None;
+            assert_eq!(cfg.data.image_key, None, "the lowdim preset takes no image");
             cfg.data.low_dim = vec![crossway_train::data::LowDimKey {
                 key: "state".into(),
                 take: None,

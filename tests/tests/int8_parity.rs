@@ -4,6 +4,7 @@
 use burn::tensor::Device;
 use crossway_core::config::{EncoderConfig, ImageEncoderConfig, PolicyConfig, Trunk, UnetConfig};
 use crossway_core::model_file::Model;
+use crossway_core::observation::LowDimLayout;
 use crossway_core::policy::{Observation, Policy};
 use crossway_core::rng::GaussianRng;
 use crossway_core::sampler::{sample, sampler_scratch_len, SamplerConfig};
@@ -73,7 +74,11 @@ fn build_model() -> Vec<u8> {
         },
     };
     export_model(
-        &CoreConfigs { unet, encoder },
+        &CoreConfigs {
+            unet,
+            encoder,
+            low_dim_layout: LowDimLayout::AgentPos,
+        },
         &PolicyConfig::default(),
         &norms,
         model.core.values(),

@@ -4,6 +4,7 @@
 use burn::tensor::{Device, Tensor, TensorData};
 use crossway_core::config::{EncoderConfig, ImageEncoderConfig, PolicyConfig, Trunk, UnetConfig};
 use crossway_core::model_file::Model;
+use crossway_core::observation::LowDimLayout;
 use crossway_core::policy::{Observation, Policy};
 use crossway_core::rng::NoiseSource;
 use crossway_core::sampler::{SamplerConfig, Step};
@@ -89,6 +90,7 @@ fn parity(trunk: Trunk, crop: u32, frame: u32, seed: u64) -> (f32, f32, f32) {
         &CoreConfigs {
             unet: unet.clone(),
             encoder: encoder.clone(),
+            low_dim_layout: LowDimLayout::AgentPos,
         },
         &policy,
         &norms,

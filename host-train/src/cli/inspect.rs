@@ -60,6 +60,11 @@ pub fn run(path: &Path) -> Result<()> {
             )?,
             None => writeln!(out, "encoder      low_dim {} (no image), {n} values", enc.low_dim)?,
         }
+        writeln!(
+            out,
+            "low-dim      {}",
+            crate::envs::demos::describe_layout(&h.low_dim_layout)
+        )?;
         if h.unet_weights == WeightFormat::Int8 {
             let p = Int8Policy::new(&model)?;
             let need = p.scratch_len();

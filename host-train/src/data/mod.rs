@@ -1,6 +1,7 @@
 //! Training data: the replay buffer, sequence windows with edge padding, the episode split,
 //! the limits normalizer and batch assembly (crops, targets).
 
+pub mod layout;
 pub mod zarr;
 
 use std::path::PathBuf;
@@ -31,12 +32,30 @@ pub struct DataConfig {
     pub action_key: String,
     /// Low-dim observation keys, concatenated in this order per frame.
     pub low_dim: Vec<LowDimKey>,
-    /// The image key (`None`: no image observation).
+    /// The image key; `"none"` in TOML for no image observation (TOML has no null, and a
+    /// missing key takes the preset's value).
+    #[serde(with = "image_key_toml")]
     pub image_key: Option<String>,
     /// Fraction of episodes held out for validation.
     pub val_ratio: f64,
     /// Seed of the episode split.
     pub split_seed: u64,
+}
+
+/// `image_key` in TOML: a name, or `"none"`.
+mod image_key_toml {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    const NONE: &str = "none";
+
+    pub fn serialize<S: Serializer>(v: &Option<String>, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(v.as_deref().unwrap_or(NONE))
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<String>, D::Error> {
+        let name = String::deserialize(d)?;
+        Ok((name != NONE).then_some(name))
+    }
 }
 
 impl Default for DataConfig {
@@ -108,6 +127,8 @@ pub struct Dataset {
     /// Per-row low-dim observation (raw), `low_dim` values a row.
     pub low_dim: Vec<f32>,
     pub low_dim_width: usize,
+    /// What those values are ([`layout::low_dim_layout`]).
+    pub low_dim_layout: crossway_core::observation::LowDimLayout,
     pub train: Vec<Window>,
     pub val: Vec<Window>,
     pub normalizers: Normalizers,
@@ -163,6 +184,7 @@ impl Dataset {
                 low_dim.extend_from_slice(&row[..k.take.unwrap_or(row.len())]);
             }
         }
+        let low_dim_layout = layout::low_dim_layout(cfg, &buffer)?;
         let normalizers = Normalizers {
             action: Limits::fit(&buffer.action.data, buffer.action.row_len()),
             low_dim: Limits::fit(&low_dim, width.max(1)),
@@ -202,6 +224,7 @@ impl Dataset {
             buffer,
             low_dim,
             low_dim_width: width,
+            low_dim_layout,
             train,
             val,
             normalizers,

@@ -10,6 +10,7 @@ use std::ops::Range;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, ensure, Context, Result};
+use crossway_core::observation::{BlockKeypoints, LowDimLayout};
 use serde::Serialize;
 
 use super::expert::Expert;
@@ -57,6 +58,39 @@ pub fn keypoints9(block: &Pose) -> [[f64; 2]; 9] {
     out[..8].copy_from_slice(&k);
     out[8] = block.apply([0.0, 45.0]);
     out
+}
+
+/// Names the keypoint convention of a recorded layout: this project's ([`keypoints9`]) or
+/// another dataset's, such as diffusion_policy's sampled `PymunkKeypointManager` points.
+pub fn keypoint_convention(k: &BlockKeypoints) -> &'static str {
+    let ours = keypoints9(&Pose {
+        x: 0.0,
+        y: 0.0,
+        angle: 0.0,
+    });
+    let same = k.local.len() == ours.len()
+        && k.local
+            .iter()
+            .zip(&ours)
+            .all(|(a, b)| (a[0] as f64 - b[0]).abs() < 1e-3 && (a[1] as f64 - b[1]).abs() < 1e-3);
+    if same {
+        "crossway (the T's 8 corners and its centre of gravity)"
+    } else {
+        "the dataset's own (fitted from its keypoint and state rows)"
+    }
+}
+
+/// Describes a low-dim layout in one line.
+pub fn describe_layout(layout: &LowDimLayout) -> String {
+    match layout {
+        LowDimLayout::Unrecorded => "unrecorded (agent_pos assumed when 2 values)".into(),
+        LowDimLayout::AgentPos => "agent_pos".into(),
+        LowDimLayout::KeypointsThenAgentPos(k) => format!(
+            "{} block keypoints, then agent_pos; keypoints: {}",
+            k.local.len(),
+            keypoint_convention(k)
+        ),
+    }
 }
 
 /// The start of episode `seed`: diffusion_policy's seeded reset, with its state rounded to f32

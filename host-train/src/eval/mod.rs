@@ -12,6 +12,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{anyhow, Context, Result};
 use crossway_core::model_file::Model;
 use crossway_core::model_file::WeightFormat;
+use crossway_core::observation::{BlockPose, LowDimLayout};
 use crossway_core::policy::{Int8Policy, Observation, Policy};
 use crossway_core::rng::GaussianRng;
 use crossway_core::sampler::SamplerConfig;
@@ -33,6 +34,8 @@ pub struct History {
     pub frames: VecDeque<Vec<u8>>,
     /// Agent positions.
     pub agent_pos: VecDeque<[f64; 2]>,
+    /// Block poses, for keypoint observations.
+    pub block: VecDeque<Pose>,
 }
 
 /// A controller's answer at a decision point.
@@ -212,18 +215,24 @@ pub struct PolicyController<'a> {
     n_obs: usize,
     frames: Vec<u8>,
     low_dim: Vec<f32>,
+    layout: LowDimLayout,
 }
 
 impl<'a> PolicyController<'a> {
     pub fn new(model: &Model<'a>, sampler: SamplerConfig, seed: u64) -> Result<Self> {
         let policy = CorePolicy::new(model)?;
         let enc = policy.encoder_config();
-        if enc.low_dim != 2 {
-            anyhow::bail!(
-                "Push-T gives agent_pos (2 values) as the low-dim observation; the model takes {}",
+        let layout = match &model.header().low_dim_layout {
+            // Files from before the layout was recorded: agent_pos is the only 2-value one.
+            LowDimLayout::Unrecorded if enc.low_dim == 2 => LowDimLayout::AgentPos,
+            LowDimLayout::Unrecorded => anyhow::bail!(
+                "the model takes {} low-dim values a frame but does not record what they are \
+                 (exported before format version 5, or trained on other keys than Push-T's \
+                 `state[:2]` or `keypoint` + `state[:2]`): export it again from its run",
                 enc.low_dim
-            );
-        }
+            ),
+            known => known.clone(),
+        };
         if let Some(img) = &enc.image {
             if img.frame_size as usize != OBS_SIZE {
                 anyhow::bail!(
@@ -248,6 +257,7 @@ impl<'a> PolicyController<'a> {
             noise: GaussianRng::new(seed),
             frames: Vec::new(),
             low_dim: Vec::new(),
+            layout,
         })
     }
 }
@@ -265,8 +275,18 @@ impl Controller for PolicyController<'_> {
         for f in &h.frames {
             self.frames.extend_from_slice(f);
         }
-        for p in &h.agent_pos {
-            self.low_dim.extend(p.iter().map(|&v| v as f32));
+        let width = self.layout.width().unwrap_or(0);
+        for (p, b) in h.agent_pos.iter().zip(&h.block) {
+            let at = self.low_dim.len();
+            self.low_dim.resize(at + width, 0.0);
+            let pose = BlockPose {
+                x: b.x as f32,
+                y: b.y as f32,
+                angle: b.angle as f32,
+            };
+            let agent = [p[0] as f32, p[1] as f32];
+            // Cannot fail: the layout was validated against the encoder's width.
+            self.layout.fill(agent, pose, &mut self.low_dim[at..]);
         }
         let obs = Observation {
             frames: &self.frames,
@@ -334,10 +354,12 @@ pub fn run_episode(
     let mut h = History {
         frames: VecDeque::new(),
         agent_pos: VecDeque::new(),
+        block: VecDeque::new(),
     };
     let first = observe(&env);
     for _ in 0..n {
         h.agent_pos.push_back(env.agent());
+        h.block.push_back(env.block());
         if let Some(f) = &first {
             h.frames.push_back(f.clone());
         }
@@ -372,6 +394,8 @@ pub fn run_episode(
             }
             h.agent_pos.push_back(env.agent());
             h.agent_pos.pop_front();
+            h.block.push_back(env.block());
+            h.block.pop_front();
             if record {
                 frames.push(frame(
                     &env,

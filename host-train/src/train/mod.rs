@@ -402,6 +402,9 @@ impl RunDir {
 pub struct CoreConfigs {
     pub unet: crossway_core::config::UnetConfig,
     pub encoder: crossway_core::config::EncoderConfig,
+    /// What the low-dim values are (runs from before it was recorded: unrecorded).
+    #[serde(default)]
+    pub low_dim_layout: crossway_core::observation::LowDimLayout,
 }
 
 /// Options of one `crossway train` invocation.
@@ -470,6 +473,7 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
     let core = CoreConfigs {
         unet: unet.clone(),
         encoder: encoder.clone(),
+        low_dim_layout: ds.low_dim_layout.clone(),
     };
     crate::model_io::write_atomic(&run.core(), serde_json::to_string_pretty(&core)?.as_bytes())?;
     crate::model_io::write_atomic(
