@@ -11,7 +11,7 @@ pub const MAX_LEVELS: usize = 8;
 /// and int32 accumulators safe on 32-bit targets.
 pub const MAX_DIM: u32 = 1 << 16;
 
-/// The conditional 1-D U-Net of Diffusion Policy (model.md §1).
+/// The conditional 1-D U-Net of Diffusion Policy (docs/model.md §1).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct UnetConfig {
     /// Action dimension (input and output channels).
@@ -251,7 +251,7 @@ pub enum Prediction {
     Epsilon,
 }
 
-/// The training-time diffusion schedule (model.md §4).
+/// The training-time diffusion schedule (docs/model.md §4).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ScheduleConfig {
     pub num_train_timesteps: u32,
@@ -354,7 +354,7 @@ pub enum Trunk {
     ResNet18,
 }
 
-/// The per-frame image encoder (model.md §2): crop, trunk, spatial softmax, Linear -> ReLU.
+/// The per-frame image encoder (docs/model.md §2): crop, trunk, spatial softmax, Linear -> ReLU.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ImageEncoderConfig {
     /// Side of the stored square RGB frame (96), given as `u8` HWC.

@@ -1,4 +1,4 @@
-//! The observation encoder (model.md §2), written once as a graph over a kernel set
+//! The observation encoder (docs/model.md §2), written once as a graph over a kernel set
 //! ([`EncoderKernels`]) like the U-Net: per frame, the low-dim state is normalized and placed
 //! first, then the image features `ReLU(Linear(SpatialSoftmax(Conv1x1(trunk(crop)))))`.
 

@@ -1,4 +1,4 @@
-//! The "limits" normalizer (model.md §5): maps each dimension's data range to [-1, 1].
+//! The "limits" normalizer (docs/model.md §5): maps each dimension's data range to [-1, 1].
 
 use crate::nn::F32Slice;
 

@@ -1,4 +1,4 @@
-//! Noise schedules and the DDPM / DDIM update rules, with diffusers semantics (model.md §4).
+//! Noise schedules and the DDPM / DDIM update rules, with diffusers semantics (docs/model.md §4).
 //! All arithmetic is f32, as in the reference.
 
 use crate::config::{BetaSchedule, ScheduleConfig};

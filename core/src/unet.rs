@@ -1,5 +1,5 @@
-//! The conditional 1-D U-Net of Diffusion Policy (model.md §1), written once as a graph over a
-//! kernel set ([`UnetKernels`]). The f32 kernel set is here; the int8 one
+//! The conditional 1-D U-Net of Diffusion Policy (docs/model.md §1), written once as a graph
+//! over a kernel set ([`UnetKernels`]). The f32 kernel set is here; the int8 one
 //! ([`crate::unet_int8`]) runs the same [`forward`].
 
 use crate::config::UnetConfig;

@@ -63,7 +63,7 @@ fn config_validation_names_the_problem() {
 
 #[test]
 fn parameter_count_of_the_reference_pusht_unet() {
-    // model.md: "about 252 M parameters" for 512, 1024, 2048 with cond_dim 260.
+    // docs/model.md §1: "about 252 M parameters" for 512, 1024, 2048 with cond_dim 260.
     let mut c = small_config();
     c.horizon = 16;
     c.down_dims = heapless::Vec::from_slice(&[512, 1024, 2048]).unwrap();

@@ -2,7 +2,7 @@
 """Writes the golden fixtures the Rust tests compare against.
 
 The U-Net is built here in PyTorch from the reference description (diffusion_policy's
-ConditionalUnet1D, model.md section 1), with random weights; schedules and samplers are
+ConditionalUnet1D, docs/model.md §1), with random weights; schedules and samplers are
 diffusers' own DDPMScheduler / DDIMScheduler configured as diffusion_policy configures them.
 Nothing here calls the Rust code.
 

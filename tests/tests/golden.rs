@@ -59,7 +59,7 @@ fn schedule_matches_diffusers() {
     println!("alphas_cumprod max |diff| {d_acp:e}, betas max |diff| {d_beta:e}");
     assert!(d_acp <= 1e-6, "alphas_cumprod differ by {d_acp}");
     assert!(d_beta <= 1e-6, "betas differ by {d_beta}");
-    // model.md check values.
+    // docs/model.md §4 check values.
     assert!((betas[0] - 6.3128e-4).abs() < 1e-7);
     assert!((betas[99] - 0.999).abs() < 1e-6);
     assert!((acp[99] - 2.4285e-7).abs() < 1e-10);

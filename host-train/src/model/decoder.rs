@@ -1,5 +1,5 @@
-//! The Crossway state decoders (model.md §3): they reconstruct each observation frame (and the
-//! low-dim state) from the U-Net's intersection during training, and are dropped at export.
+//! The Crossway state decoders (docs/model.md §3): they reconstruct each observation frame (and
+//! the low-dim state) from the U-Net's intersection during training, and are dropped at export.
 
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
@@ -239,7 +239,7 @@ pub struct Reconstruction {
     pub low_dim: Option<Tensor<2>>,
 }
 
-/// The 2-D sinusoidal positional embedding `(1, P, h, w)` (model.md §3).
+/// The 2-D sinusoidal positional embedding `(1, P, h, w)` (docs/model.md §3).
 pub fn positional_embedding(p: usize, h: usize, w: usize, device: &Device) -> Tensor<4> {
     let ys = linspace(h, device).unsqueeze_dim::<2>(1).repeat_dim(1, w);
     let xs = linspace(w, device).unsqueeze_dim::<2>(0).repeat_dim(0, h);

@@ -1,4 +1,4 @@
-//! The observation encoder (model.md §2) in burn, batched over frames, reading its parameters
+//! The observation encoder (docs/model.md §2) in burn, batched over frames, reading its parameters
 //! in the order of [`crossway_core::params::for_each_encoder_tensor`].
 
 use burn::tensor::activation::{relu, softmax};

@@ -1,4 +1,4 @@
-//! The conditional 1-D U-Net (model.md §1) in burn, batched, reading its parameters through a
+//! The conditional 1-D U-Net (docs/model.md §1) in burn, batched, reading its parameters through a
 //! [`Cursor`] in the order of [`crossway_core::params::for_each_unet_layer`]. It also returns
 //! the intersection (the mid-block output) for the Crossway state decoder.
 

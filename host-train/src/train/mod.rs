@@ -69,7 +69,7 @@ pub fn learning_rate(base: f64, step: usize, warmup: usize, total: usize) -> f64
     base * 0.5 * (1.0 + (std::f64::consts::PI * progress.min(1.0)).cos())
 }
 
-/// EMA decay at `step` (model.md §5).
+/// EMA decay at `step` (docs/model.md §5).
 pub fn ema_decay(step: usize, power: f64, max: f64) -> f64 {
     (1.0 - (1.0 + step as f64).powf(-power)).clamp(0.0, max)
 }
