@@ -80,6 +80,75 @@ pub struct Config {
     pub train: TrainConfig,
 }
 
+/// Largest horizon and layer width a configuration may ask for: far beyond any Push-T model,
+/// small enough that sizes computed from them cannot overflow.
+const MAX_HORIZON: u32 = 1024;
+const MAX_WIDTH: u32 = 4096;
+/// Most optimizer steps (and epochs) a run may ask for.
+const MAX_STEPS: usize = 100_000_000;
+
+/// Collects every invalid value of a configuration, each with its key.
+#[derive(Default)]
+struct Checker {
+    problems: Vec<String>,
+}
+
+impl Checker {
+    fn require(&mut self, key: &str, ok: bool, why: String) {
+        if !ok {
+            self.problems.push(format!("{key} {why}"));
+        }
+    }
+
+    fn range<T: PartialOrd + std::fmt::Display + Copy>(&mut self, key: &str, v: T, lo: T, hi: T) {
+        self.require(
+            key,
+            v >= lo && v <= hi,
+            format!("= {v} is outside {lo}..={hi}"),
+        );
+    }
+
+    fn positive(&mut self, key: &str, v: f64) {
+        self.require(
+            key,
+            v.is_finite() && v > 0.0,
+            format!("= {v} must be positive and finite"),
+        );
+    }
+
+    fn non_negative(&mut self, key: &str, v: f64) {
+        self.require(
+            key,
+            v.is_finite() && v >= 0.0,
+            format!("= {v} must be zero or positive, and finite"),
+        );
+    }
+
+    fn unit(&mut self, key: &str, v: f64) {
+        self.require(
+            key,
+            (0.0..1.0).contains(&v),
+            format!("= {v} is outside [0, 1)"),
+        );
+    }
+
+    fn one_of(&mut self, key: &str, v: &str, allowed: &[&str]) {
+        self.require(
+            key,
+            allowed.contains(&v),
+            format!("= {v:?}: expected one of {}", allowed.join(", ")),
+        );
+    }
+
+    fn finish(self) -> Result<()> {
+        match self.problems.as_slice() {
+            [] => Ok(()),
+            [one] => bail!("{one}"),
+            many => bail!("{} invalid values:\n  {}", many.len(), many.join("\n  ")),
+        }
+    }
+}
+
 /// The named presets.
 pub fn preset(name: &str) -> Result<Config> {
     let train = TrainConfig {
@@ -236,7 +305,127 @@ impl Config {
         let cfg: Config = merged
             .try_into()
             .with_context(|| format!("{where_}: invalid training configuration"))?;
+        cfg.validate().with_context(|| format!("{where_}: invalid value"))?;
         Ok(cfg)
+    }
+
+    /// Checks every value that the types do not, naming the key: what would panic, train on
+    /// nonsense or be silently changed later is refused here, before any work starts. Checks
+    /// that need the dataset (channel divisibility, the encoder against the U-Net) follow in
+    /// [`Config::core_configs`] and [`DecoderConfig::validate`].
+    pub fn validate(&self) -> Result<()> {
+        let (m, t, d, dec) = (&self.model, &self.train, &self.data, &self.decoder);
+        let mut v = Checker::default();
+        v.range("model.horizon", m.horizon, 1, MAX_HORIZON);
+        v.range("model.n_obs_steps", m.n_obs_steps, 1, m.horizon.max(1));
+        v.range("model.n_action_steps", m.n_action_steps, 1, m.horizon.max(1));
+        if m.n_obs_steps >= 1 && m.n_action_steps >= 1 {
+            // The executed actions start at the latest observation's step.
+            v.require(
+                "model.n_action_steps",
+                m.n_obs_steps - 1 + m.n_action_steps <= m.horizon,
+                format!(
+                    "n_obs_steps - 1 + n_action_steps = {} exceeds horizon {}",
+                    m.n_obs_steps - 1 + m.n_action_steps,
+                    m.horizon
+                ),
+            );
+        }
+        v.require("model.down_dims", !m.down_dims.is_empty(), "is empty".into());
+        for &c in &m.down_dims {
+            v.range("model.down_dims", c, 1, MAX_WIDTH);
+        }
+        v.range("model.kernel_size", m.kernel_size, 1, 31);
+        v.range("model.n_groups", m.n_groups, 1, MAX_WIDTH);
+        v.range("model.step_embed_dim", m.step_embed_dim, 4, MAX_WIDTH);
+        v.one_of("model.trunk", &m.trunk, &["plain", "resnet18", "none"]);
+        if m.trunk != "none" {
+            v.range("model.crop_size", m.crop_size, 1, 4096);
+            v.range("model.keypoints", m.keypoints, 1, MAX_WIDTH);
+            v.range("model.feature_dim", m.feature_dim, 1, MAX_WIDTH);
+        }
+        if m.trunk == "plain" {
+            v.require(
+                "model.trunk_widths",
+                !m.trunk_widths.is_empty() && m.trunk_widths.len() == m.trunk_strides.len(),
+                format!(
+                    "{} widths for {} strides (model.trunk_strides); one each per stage",
+                    m.trunk_widths.len(),
+                    m.trunk_strides.len()
+                ),
+            );
+            for &w in &m.trunk_widths {
+                v.range("model.trunk_widths", w, 1, MAX_WIDTH);
+            }
+            for &s in &m.trunk_strides {
+                v.range("model.trunk_strides", s, 1, 8);
+            }
+            v.range("model.trunk_kernel_size", m.trunk_kernel_size, 1, 15);
+        }
+
+        v.range("train.batch_size", t.batch_size, 1, 65536);
+        v.positive("train.lr", t.lr);
+        v.unit("train.betas", t.betas[0] as f64);
+        v.unit("train.betas", t.betas[1] as f64);
+        v.positive("train.eps", t.eps as f64);
+        v.non_negative("train.weight_decay", t.weight_decay as f64);
+        v.range("train.warmup_steps", t.warmup_steps, 0, MAX_STEPS);
+        v.range("train.steps", t.steps, 0, MAX_STEPS);
+        if t.steps == 0 {
+            v.range("train.epochs", t.epochs, 1, MAX_STEPS);
+        }
+        v.positive("train.ema_power", t.ema_power);
+        v.require(
+            "train.ema_max",
+            (0.0..=1.0).contains(&t.ema_max),
+            format!("= {} is outside [0, 1]", t.ema_max),
+        );
+        v.non_negative("train.grad_clip", t.grad_clip as f64);
+        v.one_of("train.backend", &t.backend, &["flex", "ndarray", "cuda", "wgpu"]);
+        v.range("train.checkpoint_every", t.checkpoint_every, 1, MAX_STEPS);
+        v.range("train.val_batches", t.val_batches, 0, 100_000);
+
+        v.require(
+            "data.val_ratio",
+            (0.0..1.0).contains(&d.val_ratio),
+            format!(
+                "= {} is outside [0, 1) (the fraction of episodes held out)",
+                d.val_ratio
+            ),
+        );
+        v.require(
+            "data.low_dim",
+            !d.low_dim.is_empty(),
+            "is empty: the policy needs at least one low-dim key (Push-T: { key = \"state\", take = 2 })"
+                .into(),
+        );
+        for k in &d.low_dim {
+            if let Some(take) = k.take {
+                v.require(
+                    "data.low_dim",
+                    take > 0,
+                    format!("{:?}: take = 0 keeps no values", k.key),
+                );
+            }
+        }
+        v.require(
+            "data.image_key",
+            d.image_key.is_some() || m.trunk == "none",
+            format!("= \"none\" but model.trunk = {:?} needs images", m.trunk),
+        );
+
+        if dec.design != Design::Baseline {
+            v.non_negative("decoder.alpha", dec.alpha as f64);
+            v.range("decoder.stages", dec.stages, 1, 8);
+            v.range("decoder.image_size", dec.image_size, 1, 4096);
+            v.range("decoder.kernel_size", dec.kernel_size, 1, 15);
+            v.range("decoder.groups", dec.groups, 1, MAX_WIDTH as usize);
+            for &c in &dec.channels {
+                v.range("decoder.channels", c, 1, MAX_WIDTH as usize);
+            }
+            v.range("decoder.future", dec.future, 0, MAX_HORIZON as usize);
+        }
+        v.finish()
     }
 
     /// The encoder and U-Net of this config for a dataset's dimensions.

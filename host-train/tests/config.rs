@@ -1,0 +1,148 @@
+//! The configuration layer refuses every value that would panic, train on nonsense or be
+//! changed silently, naming the key, before any work starts.
+
+use crossway_train::train::Config;
+
+fn load(overrides: &[&str]) -> anyhow::Result<Config> {
+    let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    Config::load(None, &o)
+}
+
+fn refused(overrides: &[&str], words: &[&str]) {
+    let err = format!("{:#}", load(overrides).unwrap_err());
+    for w in words {
+        assert!(err.contains(w), "{overrides:?}: {err:?} lacks {w:?}");
+    }
+}
+
+#[test]
+fn the_presets_and_the_shipped_configs_are_valid() {
+    for preset in ["edge", "lowdim", "paper"] {
+        load(&[&format!("preset={preset:?}")]).unwrap();
+    }
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
+    for f in std::fs::read_dir(dir).unwrap() {
+        let path = f.unwrap().path();
+        Config::load(Some(&path), &[]).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+    }
+}
+
+#[test]
+fn values_that_used_to_panic_or_mislead_are_refused_by_key() {
+    refused(&["model.n_obs_steps=0"], &["model.n_obs_steps", "= 0"]);
+    refused(&["train.lr=-1"], &["train.lr", "-1"]);
+    refused(&["train.lr=nan"], &["train.lr", "NaN"]);
+    refused(&["decoder.alpha=-1"], &["decoder.alpha", "-1"]);
+    refused(&["train.batch_size=0"], &["train.batch_size", "= 0"]);
+    refused(&["data.val_ratio=2"], &["data.val_ratio", "= 2"]);
+    refused(&["data.low_dim=[]"], &["data.low_dim", "empty"]);
+    refused(&["train.backend=\"tpu\""], &["train.backend", "flex"]);
+    refused(&["model.trunk=\"vit\""], &["model.trunk", "plain"]);
+    refused(&["train.steps=0", "train.epochs=0"], &["train.epochs"]);
+    refused(&["model.n_action_steps=16"], &["model.n_action_steps", "horizon 16"]);
+    refused(&["model.trunk_strides=[2]"], &["model.trunk_widths", "1 strides"]);
+    refused(&["data.image_key=\"none\""], &["data.image_key", "needs images"]);
+    // Several problems are reported together.
+    refused(
+        &["train.lr=0", "train.eps=0"],
+        &["2 invalid values", "train.lr", "train.eps"],
+    );
+    // A key's type is still checked by serde, with the key named.
+    refused(&["train.batch_size=\"many\""], &["batch_size"]);
+}
+
+/// Every key with a value that stands for its kind of mistake.
+const KEYS: &[&str] = &[
+    "model.horizon",
+    "model.n_obs_steps",
+    "model.n_action_steps",
+    "model.down_dims",
+    "model.kernel_size",
+    "model.n_groups",
+    "model.step_embed_dim",
+    "model.trunk_widths",
+    "model.trunk_strides",
+    "model.trunk_kernel_size",
+    "model.crop_size",
+    "model.keypoints",
+    "model.feature_dim",
+    "train.batch_size",
+    "train.lr",
+    "train.eps",
+    "train.weight_decay",
+    "train.warmup_steps",
+    "train.epochs",
+    "train.steps",
+    "train.ema_power",
+    "train.ema_max",
+    "train.grad_clip",
+    "train.checkpoint_every",
+    "train.val_batches",
+    "data.val_ratio",
+    "decoder.stages",
+    "decoder.channels",
+    "decoder.image_size",
+    "decoder.kernel_size",
+    "decoder.pos_emb",
+    "decoder.groups",
+    "decoder.future",
+    "decoder.alpha",
+];
+
+const VALUES: &[&str] = &[
+    "-1",
+    "0",
+    "1",
+    "2",
+    "3",
+    "8",
+    "16",
+    "100",
+    "4294967296",
+    "-0.5",
+    "0.0",
+    "1e-4",
+    "0.5",
+    "1.0",
+    "nan",
+    "inf",
+    "[]",
+    "[0]",
+    "[16, 32]",
+    "[3, 5, 7]",
+    "\"x\"",
+];
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(400))]
+    /// Random values for random keys give a configuration that builds its networks for a
+    /// Push-T dataset, or an error that names one of the keys; never a panic.
+    #[test]
+    fn random_values_give_a_model_or_an_error_naming_the_key(
+        picks in proptest::collection::vec((0..KEYS.len(), 0..VALUES.len()), 1..4),
+        preset in 0..2usize,
+    ) {
+        let mut o = vec![format!("preset={:?}", ["edge", "lowdim"][preset])];
+        o.extend(picks.iter().map(|&(k, v)| format!("{}={}", KEYS[k], VALUES[v])));
+        let keys: Vec<&str> = picks.iter().map(|&(k, _)| KEYS[k]).collect();
+        let leaf = |k: &str| k.rsplit('.').next().unwrap().to_string();
+        match Config::load(None, &o) {
+            Err(e) => {
+                let msg = format!("{e:#}");
+                proptest::prop_assert!(
+                    keys.iter().any(|k| msg.contains(k) || msg.contains(&leaf(k))),
+                    "{o:?}: {msg}"
+                );
+            }
+            Ok(cfg) => {
+                let low_dim = if preset == 0 { 2 } else { 20 };
+                let frame = if preset == 0 { 96 } else { 0 };
+                if let Ok((unet, _)) = cfg.core_configs(2, low_dim, frame) {
+                    let _ = cfg
+                        .decoder
+                        .validate(unet.dim(unet.levels() - 1), cfg.model.n_obs_steps as usize);
+                }
+            }
+        }
+    }
+}
