@@ -1,5 +1,6 @@
-//! `crossway export`: a training run's EMA weights, normalizers and configurations into the
-//! core's model file (f32; the decoder is dropped).
+//! `crossway export`: a training run's EMA weights, normalizers, configurations and low-dim
+//! layout into the core's model file, in f32 or (with `--quantize int8`, through
+//! [`crate::quantize`]) int8; the decoder, a training aid, is dropped.
 
 use std::path::Path;
 

@@ -1,7 +1,8 @@
-//! Post-training int8 quantization of the U-Net: calibrate activation ranges by running the f32
-//! core's own kernels over real conditions and every denoising step, then write the int8
-//! parameter blob of `crossway_core::unet_int8` (weights symmetric per output channel,
-//! activations per tensor, int32 biases, Q31 requantization multipliers, Mish tables).
+//! Post-training int8 quantization of the U-Net and the image encoder: calibrate activation
+//! ranges by running the f32 core's own kernels over real observations (the encoder) and
+//! conditions at every denoising step (the U-Net), then write the int8 parameter blobs of
+//! `crossway_core::unet_int8` and `crossway_core::encoder_int8` (weights symmetric per output
+//! channel, activations per tensor, int32 biases, Q31 requantization multipliers, Mish tables).
 //!
 //! Both passes see the layers through `crossway_core::unet::SiteObserver`, so the blob follows
 //! the graph's own order and every bias is quantized with the scale of the tensor that really

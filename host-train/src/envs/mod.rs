@@ -1,4 +1,5 @@
-//! Environments: the Push-T task of the reference (issue 4, in progress).
+//! Environments: the Push-T task of the reference (`docs/pusht.md`): geometry, physics,
+//! rendering, the seeded resets, the scripted expert and demonstrations.
 
 pub mod demos;
 pub mod expert;
