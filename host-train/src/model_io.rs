@@ -57,6 +57,17 @@ pub fn encode_configs(
     Ok(out)
 }
 
+/// Refuses to go on when `path` exists and `force` was not given: a model the user made is
+/// never replaced without asking.
+pub fn refuse_existing(path: &Path, force: bool) -> Result<()> {
+    anyhow::ensure!(
+        force || !path.exists(),
+        "{} exists: pass --force to replace it, or choose another --out",
+        path.display()
+    );
+    Ok(())
+}
+
 /// Writes `bytes` to `path` atomically: a temporary file in the same folder, synced, renamed.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let dir = path

@@ -413,6 +413,11 @@ pub fn dataset_windows(
         "{}: no rows to calibrate on",
         buf.path.display()
     );
+    ensure!(
+        n <= rows,
+        "{}: {n} calibration windows asked for, the dataset has {rows} rows (one window each at most)",
+        buf.path.display()
+    );
     let images = buf.images.as_ref();
     ensure!(
         policy.frame_len() == 0 || images.is_some(),

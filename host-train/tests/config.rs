@@ -39,9 +39,18 @@ fn values_that_used_to_panic_or_mislead_are_refused_by_key() {
     refused(&["train.backend=\"tpu\""], &["train.backend", "flex"]);
     refused(&["model.trunk=\"vit\""], &["model.trunk", "plain"]);
     refused(&["train.steps=0", "train.epochs=0"], &["train.epochs"]);
-    refused(&["model.n_action_steps=16"], &["model.n_action_steps", "horizon 16"]);
-    refused(&["model.trunk_strides=[2]"], &["model.trunk_widths", "1 strides"]);
-    refused(&["data.image_key=\"none\""], &["data.image_key", "needs images"]);
+    refused(
+        &["model.n_action_steps=16"],
+        &["model.n_action_steps", "horizon 16"],
+    );
+    refused(
+        &["model.trunk_strides=[2]"],
+        &["model.trunk_widths", "1 strides"],
+    );
+    refused(
+        &["data.image_key=\"none\""],
+        &["data.image_key", "needs images"],
+    );
     // Several problems are reported together.
     refused(
         &["train.lr=0", "train.eps=0"],

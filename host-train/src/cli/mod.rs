@@ -100,6 +100,9 @@ enum Command {
         /// Key prefix of the U-Net ("model." for diffusion_policy, "diffusion.unet." for LeRobot).
         #[arg(long)]
         prefix: Option<String>,
+        /// Replace --out if it exists (it is refused otherwise).
+        #[arg(long)]
+        force: bool,
     },
     /// Sample an action sequence with the core for one observation (or condition vector).
     Sample {
@@ -162,6 +165,9 @@ enum Command {
         /// Training windows to calibrate int8 activation ranges on.
         #[arg(long, default_value_t = 64)]
         calib: usize,
+        /// Replace --out if it exists (it is refused otherwise).
+        #[arg(long)]
+        force: bool,
     },
     /// Record Push-T demonstrations with the scripted expert into a diffusion_policy zarr.
     GenDemos {
@@ -288,7 +294,9 @@ fn run(cli: Cli) -> Result<()> {
             out,
             naming,
             prefix,
+            force,
         } => {
+            crate::model_io::refuse_existing(&out, force)?;
             let naming = naming.map(|n| match n {
                 NamingArg::DiffusionPolicy => crossway_core::params::Naming::DiffusionPolicy,
                 NamingArg::Lerobot => crossway_core::params::Naming::LeRobot,
@@ -350,6 +358,12 @@ fn run(cli: Cli) -> Result<()> {
             resume,
             overrides,
         } => {
+            // A resumed run continues from its own stored configuration unless one is given.
+            let stored = out.join("config.toml");
+            let config = match config {
+                None if resume && stored.is_file() => Some(stored),
+                c => c,
+            };
             let cfg = crate::train::Config::load(config.as_deref(), &overrides)?;
             let s = crate::train::train(
                 &cfg,
@@ -375,7 +389,9 @@ fn run(cli: Cli) -> Result<()> {
             out,
             quantize,
             calib,
+            force,
         } => {
+            crate::model_io::refuse_existing(&out, force)?;
             let bytes = match quantize {
                 None => crate::export::export_run(&run)?,
                 Some(QuantizeArg::Int8) => crate::export::export_run_int8(&run, calib)?,

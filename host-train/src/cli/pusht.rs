@@ -87,11 +87,35 @@ pub struct EvalArgs<'a> {
     pub gifs: usize,
 }
 
+/// Most episodes one `eval` runs (the reference evaluation runs 50).
+pub const MAX_EPISODES: usize = 100_000;
+/// Longest episode `eval` runs, in actions (the reference's limit is 300).
+pub const MAX_EPISODE_STEPS: usize = 100_000;
+
 pub fn eval(a: &EvalArgs<'_>) -> Result<()> {
-    if a.episodes == 0 {
-        bail!("--episodes must be at least 1");
+    if !(1..=MAX_EPISODES).contains(&a.episodes) {
+        bail!("--episodes {} is outside 1..={MAX_EPISODES}", a.episodes);
     }
-    let seeds: Vec<u32> = (0..a.episodes as u32).map(|i| a.seed + i).collect();
+    if !(1..=MAX_EPISODE_STEPS).contains(&a.max_steps) {
+        bail!(
+            "--max-steps {} is outside 1..={MAX_EPISODE_STEPS}",
+            a.max_steps
+        );
+    }
+    let last = a.seed.checked_add(a.episodes as u32 - 1).with_context(|| {
+        format!(
+            "--seed {} with --episodes {} runs past the last seed, {}",
+            a.seed,
+            a.episodes,
+            u32::MAX
+        )
+    })?;
+    if let Some(dir) = a.out {
+        // Before any episode runs: a directory that cannot be written, or one holding files
+        // (an earlier evaluation's GIFs would sit beside the new results), is refused now.
+        eval::check_output_dir(dir)?;
+    }
+    let seeds: Vec<u32> = (a.seed..=last).collect();
     let record_n = if a.out.is_some() { a.gifs } else { 0 };
     let record = |s: u32| s < a.seed + record_n as u32;
     let b = bar(a.episodes, "episodes");
@@ -127,10 +151,7 @@ pub fn eval(a: &EvalArgs<'_>) -> Result<()> {
     let s = eval::summarize(&results);
     let mut t = format!(
         "{label} on {} Push-T episodes (seeds {}..{}, {} steps max",
-        s.episodes,
-        a.seed,
-        a.seed + a.episodes as u32 - 1,
-        a.max_steps
+        s.episodes, a.seed, last, a.max_steps
     );
     if !a.expert {
         write!(t, ", {:?} {} steps", a.scheduler, a.steps)?;

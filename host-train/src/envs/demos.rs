@@ -161,7 +161,29 @@ pub fn gen_demos(
         "{}: already exists; remove it or choose another --out",
         out.display()
     );
-    let seeds: Vec<u32> = (0..episodes as u32).map(|i| seed + i).collect();
+    ensure!(
+        (1..=MAX_DEMOS).contains(&episodes),
+        "--episodes {episodes} is outside 1..={MAX_DEMOS}"
+    );
+    let last = seed.checked_add(episodes as u32 - 1).with_context(|| {
+        format!(
+            "--seed {seed} with --episodes {episodes} runs past the last seed, {}",
+            u32::MAX
+        )
+    })?;
+    // Checked before any episode runs: only a leftover of this program's own interrupted run
+    // (it carries the marker) is removed; anything else at that path is the user's.
+    let partial = partial_path(out);
+    if partial.exists() {
+        ensure!(
+            partial.join(PARTIAL_MARKER).is_file(),
+            "{} exists and was not made by `crossway gen-demos`: move it away or choose another --out",
+            partial.display()
+        );
+        std::fs::remove_dir_all(&partial)
+            .with_context(|| format!("removing the leftover {}", partial.display()))?;
+    }
+    let seeds: Vec<u32> = (seed..=last).collect();
     let demos = crate::par::par_map(&seeds, progress, |&s| Ok(record_demo(s, MAX_STEPS)))?;
     let successes = demos.iter().filter(|d| d.success).count();
     let score = demos.iter().map(|d| d.max_reward).sum::<f64>() / demos.len().max(1) as f64;
@@ -170,12 +192,9 @@ pub fn gen_demos(
         .filter(|d| keep_failures || d.success)
         .collect();
     ensure!(!kept.is_empty(), "no successful demonstration to write");
-    let partial = partial_path(out);
-    if partial.exists() {
-        std::fs::remove_dir_all(&partial)
-            .with_context(|| format!("removing the leftover {}", partial.display()))?;
-    }
     write_dataset(&partial, &kept)?;
+    std::fs::remove_file(partial.join(PARTIAL_MARKER))
+        .with_context(|| format!("finishing {}", partial.display()))?;
     std::fs::rename(&partial, out)
         .with_context(|| format!("renaming {} to {}", partial.display(), out.display()))?;
     Ok(GenSummary {
@@ -187,6 +206,11 @@ pub fn gen_demos(
     })
 }
 
+/// Most demonstrations one `gen-demos` records.
+pub const MAX_DEMOS: usize = 100_000;
+/// The file that marks `<out>.partial` as this program's work in progress.
+const PARTIAL_MARKER: &str = ".crossway-gen-demos";
+
 fn partial_path(out: &Path) -> PathBuf {
     let mut name = out.file_name().unwrap_or_default().to_os_string();
     name.push(".partial");
@@ -195,6 +219,8 @@ fn partial_path(out: &Path) -> PathBuf {
 
 fn write_dataset(dir: &Path, demos: &[&Demo]) -> Result<()> {
     let w = ReplayWriter::create(dir)?;
+    std::fs::write(dir.join(PARTIAL_MARKER), b"")
+        .with_context(|| format!("marking {}", dir.display()))?;
     let mut ends = Vec::with_capacity(demos.len());
     let mut total = 0usize;
     for d in demos {

@@ -40,6 +40,16 @@ pub fn latest(run: &RunDir) -> Result<Option<PathBuf>> {
     }
 }
 
+/// Optimizer steps a checkpoint has done, from its `state.json`.
+pub fn steps_done(dir: &Path) -> Result<usize> {
+    let path = dir.join("state.json");
+    let state: TrainState = serde_json::from_slice(
+        &std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?,
+    )
+    .with_context(|| format!("{}: invalid", path.display()))?;
+    Ok(state.step)
+}
+
 /// Writes the EMA weights as safetensors, named as in the model file.
 pub fn ema_bytes(model: &Crossway, ema: &[Tensor<1>]) -> Result<Vec<u8>> {
     let values: Vec<Vec<u8>> = ema

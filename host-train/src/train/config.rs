@@ -305,7 +305,8 @@ impl Config {
         let cfg: Config = merged
             .try_into()
             .with_context(|| format!("{where_}: invalid training configuration"))?;
-        cfg.validate().with_context(|| format!("{where_}: invalid value"))?;
+        cfg.validate()
+            .with_context(|| format!("{where_}: invalid value"))?;
         Ok(cfg)
     }
 
@@ -318,7 +319,12 @@ impl Config {
         let mut v = Checker::default();
         v.range("model.horizon", m.horizon, 1, MAX_HORIZON);
         v.range("model.n_obs_steps", m.n_obs_steps, 1, m.horizon.max(1));
-        v.range("model.n_action_steps", m.n_action_steps, 1, m.horizon.max(1));
+        v.range(
+            "model.n_action_steps",
+            m.n_action_steps,
+            1,
+            m.horizon.max(1),
+        );
         if m.n_obs_steps >= 1 && m.n_action_steps >= 1 {
             // The executed actions start at the latest observation's step.
             v.require(
@@ -331,7 +337,11 @@ impl Config {
                 ),
             );
         }
-        v.require("model.down_dims", !m.down_dims.is_empty(), "is empty".into());
+        v.require(
+            "model.down_dims",
+            !m.down_dims.is_empty(),
+            "is empty".into(),
+        );
         for &c in &m.down_dims {
             v.range("model.down_dims", c, 1, MAX_WIDTH);
         }
@@ -381,7 +391,11 @@ impl Config {
             format!("= {} is outside [0, 1]", t.ema_max),
         );
         v.non_negative("train.grad_clip", t.grad_clip as f64);
-        v.one_of("train.backend", &t.backend, &["flex", "ndarray", "cuda", "wgpu"]);
+        v.one_of(
+            "train.backend",
+            &t.backend,
+            &["flex", "ndarray", "cuda", "wgpu"],
+        );
         v.range("train.checkpoint_every", t.checkpoint_every, 1, MAX_STEPS);
         v.range("train.val_batches", t.val_batches, 0, 100_000);
 

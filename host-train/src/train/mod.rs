@@ -432,6 +432,23 @@ pub struct TrainSummary {
 pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
     let run = RunDir(opts.out.clone());
     let tc = &cfg.train;
+    // What is at --out decides before any work: resume only a run, start only in a new, empty
+    // or earlier run directory (never over other files).
+    if opts.resume {
+        anyhow::ensure!(
+            run.config().is_file(),
+            "{}: no run to resume (no config.toml there); leave out --resume to start one",
+            run.0.display()
+        );
+    } else if run.0.exists() && !run.config().is_file() {
+        let mut entries = std::fs::read_dir(&run.0)
+            .with_context(|| format!("--out {}: cannot read the directory", run.0.display()))?;
+        anyhow::ensure!(
+            entries.next().is_none(),
+            "--out {} holds files that are not a training run: choose a new or empty directory",
+            run.0.display()
+        );
+    }
     let ds = Dataset::load(
         &cfg.data,
         cfg.model.horizon as usize,
@@ -468,6 +485,22 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
             run.0.display()
         );
     }
+    let batch = tc.batch_size.min(ds.train.len()).max(1);
+    let per_epoch = ds.train.len() / batch;
+    let total = if tc.steps > 0 {
+        tc.steps
+    } else {
+        tc.epochs * per_epoch
+    };
+    if let (true, Some(dir)) = (opts.resume, &existing) {
+        let done = checkpoint::steps_done(dir)?;
+        anyhow::ensure!(
+            total >= done,
+            "{}: the run has done {done} steps; this configuration asks for {total} in all \
+             (train.steps, or train.epochs x {per_epoch} steps an epoch): resuming cannot go back",
+            run.0.display()
+        );
+    }
     std::fs::create_dir_all(&run.0).with_context(|| format!("creating {}", run.0.display()))?;
     crate::model_io::write_atomic(&run.config(), toml::to_string(cfg)?.as_bytes())?;
     let core = CoreConfigs {
@@ -500,13 +533,6 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
         let _ = std::fs::remove_file(run.metrics());
     }
 
-    let batch = tc.batch_size.min(ds.train.len()).max(1);
-    let per_epoch = ds.train.len() / batch;
-    let total = if tc.steps > 0 {
-        tc.steps
-    } else {
-        tc.epochs * per_epoch
-    };
     let acp = alphas_cumprod(100);
     let crop = encoder.image.as_ref().map_or(0, |i| i.crop_size as usize);
     let frame = ds.frame_size();
