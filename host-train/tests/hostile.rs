@@ -237,6 +237,14 @@ fn hostile_inputs_are_refused_by_name_and_touch_nothing() {
             words: vec!["not empty"],
             unchanged: vec![eval_out.clone()],
         },
+        // A validator's status tells.
+        Case {
+            what: "replay of a dataset the simulator does not reproduce",
+            args: s(&["replay", "--dataset", &data_s]),
+            status: FAILURE,
+            words: vec!["3 of 3 episodes do not replay"],
+            unchanged: vec![data.clone()],
+        },
         // Numbers out of range: refused with the numbers, nothing truncated or allocated.
         Case {
             what: "more episodes than u32",

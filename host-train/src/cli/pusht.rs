@@ -71,8 +71,32 @@ pub fn replay(dataset: &Path, json: Option<&Path>) -> Result<()> {
     if let Some(j) = json {
         write_atomic(j, serde_json::to_string_pretty(&r)?.as_bytes())?;
     }
-    super::emit(&t)
+    super::emit(&t)?;
+    // A validator: the status says whether the dataset replays.
+    let drifting = r
+        .iter()
+        .filter(|e| {
+            !(e.agent <= REPLAY_TOLERANCE_PX
+                && e.block_pos <= REPLAY_TOLERANCE_PX
+                && e.block_angle <= REPLAY_TOLERANCE_RAD)
+        })
+        .count();
+    if drifting > 0 {
+        bail!(
+            "{}: {drifting} of {} episodes do not replay (drift beyond {REPLAY_TOLERANCE_PX} px or \
+             {REPLAY_TOLERANCE_RAD} rad; worst block {:.3e} px)",
+            dataset.display(),
+            r.len(),
+            worst(|e| e.block_pos)
+        );
+    }
+    Ok(())
 }
+
+/// Largest drift of a replayed episode from its recorded states that `replay` accepts: our own
+/// datasets replay to within f32 rounding (about 1e-5 px).
+pub const REPLAY_TOLERANCE_PX: f64 = 1e-2;
+pub const REPLAY_TOLERANCE_RAD: f64 = 1e-4;
 
 /// Options of `crossway eval`.
 pub struct EvalArgs<'a> {
