@@ -64,14 +64,10 @@ fn write_model(name: &str, bytes: &[u8]) -> PathBuf {
     path
 }
 
-/// Writes through a unique temporary name and a rename: tests run in parallel and read the
-/// same model files, and must never see one half-written.
+/// Tests run in parallel and read the same model files: each is written through a temporary
+/// name unique to the call, then renamed, so none is ever seen half-written.
 fn write_atomic(path: &Path, bytes: &[u8]) {
-    static N: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-    let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let tmp = path.with_extension(format!("tmp-{}-{n}", std::process::id()));
-    std::fs::write(&tmp, bytes).unwrap();
-    std::fs::rename(&tmp, path).unwrap();
+    crossway_train::model_io::write_atomic(path, bytes).unwrap();
 }
 
 /// The int8 model of the f32 model at `f32_path` (`quantize_model`), calibrated on the

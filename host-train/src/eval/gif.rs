@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use image::codecs::gif::{GifEncoder, Repeat};
 use image::{Delay, Frame as GifFrame, RgbaImage};
 
@@ -58,10 +58,8 @@ pub fn draw(frame: &Frame, size: usize) -> Canvas {
 /// Writes `frames` as a looping GIF at 10 frames per second (the control rate), the last frame
 /// held for a second. Written to a temporary name and renamed, so a partial file never shows.
 pub fn write(path: &Path, frames: &[Frame], size: usize) -> Result<()> {
-    let tmp = path.with_extension("gif.partial");
-    {
-        let file =
-            std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    crate::model_io::write_atomic_with(path, |tmp| {
+        let file = std::fs::File::create(tmp)?;
         let mut enc = GifEncoder::new_with_speed(std::io::BufWriter::new(file), 10);
         enc.set_repeat(Repeat::Infinite)?;
         for (i, f) in frames.iter().enumerate() {
@@ -81,7 +79,6 @@ pub fn write(path: &Path, frames: &[Frame], size: usize) -> Result<()> {
                 Delay::from_numer_denom_ms(ms, 1),
             ))?;
         }
-    }
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
+        Ok(())
+    })
 }

@@ -40,9 +40,8 @@ pub fn score_vs_steps(series: &[(String, Vec<StepPoint>)], title: &str, out: &Pa
         .map(|p| p.score + p.ci95)
         .fold(0.0f64, f64::max)
         .clamp(0.1, 1.0);
-    let tmp = out.with_extension("png.partial.png");
-    {
-        let root = BitMapBackend::new(&tmp, (760, 460)).into_drawing_area();
+    crate::model_io::write_atomic_with(out, |tmp| {
+        let root = BitMapBackend::new(tmp, (760, 460)).into_drawing_area();
         root.fill(&WHITE)?;
         let text = font_available();
         let mut chart = ChartBuilder::on(&root);
@@ -109,9 +108,8 @@ pub fn score_vs_steps(series: &[(String, Vec<StepPoint>)], title: &str, out: &Pa
                 .draw()?;
         }
         root.present()?;
-    }
-    std::fs::rename(&tmp, out).with_context(|| format!("writing {}", out.display()))?;
-    Ok(())
+        Ok(())
+    })
 }
 
 /// `1.55 MB`.

@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use burn::tensor::Tensor;
 use plotters::prelude::*;
 
@@ -64,9 +64,8 @@ pub fn loss_curves(metrics: &Path, out: &Path) -> Result<()> {
         .copied()
         .fold(0.0, f32::max)
         .max(lo as f32 * 1.01) as f64;
-    let tmp = out.with_extension("png.partial.png");
-    {
-        let root = BitMapBackend::new(&tmp, (900, 520)).into_drawing_area();
+    crate::model_io::write_atomic_with(out, |tmp| {
+        let root = BitMapBackend::new(tmp, (900, 520)).into_drawing_area();
         root.fill(&WHITE)?;
         let text = font_available();
         let mut chart = ChartBuilder::on(&root);
@@ -112,9 +111,8 @@ pub fn loss_curves(metrics: &Path, out: &Path) -> Result<()> {
                 .draw()?;
         }
         root.present()?;
-    }
-    std::fs::rename(&tmp, out).with_context(|| format!("writing {}", out.display()))?;
-    Ok(())
+        Ok(())
+    })
 }
 
 /// Writes up to `n` frames as two rows (originals on top, reconstructions below), each frame
@@ -155,9 +153,5 @@ pub fn reconstruction_grid(
             }
         }
     }
-    let tmp = out.with_extension("partial.png");
-    img.save(&tmp)
-        .with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, out)?;
-    Ok(())
+    crate::model_io::write_atomic_with(out, |tmp| Ok(img.save(tmp)?))
 }
