@@ -57,6 +57,16 @@ pub fn encode_configs(
     Ok(out)
 }
 
+/// Whether `dir` exists and holds anything (a file is refused as not a directory).
+pub fn holds_entries(dir: &Path) -> Result<bool> {
+    if !dir.exists() {
+        return Ok(false);
+    }
+    let mut entries = fs::read_dir(dir)
+        .with_context(|| format!("{}: cannot read the directory", dir.display()))?;
+    Ok(entries.next().is_some())
+}
+
 /// Refuses to go on when `path` exists and `force` was not given: a model the user made is
 /// never replaced without asking.
 pub fn refuse_existing(path: &Path, force: bool) -> Result<()> {

@@ -52,9 +52,9 @@ enum Command {
         #[arg(long, default_value_t = 100)]
         demos: usize,
         /// Training steps (batch --batch).
-        #[arg(long, default_value_t = 500)]
+        #[arg(long, default_value_t = 2000)]
         steps: usize,
-        #[arg(long, default_value_t = 32)]
+        #[arg(long, default_value_t = 64)]
         batch: usize,
         /// Closed-loop episodes for each of f32 and int8.
         #[arg(long, default_value_t = 50)]

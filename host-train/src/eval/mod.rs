@@ -500,20 +500,14 @@ pub fn summarize(r: &[EpisodeResult]) -> Summary {
 /// The default step limit.
 pub const DEFAULT_MAX_STEPS: usize = MAX_STEPS;
 
-/// Writes `episodes.csv`, `eval.json` and a GIF of every recorded episode into `dir`.
 /// Refuses an output directory that holds anything (files of an earlier run would mix with
 /// the new ones) or cannot be created and written; an empty or new one is fine.
 pub fn check_output_dir(dir: &Path) -> Result<()> {
-    if dir.exists() {
-        let mut entries = std::fs::read_dir(dir)
-            .with_context(|| format!("--out {}: cannot read the directory", dir.display()))?;
-        if entries.next().is_some() {
-            anyhow::bail!(
-                "--out {} is not empty: choose a new directory (nothing in it is replaced)",
-                dir.display()
-            );
-        }
-    }
+    anyhow::ensure!(
+        !crate::model_io::holds_entries(dir)?,
+        "--out {} is not empty: choose a new directory (nothing in it is replaced)",
+        dir.display()
+    );
     std::fs::create_dir_all(dir)
         .with_context(|| format!("--out {}: cannot create", dir.display()))?;
     let probe = dir.join(".crossway-write-check");
@@ -523,6 +517,7 @@ pub fn check_output_dir(dir: &Path) -> Result<()> {
     Ok(())
 }
 
+/// Writes `episodes.csv`, `eval.json` and a GIF of every recorded episode into `dir`.
 pub fn write_outputs(
     dir: &Path,
     label: &str,

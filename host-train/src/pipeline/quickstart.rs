@@ -42,8 +42,8 @@ impl QuickstartOptions {
         QuickstartOptions {
             out: out.into(),
             demos: 100,
-            train_steps: 500,
-            batch_size: 32,
+            train_steps: 2000,
+            batch_size: 64,
             lr: 5e-4,
             eval_episodes: 50,
             sweep_steps: vec![2, 4, 8, 16],

@@ -440,11 +440,9 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
             "{}: no run to resume (no config.toml there); leave out --resume to start one",
             run.0.display()
         );
-    } else if run.0.exists() && !run.config().is_file() {
-        let mut entries = std::fs::read_dir(&run.0)
-            .with_context(|| format!("--out {}: cannot read the directory", run.0.display()))?;
+    } else if !run.config().is_file() {
         anyhow::ensure!(
-            entries.next().is_none(),
+            !crate::model_io::holds_entries(&run.0)?,
             "--out {} holds files that are not a training run: choose a new or empty directory",
             run.0.display()
         );
