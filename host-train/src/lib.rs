@@ -13,6 +13,7 @@ pub mod model;
 pub mod model_io;
 pub mod par;
 pub mod pipeline;
+pub mod progress;
 pub mod quantize;
 pub mod rng;
 pub mod train;

@@ -321,6 +321,8 @@ fn train_export_and_sample_from_observations() {
 
     // The controller is a model or the expert, not both.
     let (ok, _, err) = crossway(&["eval", "--expert", "--model", m]);
+    assert!(!ok && err.contains("cannot be used with"), "{err}");
+    let (ok, _, err) = crossway(&["eval"]);
     assert!(!ok && err.contains("exactly one"), "{err}");
 }
 

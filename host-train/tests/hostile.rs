@@ -284,6 +284,42 @@ fn hostile_inputs_are_refused_by_name_and_touch_nothing() {
             words: vec!["100000000 calibration windows", "60 rows"],
             unchanged: vec![dir.join("q.crwy")],
         },
+        // Off a terminal, progress is a plain line (the bars would draw nothing).
+        Case {
+            what: "gen-demos into a log",
+            args: s(&[
+                "gen-demos",
+                "--episodes",
+                "2",
+                "--out",
+                &dir.join("logged.zarr").display().to_string(),
+            ]),
+            status: 0,
+            words: vec!["/2 episodes (", "elapsed"],
+            unchanged: vec![data.clone()],
+        },
+        // Flags that contradict each other are refused, not ignored.
+        Case {
+            what: "--calib without --quantize",
+            args: s(&["export", "--run", &r, "--out", "x.crwy", "--calib", "5"]),
+            status: USAGE,
+            words: vec!["--quantize"],
+            unchanged: vec![],
+        },
+        Case {
+            what: "a model and the expert at once",
+            args: s(&["eval", "--model", &m, "--expert"]),
+            status: USAGE,
+            words: vec!["--expert", "--model"],
+            unchanged: vec![model.clone()],
+        },
+        Case {
+            what: "a model and a preset at once",
+            args: s(&["bench", "--model", &m, "--preset", "edge"]),
+            status: USAGE,
+            words: vec!["--preset", "--model"],
+            unchanged: vec![model.clone()],
+        },
         Case {
             what: "a seed that is not a number",
             args: s(&["eval", "--expert", "--seed=-1"]),
@@ -296,4 +332,45 @@ fn hostile_inputs_are_refused_by_name_and_touch_nothing() {
         check(c);
     }
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Every option of every command says what it is in `--help`.
+#[test]
+fn every_option_is_described() {
+    for cmd in [
+        "quickstart",
+        "experiment",
+        "inspect",
+        "import",
+        "sample",
+        "train",
+        "export",
+        "gen-demos",
+        "replay",
+        "eval",
+        "bench",
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_crossway"))
+            .args([cmd, "--help"])
+            .output()
+            .unwrap();
+        let help = String::from_utf8_lossy(&out.stdout);
+        let lines: Vec<&str> = help.lines().collect();
+        let is_flag = |t: &str| t.starts_with("--") || (t.starts_with('-') && t.contains(", --"));
+        for (i, line) in lines.iter().enumerate() {
+            let t = line.trim_start();
+            if !is_flag(t) {
+                continue;
+            }
+            // `--flag <VALUE>  description`, or the description on the lines below.
+            let beside = t
+                .split_once("  ")
+                .is_some_and(|(_, d)| !d.trim().is_empty());
+            let below = lines
+                .get(i + 1)
+                .map(|n| n.trim_start())
+                .is_some_and(|n| !n.is_empty() && !is_flag(n));
+            assert!(beside || below, "crossway {cmd}: {t:?} has no description");
+        }
+    }
 }

@@ -46,6 +46,7 @@ enum Command {
     /// exports evaluated in closed loop, score vs denoising steps, the int8 firmware under
     /// QEMU (Cortex-M7 and M4), and OUT/report.md. Rerun to continue after an interruption.
     Quickstart {
+        /// Directory of every stage's output and report.md (rerun with it to continue).
         #[arg(long, default_value = "target/quickstart")]
         out: PathBuf,
         /// Expert demonstrations to record.
@@ -54,6 +55,7 @@ enum Command {
         /// Training steps (batch --batch).
         #[arg(long, default_value_t = 2000)]
         steps: usize,
+        /// Training batch size.
         #[arg(long, default_value_t = 64)]
         batch: usize,
         /// Closed-loop episodes for each of f32 and int8.
@@ -77,6 +79,7 @@ enum Command {
         /// The experiment file (experiments/pusht-edge/experiment.toml).
         #[arg(long)]
         config: PathBuf,
+        /// Directory of the runs, evaluations and results.md (rerun with it to continue).
         #[arg(long)]
         out: PathBuf,
     },
@@ -87,11 +90,13 @@ enum Command {
     },
     /// Convert a PyTorch U-Net state dict (safetensors) into a model file.
     Import {
+        /// The PyTorch state dict, as safetensors.
         #[arg(long)]
         safetensors: PathBuf,
         /// TOML with [unet] (and optional [schedule], [policy], [normalizer]).
         #[arg(long)]
         config: PathBuf,
+        /// The model file to write (refused if it exists, unless --force).
         #[arg(long)]
         out: PathBuf,
         /// Key naming; detected from the keys when omitted.
@@ -106,6 +111,7 @@ enum Command {
     },
     /// Sample an action sequence with the core for one observation (or condition vector).
     Sample {
+        /// The model file to run.
         #[arg(long)]
         model: PathBuf,
         /// JSON `{"cond": [f32, ...]}`: the U-Net's global condition without the step embedding.
@@ -118,20 +124,25 @@ enum Command {
         /// A zarr replay buffer to take the observation from (with --episode, --step).
         #[arg(long, group = "input")]
         dataset: Option<PathBuf>,
+        /// Episode of --dataset.
         #[arg(long, default_value_t = 0)]
         episode: usize,
         /// The latest observation frame; earlier frames are taken before it.
         #[arg(long, default_value_t = 0)]
         step: usize,
+        /// Image key of --dataset.
         #[arg(long, default_value = "img")]
         image_key: String,
         /// Low-dim keys concatenated per row, cut to the model's low-dim width.
         #[arg(long = "low-dim-key", default_value = "state")]
         low_dim_keys: Vec<String>,
+        /// Denoising steps.
         #[arg(long, default_value_t = 10)]
         steps: u32,
+        /// Sampler.
         #[arg(long, value_enum, default_value = "ddim")]
         scheduler: SchedulerArg,
+        /// Seed of the initial noise and of DDPM's step noise.
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Write every denoising step as JSON.
@@ -149,21 +160,24 @@ enum Command {
         /// Continue the run in --out from its latest checkpoint.
         #[arg(long)]
         resume: bool,
-        /// `key=value` overrides, e.g. `train.steps=200 data.path=x.zarr`.
+        /// A `key=value` override, repeated for several: `--set train.steps=200 --set
+        /// data.path=\"x.zarr\"` (values are TOML; a bare word is a string).
         #[arg(long = "set", value_name = "KEY=VALUE")]
         overrides: Vec<String>,
     },
     /// Export a run's EMA weights into a model file (the decoder is dropped).
     Export {
+        /// The training run directory (its latest checkpoint is exported).
         #[arg(long)]
         run: PathBuf,
+        /// The model file to write (refused if it exists, unless --force).
         #[arg(long)]
         out: PathBuf,
         /// Quantize the U-Net: `int8` (post-training; the encoder stays f32).
         #[arg(long, value_enum)]
         quantize: Option<QuantizeArg>,
-        /// Training windows to calibrate int8 activation ranges on.
-        #[arg(long, default_value_t = 64)]
+        /// Training windows to calibrate int8 activation ranges on (with --quantize).
+        #[arg(long, default_value_t = 64, requires = "quantize")]
         calib: usize,
         /// Replace --out if it exists (it is refused otherwise).
         #[arg(long)]
@@ -171,6 +185,7 @@ enum Command {
     },
     /// Record Push-T demonstrations with the scripted expert into a diffusion_policy zarr.
     GenDemos {
+        /// Episodes to record (failed ones are dropped unless --keep-failures).
         #[arg(long, default_value_t = 100)]
         episodes: usize,
         /// Seed of the first episode (diffusion_policy's RandomState reset); one per episode.
@@ -186,6 +201,7 @@ enum Command {
     /// Replay a Push-T dataset's actions from each episode's first state and report how far
     /// the simulator drifts from the recorded states.
     Replay {
+        /// The zarr dataset (diffusion_policy's Push-T layout).
         #[arg(long)]
         dataset: PathBuf,
         /// Also write the per-episode results as JSON.
@@ -198,8 +214,9 @@ enum Command {
         #[arg(long)]
         model: Option<PathBuf>,
         /// Evaluate the scripted expert instead.
-        #[arg(long)]
+        #[arg(long, conflicts_with = "model")]
         expert: bool,
+        /// Episodes, one per seed from --seed.
         #[arg(long, default_value_t = 50)]
         episodes: usize,
         /// Seed of the first episode (the reference evaluation uses 100000..100049).
@@ -208,12 +225,13 @@ enum Command {
         /// Denoising steps per policy call.
         #[arg(long, default_value_t = 10)]
         steps: u32,
+        /// Sampler of each policy call.
         #[arg(long, value_enum, default_value = "ddim")]
         scheduler: SchedulerArg,
         /// Episode length limit, actions.
         #[arg(long, default_value_t = crate::eval::DEFAULT_MAX_STEPS)]
         max_steps: usize,
-        /// Directory for episodes.csv, eval.json and GIFs.
+        /// Directory for episodes.csv, eval.json and GIFs (new or empty).
         #[arg(long)]
         out: Option<PathBuf>,
         /// Animate this many episodes (the first seeds) into --out.
@@ -226,7 +244,7 @@ enum Command {
         #[arg(long, value_enum, default_value = "all")]
         preset: bench::Preset,
         /// A model file to benchmark instead of a preset.
-        #[arg(long)]
+        #[arg(long, conflicts_with = "preset")]
         model: Option<PathBuf>,
         /// Seconds to spend measuring each case (at least 3 runs).
         #[arg(long, default_value_t = 2.0)]

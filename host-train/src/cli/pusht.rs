@@ -6,7 +6,7 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 use crossway_core::sampler::SamplerConfig;
 use crossway_core::schedule::SchedulerKind;
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 
 use super::SchedulerArg;
 use crate::envs::demos;
@@ -15,14 +15,7 @@ use crate::eval::{self, Controller, EpisodeResult, ExpertController};
 use crate::model_io::{parse_model, read_model, write_atomic};
 
 fn bar(len: usize, what: &str) -> ProgressBar {
-    let b = ProgressBar::new(len as u64);
-    b.set_style(
-        ProgressStyle::with_template(&format!(
-            "{{bar:30}} {{pos}}/{{len}} {what}  [{{elapsed}} < {{eta}}]"
-        ))
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    b
+    crate::progress::bar(len, what, "")
 }
 
 pub fn gen_demos(out: &Path, episodes: usize, seed: u32, keep_failures: bool) -> Result<()> {

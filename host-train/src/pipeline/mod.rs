@@ -180,14 +180,7 @@ pub fn sampler_name(s: crossway_core::sampler::SamplerConfig) -> String {
 }
 
 pub fn progress_bar(len: usize, what: &str) -> indicatif::ProgressBar {
-    let b = indicatif::ProgressBar::new(len as u64);
-    b.set_style(
-        indicatif::ProgressStyle::with_template(&format!(
-            "    {{bar:30}} {{pos}}/{{len}} {what}  [{{elapsed}} < {{eta}}]"
-        ))
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
-    b
+    crate::progress::bar(len, what, "    ")
 }
 
 #[cfg(test)]

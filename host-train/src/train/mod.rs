@@ -12,7 +12,7 @@ use anyhow::{Context, Result};
 use burn::module::{Module, ModuleVisitor, Param, ParamId};
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor, TensorData};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
 use crate::data::{Dataset, HostBatch, Window};
@@ -541,14 +541,10 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
         .open(run.metrics())
         .with_context(|| format!("opening {}", run.metrics().display()))?;
     let bar = if opts.progress {
-        ProgressBar::new(total as u64)
+        crate::progress::bar(total, "steps", "")
     } else {
         ProgressBar::hidden()
     };
-    bar.set_style(
-        ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed} < {eta}]")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
     bar.set_position(state.step as u64);
     // A resumed run picks up the sums of the epoch it was stopped in.
     let mut epoch_sums = EpochSums::default();
