@@ -7,7 +7,7 @@ use crossway_core::model_file::Model;
 use crossway_core::observation::{BlockPose, LowDimLayout};
 use crossway_core::sampler::SamplerConfig;
 use crossway_core::schedule::SchedulerKind;
-use crossway_train::data::{DataConfig, Dataset, LowDimKey, ReplayBuffer, ReplayWriter};
+use crossway_train::data::{DataConfig, Dataset, ReplayBuffer, ReplayWriter};
 use crossway_train::envs::demos::gen_demos;
 use crossway_train::eval::evaluate_model;
 use crossway_train::train::{self, Config, TrainOptions};
@@ -18,21 +18,13 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
+/// The `lowdim` preset's data table (keypoint, then state[:2]) over `path`.
 fn lowdim_data(path: &Path) -> DataConfig {
     DataConfig {
         path: path.to_path_buf(),
-        low_dim: vec![
-            LowDimKey {
-                key: "keypoint".into(),
-                take: None,
-            },
-            LowDimKey {
-                key: "state".into(),
-                take: Some(2),
-            },
-        ],
-        image_key: None,
-        ..DataConfig::default()
+        ..crossway_train::train::config::preset("lowdim")
+            .unwrap()
+            .data
     }
 }
 
