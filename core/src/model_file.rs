@@ -114,6 +114,70 @@ struct HeaderV1 {
     tensor_count: u32,
 }
 
+// Each older header is the next newer one without its added fields, which take the values
+// the older files meant.
+impl From<HeaderV1> for HeaderV2 {
+    fn from(h: HeaderV1) -> Self {
+        HeaderV2 {
+            unet: h.unet,
+            schedule: h.schedule,
+            policy: h.policy,
+            encoder: None,
+            tensor_count: h.tensor_count,
+        }
+    }
+}
+
+impl From<HeaderV2> for HeaderV4 {
+    fn from(h: HeaderV2) -> Self {
+        HeaderV4 {
+            unet: h.unet,
+            schedule: h.schedule,
+            policy: h.policy,
+            encoder: h.encoder,
+            tensor_count: h.tensor_count,
+            unet_weights: WeightFormat::F32,
+            encoder_weights: WeightFormat::F32,
+        }
+    }
+}
+
+impl From<HeaderV4> for Header {
+    fn from(h: HeaderV4) -> Self {
+        Header {
+            unet: h.unet,
+            schedule: h.schedule,
+            policy: h.policy,
+            encoder: h.encoder,
+            tensor_count: h.tensor_count,
+            unet_weights: h.unet_weights,
+            encoder_weights: h.encoder_weights,
+            low_dim_layout: LowDimLayout::Unrecorded,
+        }
+    }
+}
+
+impl From<HeaderV2> for Header {
+    fn from(h: HeaderV2) -> Self {
+        HeaderV4::from(h).into()
+    }
+}
+
+impl From<HeaderV1> for Header {
+    fn from(h: HeaderV1) -> Self {
+        HeaderV2::from(h).into()
+    }
+}
+
+/// Reads a header of layout `H` and the table bytes after it.
+fn take_header<'a, H: Deserialize<'a> + Into<Header>>(
+    raw: &'a [u8],
+) -> Result<(Header, &'a [u8]), ModelFileError> {
+    let (h, table) =
+        postcard::take_from_bytes::<H>(raw).map_err(|_| ModelFileError::MalformedHeader)?;
+    Ok((h.into(), table))
+}
+
 /// Element type of a stored tensor.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum DType {
@@ -206,50 +270,11 @@ impl<'a> Model<'a> {
             return Err(ModelFileError::ChecksumMismatch { stored, computed });
         }
         let raw = &bytes[PRELUDE_LEN..header_end];
-        let (header, table) = if version == 1 {
-            let (h, t) = postcard::take_from_bytes::<HeaderV1>(raw)
-                .map_err(|_| ModelFileError::MalformedHeader)?;
-            let header = Header {
-                unet: h.unet,
-                schedule: h.schedule,
-                policy: h.policy,
-                encoder: None,
-                tensor_count: h.tensor_count,
-                unet_weights: WeightFormat::F32,
-                encoder_weights: WeightFormat::F32,
-                low_dim_layout: LowDimLayout::Unrecorded,
-            };
-            (header, t)
-        } else if version == 2 {
-            let (h, t) = postcard::take_from_bytes::<HeaderV2>(raw)
-                .map_err(|_| ModelFileError::MalformedHeader)?;
-            let header = Header {
-                unet: h.unet,
-                schedule: h.schedule,
-                policy: h.policy,
-                encoder: h.encoder,
-                tensor_count: h.tensor_count,
-                unet_weights: WeightFormat::F32,
-                encoder_weights: WeightFormat::F32,
-                low_dim_layout: LowDimLayout::Unrecorded,
-            };
-            (header, t)
-        } else if version < 5 {
-            let (h, t) = postcard::take_from_bytes::<HeaderV4>(raw)
-                .map_err(|_| ModelFileError::MalformedHeader)?;
-            let header = Header {
-                unet: h.unet,
-                schedule: h.schedule,
-                policy: h.policy,
-                encoder: h.encoder,
-                tensor_count: h.tensor_count,
-                unet_weights: h.unet_weights,
-                encoder_weights: h.encoder_weights,
-                low_dim_layout: LowDimLayout::Unrecorded,
-            };
-            (header, t)
-        } else {
-            postcard::take_from_bytes::<Header>(raw).map_err(|_| ModelFileError::MalformedHeader)?
+        let (header, table) = match version {
+            1 => take_header::<HeaderV1>(raw)?,
+            2 => take_header::<HeaderV2>(raw)?,
+            3 | 4 => take_header::<HeaderV4>(raw)?,
+            _ => take_header::<Header>(raw)?,
         };
         if version == 3 && header.unet_weights == WeightFormat::Int8 {
             return Err(ModelFileError::OutdatedInt8Layout { found: version });
