@@ -1,5 +1,9 @@
 //! `crossway-firmware-sim`: build the firmware around a model, run it under QEMU, compare with
 //! the host core, print instructions and memory.
+//!
+//! Exit status (firmware-sim/README.md): 0 parity holds, 1 parity fails, 2 the command line does
+//! not parse (clap's own status), 3 the run could not be done (the model, the build, the fit,
+//! QEMU, the firmware itself).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -25,29 +29,29 @@ struct Args {
     #[arg(long)]
     f32_model: Option<PathBuf>,
     /// QEMU machine: mps2-an500 (Cortex-M7) or mps2-an386 (Cortex-M4).
-    #[arg(long, default_value = "mps2-an500")]
-    machine: String,
-    /// Number of test observations (synthetic, noise seeds 0..N).
-    #[arg(long, default_value_t = 2)]
-    inputs: usize,
-    /// Sampler steps per action chunk.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value = "mps2-an500", value_parser = |s: &str| Machine::by_name(s))]
+    machine: Machine,
+    /// Number of test observations (synthetic, noise seeds 0..N), 1 to 64.
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u16).range(1..=64))]
+    inputs: u16,
+    /// Sampler steps per action chunk, 1 to 1000.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=1000))]
     steps: u32,
     /// Sampler: ddim or ddpm.
-    #[arg(long, default_value = "ddim")]
-    scheduler: String,
+    #[arg(long, default_value = "ddim", value_parser = parse_scheduler)]
+    scheduler: SchedulerKind,
     /// Part whose flash and RAM the linker regions are sized to (stm32h743, stm32f746,
     /// stm32f407, nrf52840, mps2).
-    #[arg(long, default_value = "stm32h743")]
-    part: String,
+    #[arg(long, default_value = "stm32h743", value_parser = |s: &str| Part::by_name(s))]
+    part: Part,
     /// Clock for the millisecond estimate (default: the part's maximum).
-    #[arg(long)]
+    #[arg(long, value_parser = parse_positive)]
     clock_mhz: Option<f64>,
     /// Cycles per instruction assumed for the millisecond estimate.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = parse_positive)]
     cpi: f64,
-    /// Wall-clock limit for the QEMU run, seconds.
-    #[arg(long, default_value_t = 600)]
+    /// Wall-clock limit for the QEMU run, seconds (1 to 86400).
+    #[arg(long, default_value_t = 600, value_parser = clap::value_parser!(u64).range(1..=86400))]
     timeout: u64,
     /// Write the report as JSON here.
     #[arg(long)]
@@ -57,30 +61,53 @@ struct Args {
     raw: bool,
 }
 
+fn parse_positive(s: &str) -> Result<f64> {
+    let v: f64 = s.parse()?;
+    anyhow::ensure!(v.is_finite() && v > 0.0, "{s} is not a positive number");
+    Ok(v)
+}
+
+fn parse_scheduler(s: &str) -> Result<SchedulerKind> {
+    match s.to_ascii_lowercase().as_str() {
+        "ddim" => Ok(SchedulerKind::Ddim),
+        "ddpm" => Ok(SchedulerKind::Ddpm),
+        _ => anyhow::bail!("unknown scheduler {s:?}: ddim or ddpm"),
+    }
+}
+
+/// Parity failed: the firmware ran, its actions differ from the host core's.
+const PARITY_FAILS: u8 = 1;
+/// The run could not be done; status 2 is clap's, for a command line that does not parse.
+const RUN_FAILED: u8 = 3;
+
 fn main() -> ExitCode {
-    match real_main() {
+    let args = Args::parse();
+    match real_main(args) {
         Ok(true) => ExitCode::SUCCESS,
-        Ok(false) => ExitCode::from(1),
+        Ok(false) => ExitCode::from(PARITY_FAILS),
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::from(2)
+            ExitCode::from(RUN_FAILED)
         }
     }
 }
 
-fn real_main() -> Result<bool> {
-    let args = Args::parse();
-    let machine = Machine::by_name(&args.machine)?;
+fn real_main(args: Args) -> Result<bool> {
+    let machine = args.machine;
+    anyhow::ensure!(
+        args.model.is_file(),
+        "{}: no such model file",
+        args.model.display()
+    );
+    if let Some(f) = &args.f32_model {
+        anyhow::ensure!(f.is_file(), "{}: no such model file", f.display());
+    }
     let mut opts = BuildOptions::new(&args.model);
-    opts.part = Part::by_name(&args.part)?;
-    opts.inputs = args.inputs;
+    opts.part = args.part;
+    opts.inputs = usize::from(args.inputs);
     opts.steps = args.steps;
     opts.f32_reference = args.f32_model.clone();
-    opts.kind = match args.scheduler.to_ascii_lowercase().as_str() {
-        "ddim" => SchedulerKind::Ddim,
-        "ddpm" => SchedulerKind::Ddpm,
-        s => anyhow::bail!("unknown scheduler {s:?}: ddim or ddpm"),
-    };
+    opts.kind = args.scheduler;
     eprintln!("building the firmware for {} ...", opts.part.name);
     let fw = build(&opts)?;
     if args.f32_model.is_some() && fw.facts.precision == Precision::F32 {
@@ -100,7 +127,16 @@ fn real_main() -> Result<bool> {
     print!("{}", report.table());
     if let Some(path) = &args.json {
         let s = serde_json::to_string_pretty(&report.to_json())?;
-        std::fs::write(path, s).with_context(|| format!("writing {}", path.display()))?;
+        write_atomic(path, s.as_bytes())?;
     }
     Ok(report.parity_ok())
+}
+
+/// Writes `path` through a temporary file beside it, so an interrupted run leaves no half report.
+fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".partial");
+    let tmp = PathBuf::from(tmp);
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
 }

@@ -31,6 +31,20 @@ fn dataset(dir: &Path) -> PathBuf {
     path
 }
 
+fn copy_dir(from: &Path, to: &Path) -> PathBuf {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let dest = to.join(e.file_name());
+        if e.path().is_dir() {
+            copy_dir(&e.path(), &dest);
+        } else {
+            std::fs::copy(e.path(), &dest).unwrap();
+        }
+    }
+    to.to_path_buf()
+}
+
 struct Case {
     what: &'static str,
     args: Vec<String>,
@@ -142,6 +156,14 @@ fn hostile_inputs_are_refused_by_name_and_touch_nothing() {
     std::fs::write(eval_out.join("episode_100000.gif"), b"an old gif").unwrap();
     let r = run.display().to_string();
     let m = model.display().to_string();
+    let missing = copy_dir(&data, &dir.join("missing.zarr"));
+    std::fs::remove_file(missing.join("data/action/0.0")).unwrap();
+    let set_missing = format!("data.path={:?}", missing.display().to_string());
+    let truncated = copy_dir(&data, &dir.join("truncated.zarr"));
+    let chunk = truncated.join("data/state/0.0");
+    let bytes = std::fs::read(&chunk).unwrap();
+    std::fs::write(&chunk, &bytes[..bytes.len() / 2]).unwrap();
+    let set_truncated = format!("data.path={:?}", truncated.display().to_string());
 
     let cases = vec![
         // Configuration values: refused by key before any work starts.
@@ -179,6 +201,24 @@ fn hostile_inputs_are_refused_by_name_and_touch_nothing() {
             status: FAILURE,
             words: vec!["data.low_dim", "empty"],
             unchanged: vec![dir.join("r5")],
+        },
+        // Damaged datasets: named by array and chunk, never read as zeros.
+        Case {
+            what: "a deleted chunk of data/action",
+            args: train(&[&set_missing], &dir.join("r6")),
+            status: FAILURE,
+            words: vec![
+                "1 of the 1 chunks of data/action are missing",
+                "data/action/0.0",
+            ],
+            unchanged: vec![missing.clone(), dir.join("r6")],
+        },
+        Case {
+            what: "a truncated chunk of data/state",
+            args: train(&[&set_truncated], &dir.join("r7")),
+            status: FAILURE,
+            words: vec!["chunk data/state/0.0 of data/state (rows 0..60)"],
+            unchanged: vec![truncated.clone(), dir.join("r7")],
         },
         // Run directories.
         Case {

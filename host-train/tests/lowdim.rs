@@ -185,16 +185,7 @@ fn a_lowdim_policy_records_its_layout_and_evaluates_with_it() {
         "train.val_batches=1".into(),
     ];
     let cfg = Config::load(None, &overrides).unwrap();
-    train::train(
-        &cfg,
-        &TrainOptions {
-            out: run.clone(),
-            resume: false,
-            progress: false,
-            stop_after: None,
-        },
-    )
-    .unwrap();
+    train::train(&cfg, &TrainOptions::new(run.clone())).unwrap();
     let bytes = crossway_train::export::export_run(&run).unwrap();
     let model = Model::parse(&bytes).unwrap();
     assert_eq!(

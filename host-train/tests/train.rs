@@ -108,16 +108,7 @@ fn losses_fall_and_the_export_runs_in_the_core() {
     write_dataset(&data, 6, 30, 1);
     let run = tmp("learn-run");
     let cfg = small_config(&data, 80, &[]);
-    let s = train::train(
-        &cfg,
-        &TrainOptions {
-            out: run.clone(),
-            resume: false,
-            progress: false,
-            stop_after: None,
-        },
-    )
-    .unwrap();
+    let s = train::train(&cfg, &TrainOptions::new(run.clone())).unwrap();
     assert_eq!(s.steps, 80);
     let ms: Vec<_> = read_metrics(&run.join("metrics.jsonl"))
         .unwrap()
@@ -212,46 +203,24 @@ fn a_killed_run_resumes_to_the_same_result() {
     write_dataset(&data, 4, 24, 4);
     let cfg = small_config(&data, 20, &[]);
     let whole = tmp("resume-whole");
-    train::train(
-        &cfg,
-        &TrainOptions {
-            out: whole.clone(),
-            resume: false,
-            progress: false,
-            stop_after: None,
-        },
-    )
-    .unwrap();
+    train::train(&cfg, &TrainOptions::new(whole.clone())).unwrap();
     let parts = tmp("resume-parts");
     train::train(
         &cfg,
         &TrainOptions {
-            out: parts.clone(),
-            resume: false,
-            progress: false,
             stop_after: Some(13),
+            ..TrainOptions::new(parts.clone())
         },
     )
     .unwrap();
     // A second start without --resume refuses to overwrite the run.
-    let err = train::train(
-        &cfg,
-        &TrainOptions {
-            out: parts.clone(),
-            resume: false,
-            progress: false,
-            stop_after: None,
-        },
-    )
-    .unwrap_err();
+    let err = train::train(&cfg, &TrainOptions::new(parts.clone())).unwrap_err();
     assert!(format!("{err:#}").contains("--resume"), "{err:#}");
     train::train(
         &cfg,
         &TrainOptions {
-            out: parts.clone(),
             resume: true,
-            progress: false,
-            stop_after: None,
+            ..TrainOptions::new(parts.clone())
         },
     )
     .unwrap();
@@ -352,16 +321,8 @@ fn every_decoder_design_and_backend_trains() {
             }];
         }
         let run = tmp(&format!("design-{i}"));
-        let s = train::train(
-            &cfg,
-            &TrainOptions {
-                out: run.clone(),
-                resume: false,
-                progress: false,
-                stop_after: None,
-            },
-        )
-        .unwrap_or_else(|e| panic!("{extra:?}: {e:#}"));
+        let s = train::train(&cfg, &TrainOptions::new(run.clone()))
+            .unwrap_or_else(|e| panic!("{extra:?}: {e:#}"));
         assert_eq!(s.steps, 3, "{extra:?}");
         assert!(s.last.loss.is_finite(), "{extra:?}");
         let baseline = extra.iter().any(|e| e.contains("baseline")) || lowdim;

@@ -1,5 +1,10 @@
 //! The diffusion_policy replay buffer: a zarr v2 group with `data/<key>` arrays of N rows and
 //! `meta/episode_ends`, read with zarrs and validated (every error names the file and key).
+//!
+//! Every chunk of an array that is read must be stored. Zarr reads a missing chunk as the
+//! array's fill value, which in a replay buffer silently means rows of zeros, so a missing chunk
+//! is an error naming the array and the chunk's file; a chunk that does not decode (truncated,
+//! corrupted) is named the same way (README, "Bring your own dataset").
 
 use std::num::NonZeroU64;
 use std::ops::Range;
@@ -8,7 +13,9 @@ use std::sync::Arc;
 
 use anyhow::{bail, ensure, Context, Result};
 use zarrs::array::data_type::{Float32DataType, Float64DataType, Int64DataType};
-use zarrs::array::{Array, ArrayMetadata, ArrayMetadataOptions, ArrayMetadataV2, ArraySubset};
+use zarrs::array::{
+    Array, ArrayMetadata, ArrayMetadataOptions, ArrayMetadataV2, ArraySubset, FromArrayBytes,
+};
 use zarrs::filesystem::FilesystemStore;
 use zarrs::group::{Group, GroupMetadata};
 use zarrs::metadata::v2::{DataTypeMetadataV2, FillValueMetadataV2, GroupMetadataV2, MetadataV2};
@@ -36,9 +43,59 @@ impl<T: Copy> Column<T> {
     }
 }
 
+/// Opens `key` and checks that every one of its chunks is stored.
 fn open_array(store: &Arc<Store>, file: &Path, key: &str) -> Result<Array<Store>> {
-    Array::open(store.clone(), key)
-        .with_context(|| format!("{}: cannot open zarr array {key}", file.display()))
+    let a = Array::open(store.clone(), key)
+        .with_context(|| format!("{}: cannot open zarr array {key}", file.display()))?;
+    let grid = ArraySubset::new_with_shape(a.chunk_grid_shape().to_vec());
+    let mut missing = Vec::new();
+    let mut total = 0u64;
+    for idx in &grid.indices() {
+        total += 1;
+        let chunk = a.chunk_key(&idx);
+        if !file.join(chunk.as_str()).is_file() {
+            missing.push(chunk.as_str().to_string());
+        }
+    }
+    if let Some(first) = missing.first() {
+        bail!(
+            "{}: {} of the {total} chunks of {} are missing (first: {first}); zarr would read \
+             them as the fill value, so the rows they hold would be zeros. Write the dataset \
+             again or restore the chunk files",
+            file.display(),
+            missing.len(),
+            key.trim_start_matches('/'),
+        );
+    }
+    Ok(a)
+}
+
+/// Reads `sub` of `a`; when that fails, finds the chunk that does not decode and names it.
+fn retrieve<T: FromArrayBytes>(
+    a: &Array<Store>,
+    sub: &ArraySubset,
+    file: &Path,
+    key: &str,
+) -> Result<T> {
+    a.retrieve_array_subset::<T>(sub).or_else(|whole| {
+        let name = key.trim_start_matches('/');
+        if let Ok(Some(chunks)) = a.chunks_in_array_subset(sub) {
+            for idx in &chunks.indices() {
+                if let Err(e) = a.retrieve_chunk::<T>(&idx) {
+                    let rows = a
+                        .chunk_subset_bounded(&idx)
+                        .map(|c| format!("rows {}..{}", c.start()[0], c.end_exc()[0]))
+                        .unwrap_or_default();
+                    bail!(
+                        "{}: chunk {} of {name} ({rows}) cannot be read: {e}",
+                        file.display(),
+                        a.chunk_key(&idx).as_str(),
+                    );
+                }
+            }
+        }
+        Err(anyhow::Error::new(whole).context(format!("{}: reading {name}", file.display())))
+    })
 }
 
 fn rows_subset(a: &Array<Store>, rows: Range<u64>) -> ArraySubset {
@@ -58,11 +115,9 @@ fn read_f32(store: &Arc<Store>, file: &Path, key: &str) -> Result<Column<f32>> {
     );
     let dt = a.data_type();
     let data: Vec<f32> = if dt.is::<Float32DataType>() {
-        a.retrieve_array_subset::<Vec<f32>>(&a.subset_all())
-            .with_context(|| format!("{}: reading {key}", file.display()))?
+        retrieve::<Vec<f32>>(&a, &a.subset_all(), file, key)?
     } else if dt.is::<Float64DataType>() {
-        a.retrieve_array_subset::<Vec<f64>>(&a.subset_all())
-            .with_context(|| format!("{}: reading {key}", file.display()))?
+        retrieve::<Vec<f64>>(&a, &a.subset_all(), file, key)?
             .into_iter()
             .map(|v| v as f32)
             .collect()
@@ -119,9 +174,12 @@ impl ReplayBuffer {
             path.display(),
             ends_arr.data_type()
         );
-        let ends: Vec<i64> = ends_arr
-            .retrieve_array_subset::<Vec<i64>>(&ends_arr.subset_all())
-            .with_context(|| format!("{}: reading meta/episode_ends", path.display()))?;
+        let ends: Vec<i64> = retrieve(
+            &ends_arr,
+            &ends_arr.subset_all(),
+            path,
+            "/meta/episode_ends",
+        )?;
         ensure!(
             !ends.is_empty(),
             "{}: meta/episode_ends is empty (no episodes)",
@@ -209,9 +267,9 @@ fn read_images(store: &Arc<Store>, file: &Path, key: &str) -> Result<Column<u8>>
         let end = (r + block).min(rows);
         let sub = rows_subset(&a, r..end);
         let vals: Vec<f32> = if dt.is::<Float32DataType>() {
-            a.retrieve_array_subset::<Vec<f32>>(&sub)?
+            retrieve::<Vec<f32>>(&a, &sub, file, key)?
         } else if dt.is::<zarrs::array::data_type::UInt8DataType>() {
-            a.retrieve_array_subset::<Vec<u8>>(&sub)?
+            retrieve::<Vec<u8>>(&a, &sub, file, key)?
                 .into_iter()
                 .map(f32::from)
                 .collect()

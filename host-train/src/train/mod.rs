@@ -417,6 +417,18 @@ pub struct TrainOptions {
     pub stop_after: Option<usize>,
 }
 
+impl TrainOptions {
+    /// A new run in `out`, without a progress bar, trained to the configured steps.
+    pub fn new(out: impl Into<PathBuf>) -> Self {
+        TrainOptions {
+            out: out.into(),
+            resume: false,
+            progress: false,
+            stop_after: None,
+        }
+    }
+}
+
 /// Summary of a finished run.
 #[derive(Debug, Clone)]
 pub struct TrainSummary {
