@@ -156,6 +156,15 @@ fn hostile_inputs_are_refused_by_name_and_touch_nothing() {
     std::fs::write(eval_out.join("episode_100000.gif"), b"an old gif").unwrap();
     let r = run.display().to_string();
     let m = model.display().to_string();
+    let small = dir.join("small.crwy");
+    check(&Case {
+        what: "the small run exports",
+        args: s(&["export", "--run", &r, "--out", &small.display().to_string()]),
+        status: 0,
+        words: vec![],
+        unchanged: vec![data.clone()],
+    });
+    let small_s = small.display().to_string();
     let missing = copy_dir(&data, &dir.join("missing.zarr"));
     std::fs::remove_file(missing.join("data/action/0.0")).unwrap();
     let set_missing = format!("data.path={:?}", missing.display().to_string());
@@ -359,6 +368,56 @@ fn hostile_inputs_are_refused_by_name_and_touch_nothing() {
             status: USAGE,
             words: vec!["--preset", "--model"],
             unchanged: vec![model.clone()],
+        },
+        // Numbers outside what the command can do: usage errors with the bounds, before work.
+        Case {
+            what: "a training benchmark of batch 0 (used to panic)",
+            args: s(&["bench", "--train", "edge", "--batch", "0"]),
+            status: USAGE,
+            words: vec!["--batch", "1..=4096"],
+            unchanged: vec![],
+        },
+        Case {
+            what: "a benchmark of NaN seconds (used to panic)",
+            args: s(&["bench", "--seconds", "nan"]),
+            status: USAGE,
+            words: vec!["--seconds", "(0, 3600]"],
+            unchanged: vec![],
+        },
+        Case {
+            what: "zero denoising steps",
+            args: s(&["eval", "--model", &m, "--steps", "0"]),
+            status: USAGE,
+            words: vec!["--steps", "below 1"],
+            unchanged: vec![model.clone()],
+        },
+        Case {
+            what: "more denoising steps than the model's schedule, found before any episode",
+            args: s(&[
+                "eval",
+                "--model",
+                &small_s,
+                "--episodes",
+                "3",
+                "--steps",
+                "101",
+            ]),
+            status: FAILURE,
+            words: vec!["101 inference steps exceed the 100 training timesteps"],
+            unchanged: vec![small.clone()],
+        },
+        Case {
+            what: "a quickstart of 2^32 episodes (used to start work)",
+            args: s(&[
+                "quickstart",
+                "--out",
+                &dir.join("qs").display().to_string(),
+                "--episodes",
+                "4294967296",
+            ]),
+            status: USAGE,
+            words: vec!["--episodes", "1..=100000"],
+            unchanged: vec![dir.join("qs")],
         },
         Case {
             what: "a seed that is not a number",

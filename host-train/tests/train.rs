@@ -150,7 +150,7 @@ fn reconstruction_gradients_reach_the_unet() {
     };
     let device = Device::flex().autodiff();
     let model = Crossway::seeded(shape.clone(), &device, 0);
-    let hb = ds.batch(&ds.train[..4], 28, None, 0);
+    let hb = ds.batch(&ds.train[..4], 28, None, Some(0));
     let db = to_device(&hb, &shape, FRAME, 16, &device);
     let acp = alphas_cumprod(100);
     let nb = noise_batch(

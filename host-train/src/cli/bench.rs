@@ -62,6 +62,8 @@ struct Timings {
 fn bench_model(label: &str, model: &Model<'_>, seconds: f64, steps: u32) -> Result<Timings> {
     let unet = model.unet()?;
     let schedule = model.schedule()?;
+    // Before the forward is timed: a step count the schedule cannot take.
+    schedule.timesteps(steps)?;
     let u = model.header().unet.clone();
     let n = u.action_len();
     let mut rng = GaussianRng::new(1);

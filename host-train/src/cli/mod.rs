@@ -49,24 +49,24 @@ enum Command {
         /// Directory of every stage's output and report.md (rerun with it to continue).
         #[arg(long, default_value = "target/quickstart")]
         out: PathBuf,
-        /// Expert demonstrations to record.
-        #[arg(long, default_value_t = 100)]
+        /// Expert demonstrations to record (1 to 100000).
+        #[arg(long, default_value_t = 100, value_parser = in_range::<1, 100_000>)]
         demos: usize,
-        /// Training steps (batch --batch).
-        #[arg(long, default_value_t = 2000)]
+        /// Training steps (batch --batch; 1 to 10^8).
+        #[arg(long, default_value_t = 2000, value_parser = in_range::<1, 100_000_000>)]
         steps: usize,
-        /// Training batch size.
-        #[arg(long, default_value_t = 64)]
+        /// Training batch size (1 to 4096).
+        #[arg(long, default_value_t = 64, value_parser = in_range::<1, 4096>)]
         batch: usize,
-        /// Closed-loop episodes for each of f32 and int8.
-        #[arg(long, default_value_t = 50)]
+        /// Closed-loop episodes for each of f32 and int8 (1 to 100000).
+        #[arg(long, default_value_t = 50, value_parser = in_range::<1, 100_000>)]
         episodes: usize,
-        /// Episodes per point of the DDIM-steps sweep.
-        #[arg(long, default_value_t = 20)]
+        /// Episodes per point of the DDIM-steps sweep (1 to 100000).
+        #[arg(long, default_value_t = 20, value_parser = in_range::<1, 100_000>)]
         sweep_episodes: usize,
         /// Training windows to calibrate int8 on (twice as many dataset observations measure
-        /// the int8-vs-f32 action error).
-        #[arg(long, default_value_t = 32)]
+        /// the int8-vs-f32 action error; 1 to 4096).
+        #[arg(long, default_value_t = 32, value_parser = in_range::<1, 4096>)]
         calib: usize,
         /// Leave out the firmware stages (no QEMU).
         #[arg(long)]
@@ -136,8 +136,8 @@ enum Command {
         /// Low-dim keys concatenated per row, cut to the model's low-dim width.
         #[arg(long = "low-dim-key", default_value = "state")]
         low_dim_keys: Vec<String>,
-        /// Denoising steps.
-        #[arg(long, default_value_t = 10)]
+        /// Denoising steps (1 to the model's training timesteps).
+        #[arg(long, default_value_t = 10, value_parser = denoising_steps)]
         steps: u32,
         /// Sampler.
         #[arg(long, value_enum, default_value = "ddim")]
@@ -185,8 +185,8 @@ enum Command {
     },
     /// Record Push-T demonstrations with the scripted expert into a diffusion_policy zarr.
     GenDemos {
-        /// Episodes to record (failed ones are dropped unless --keep-failures).
-        #[arg(long, default_value_t = 100)]
+        /// Episodes to record (failed ones are dropped unless --keep-failures; 1 to 100000).
+        #[arg(long, default_value_t = 100, value_parser = in_range::<1, 100_000>)]
         episodes: usize,
         /// Seed of the first episode (diffusion_policy's RandomState reset); one per episode.
         #[arg(long, default_value_t = 0)]
@@ -222,8 +222,8 @@ enum Command {
         /// Seed of the first episode (the reference evaluation uses 100000..100049).
         #[arg(long, default_value_t = 100000)]
         seed: u32,
-        /// Denoising steps per policy call.
-        #[arg(long, default_value_t = 10)]
+        /// Denoising steps per policy call (1 to the model's training timesteps).
+        #[arg(long, default_value_t = 10, value_parser = denoising_steps)]
         steps: u32,
         /// Sampler of each policy call.
         #[arg(long, value_enum, default_value = "ddim")]
@@ -246,11 +246,11 @@ enum Command {
         /// A model file to benchmark instead of a preset.
         #[arg(long, conflicts_with = "preset")]
         model: Option<PathBuf>,
-        /// Seconds to spend measuring each case (at least 3 runs).
-        #[arg(long, default_value_t = 2.0)]
+        /// Seconds to spend measuring each case (at least 3 runs; above 0, at most 3600).
+        #[arg(long, default_value_t = 2.0, value_parser = bench_seconds)]
         seconds: f64,
-        /// DDIM steps of the sampling benchmark.
-        #[arg(long, default_value_t = 10)]
+        /// DDIM steps of the sampling benchmark (1 to the model's training timesteps).
+        #[arg(long, default_value_t = 10, value_parser = denoising_steps)]
         steps: u32,
         /// Benchmark training steps of a preset (edge, lowdim, paper) instead of inference.
         #[arg(long)]
@@ -258,8 +258,8 @@ enum Command {
         /// Backends for --train: flex, ndarray, or both.
         #[arg(long, default_value = "both")]
         backend: String,
-        /// Batch size for --train.
-        #[arg(long, default_value_t = 64)]
+        /// Batch size for --train (1 to 4096).
+        #[arg(long, default_value_t = 64, value_parser = in_range::<1, 4096>)]
         batch: usize,
         /// Decoder designs for --train: the preset's, baseline, a, b, c, d, or a comma list.
         #[arg(long, default_value = "preset")]
@@ -268,6 +268,46 @@ enum Command {
         #[arg(long)]
         pusht: bool,
     },
+}
+
+/// A whole number in `LO..=HI`, for clap: out of range is a usage error naming the bounds.
+fn in_range<const LO: usize, const HI: usize>(s: &str) -> Result<usize, String> {
+    let v: usize = s
+        .parse()
+        .map_err(|e| format!("{s:?} is not a whole number ({e})"))?;
+    if (LO..=HI).contains(&v) {
+        Ok(v)
+    } else if HI == usize::MAX {
+        Err(format!("{v} is below {LO}"))
+    } else {
+        Err(format!("{v} is outside {LO}..={HI}"))
+    }
+}
+
+/// Denoising steps: at least 1 and at most the largest schedule a model can have; the model's
+/// own number of training timesteps is checked when it is read.
+fn denoising_steps(s: &str) -> Result<u32, String> {
+    let max = crossway_core::schedule::MAX_TRAIN_TIMESTEPS;
+    in_range::<1, { usize::MAX }>(s).and_then(|v| {
+        if v <= max {
+            Ok(v as u32)
+        } else {
+            Err(format!(
+                "{v} is above {max}, the most training timesteps a model can have"
+            ))
+        }
+    })
+}
+
+fn bench_seconds(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .parse()
+        .map_err(|e| format!("{s:?} is not a number ({e})"))?;
+    if v > 0.0 && v <= 3600.0 {
+        Ok(v)
+    } else {
+        Err(format!("{s} is outside (0, 3600]"))
+    }
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -291,13 +331,6 @@ fn run(cli: Cli) -> Result<()> {
             o.calib = calib;
             o.error_windows = 2 * calib;
             o.firmware = !no_firmware;
-            anyhow::ensure!(
-                [demos, steps, batch, episodes, sweep_episodes, calib]
-                    .iter()
-                    .all(|&n| n > 0),
-                "--demos, --steps, --batch, --episodes, --sweep-episodes and --calib must be at \
-                 least 1"
-            );
             let report = crate::pipeline::quickstart::run(&o)?;
             emit(&format!("report: {}\n", report.display()))
         }

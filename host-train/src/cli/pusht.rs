@@ -11,7 +11,9 @@ use indicatif::ProgressBar;
 use super::SchedulerArg;
 use crate::envs::demos;
 use crate::envs::expert::Expert;
-use crate::eval::{self, Controller, EpisodeResult, ExpertController};
+use crate::eval::{
+    self, Controller, EpisodeResult, ExpertController, MAX_EPISODES, MAX_EPISODE_STEPS,
+};
 use crate::model_io::{parse_model, read_model, write_atomic};
 
 fn bar(len: usize, what: &str) -> ProgressBar {
@@ -103,11 +105,6 @@ pub struct EvalArgs<'a> {
     pub out: Option<&'a Path>,
     pub gifs: usize,
 }
-
-/// Most episodes one `eval` runs (the reference evaluation runs 50).
-pub const MAX_EPISODES: usize = 100_000;
-/// Longest episode `eval` runs, in actions (the reference's limit is 300).
-pub const MAX_EPISODE_STEPS: usize = 100_000;
 
 pub fn eval(a: &EvalArgs<'_>) -> Result<()> {
     if !(1..=MAX_EPISODES).contains(&a.episodes) {

@@ -250,13 +250,15 @@ impl Dataset {
     }
 
     /// Assembles a batch. Training crops each frame at a random offset, evaluation at the
-    /// centre; targets are the full frames `future` steps after each observation frame.
+    /// centre. With `targets = Some(future)` the state decoder's targets are added: the full
+    /// frames and states `future` steps after each observation frame; a model without a
+    /// decoder passes `None` and pays for none of them.
     pub fn batch(
         &self,
         windows: &[Window],
         crop: usize,
         random_crop: Option<&mut SplitRng>,
-        future: usize,
+        targets: Option<usize>,
     ) -> HostBatch {
         let n_obs = self.n_obs;
         let d = self.low_dim_width;
@@ -276,10 +278,12 @@ impl Dataset {
                 let mut low = self.low_dim[r * d..(r + 1) * d].to_vec();
                 self.normalizers.low_dim.apply(&mut low);
                 b.low_dim.extend_from_slice(&low);
-                let rt = self.row(w, j + future as i32);
-                let mut tl = self.low_dim[rt * d..(rt + 1) * d].to_vec();
-                self.normalizers.low_dim.apply(&mut tl);
-                b.target_low_dim.extend_from_slice(&tl);
+                let rt = targets.map(|future| self.row(w, j + future as i32));
+                if let Some(rt) = rt {
+                    let mut tl = self.low_dim[rt * d..(rt + 1) * d].to_vec();
+                    self.normalizers.low_dim.apply(&mut tl);
+                    b.target_low_dim.extend_from_slice(&tl);
+                }
                 if let Some(img) = &self.buffer.images {
                     let s = img.row_shape[0];
                     let (top, left) = match rng.as_deref_mut() {
@@ -287,7 +291,9 @@ impl Dataset {
                         None => ((s - crop) / 2, (s - crop) / 2),
                     };
                     push_chw(&mut b.images, img.row(r), s, top, left, crop);
-                    push_chw(&mut b.target_images, img.row(rt), s, 0, 0, s);
+                    if let Some(rt) = rt {
+                        push_chw(&mut b.target_images, img.row(rt), s, 0, 0, s);
+                    }
                 }
             }
         }

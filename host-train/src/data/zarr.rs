@@ -14,7 +14,8 @@ use std::sync::Arc;
 use anyhow::{bail, ensure, Context, Result};
 use zarrs::array::data_type::{Float32DataType, Float64DataType, Int64DataType};
 use zarrs::array::{
-    Array, ArrayMetadata, ArrayMetadataOptions, ArrayMetadataV2, ArraySubset, FromArrayBytes,
+    Array, ArrayMetadata, ArrayMetadataOptions, ArrayMetadataV2, ArraySubset, CodecOptions,
+    FromArrayBytes,
 };
 use zarrs::filesystem::FilesystemStore;
 use zarrs::group::{Group, GroupMetadata};
@@ -303,6 +304,12 @@ pub struct ReplayWriter {
     store: Arc<Store>,
 }
 
+/// Writes every chunk, also one that holds only the fill value (zarrs would leave it out, as
+/// zarr-python does with `write_empty_chunks=False`): the reader refuses missing chunks.
+fn every_chunk() -> CodecOptions {
+    CodecOptions::default().with_store_empty_chunks(true)
+}
+
 fn blosc() -> MetadataV2 {
     serde_json::from_value(serde_json::json!({
         "id": "blosc", "cname": "zstd", "clevel": 5, "shuffle": 2, "blocksize": 0
@@ -338,7 +345,7 @@ impl ReplayWriter {
         let mut chunks = vec![chunk_rows.max(1) as u64];
         chunks.extend(row_shape.iter().map(|&d| d as u64));
         let a = self.create_array(&format!("/data/{key}"), shape, chunks, "<f4", Some(blosc()))?;
-        a.store_array_subset(&a.subset_all(), data)?;
+        a.store_array_subset_opt(&a.subset_all(), data, &every_chunk())?;
         Ok(())
     }
 
@@ -374,7 +381,11 @@ impl ReplayWriter {
             let r: Vec<Range<u64>> = std::iter::once(start as u64..end as u64)
                 .chain(row_shape.iter().map(|&d| 0..d as u64))
                 .collect();
-            a.store_array_subset(&ArraySubset::new_with_ranges(&r), buf.as_slice())?;
+            a.store_array_subset_opt(
+                &ArraySubset::new_with_ranges(&r),
+                buf.as_slice(),
+                &every_chunk(),
+            )?;
         }
         Ok(())
     }
@@ -383,7 +394,7 @@ impl ReplayWriter {
     pub fn write_episode_ends(&self, ends: &[i64]) -> Result<()> {
         let n = ends.len() as u64;
         let a = self.create_array("/meta/episode_ends", vec![n], vec![n.max(1)], "<i8", None)?;
-        a.store_array_subset(&a.subset_all(), ends)?;
+        a.store_array_subset_opt(&a.subset_all(), ends, &every_chunk())?;
         Ok(())
     }
 

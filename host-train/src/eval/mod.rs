@@ -442,6 +442,11 @@ pub fn evaluate<'m>(
 
 /// Evaluates a model file's policy (f32 or int8) on `seeds`; episode `seed` draws its
 /// denoising noise from `seed`, so a seed always gives the same episode.
+/// Most episodes one evaluation runs (the reference evaluation runs 50).
+pub const MAX_EPISODES: usize = 100_000;
+/// Longest episode an evaluation runs, in actions (the reference's limit is 300).
+pub const MAX_EPISODE_STEPS: usize = 100_000;
+
 pub fn evaluate_model(
     model: &Model<'_>,
     sampler: SamplerConfig,
@@ -450,8 +455,10 @@ pub fn evaluate_model(
     record: &(dyn Fn(u32) -> bool + Sync),
     progress: Option<&indicatif::ProgressBar>,
 ) -> Result<Vec<EpisodeResult>> {
-    // Fail once, before any episode, on a model that cannot act on Push-T.
+    // Fail once, before any episode, on a model that cannot act on Push-T or a step count its
+    // schedule cannot take.
     PolicyController::new(model, sampler, 0)?;
+    model.schedule()?.timesteps(sampler.steps)?;
     let make = |seed: u32| -> Result<Box<dyn Controller + '_>> {
         Ok(Box::new(PolicyController::new(
             model,

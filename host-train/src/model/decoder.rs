@@ -77,37 +77,44 @@ impl DecoderConfig {
         }
         anyhow::ensure!(
             intersection_channels % (4 * n_obs) == 0,
-            "decoder: the intersection's {intersection_channels} channels must split into {n_obs} frames of (C/4, 2, 2)"
+            "decoder: the intersection's {intersection_channels} channels (model.down_dims) must split into {n_obs} frames (model.n_obs_steps) of (C/4, 2, 2)"
         );
         anyhow::ensure!(
             self.channels.len() == self.stages && self.stages > 0,
-            "decoder: {} channel widths for {} stages",
+            "decoder.channels: {} widths for decoder.stages = {}",
             self.channels.len(),
             self.stages
         );
         anyhow::ensure!(
             self.image_size % (2 << self.stages) == 0,
-            "decoder: image_size {} is not divisible by 2^(stages+1) = {}",
+            "decoder.image_size = {} is not divisible by 2^(decoder.stages + 1) = {}",
             self.image_size,
             2 << self.stages
         );
         anyhow::ensure!(
             self.pos_emb % 4 == 0,
-            "decoder: pos_emb {} is not a multiple of 4",
+            "decoder.pos_emb = {} is not a multiple of 4",
             self.pos_emb
         );
         anyhow::ensure!(
             self.kernel_size % 2 == 1,
-            "decoder: kernel_size must be odd"
+            "decoder.kernel_size = {} is even; it must be odd",
+            self.kernel_size
         );
         for &c in &self.channels {
             anyhow::ensure!(
                 c % self.groups == 0,
-                "decoder: width {c} is not divisible by groups = {}",
+                "decoder.channels: width {c} is not divisible by decoder.groups = {}",
                 self.groups
             );
         }
         Ok(())
+    }
+
+    /// What the batches carry for this decoder: `Some(future)`, the offset of the frames and
+    /// states it reconstructs, or `None` for the baseline, which reconstructs nothing.
+    pub fn targets(&self) -> Option<usize> {
+        (self.design != Design::Baseline).then_some(self.future)
     }
 
     /// Side at which the decoder starts.

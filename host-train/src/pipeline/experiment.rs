@@ -72,6 +72,11 @@ fn parse_sampler(kind: &str, steps: u32) -> Result<SamplerConfig> {
         "ddpm" => SchedulerKind::Ddpm,
         k => bail!("eval.scheduler = {k:?}: ddim or ddpm"),
     };
+    // The trainer's exports use the core's default schedule.
+    let schedule = crossway_core::schedule::Schedule::new(&Default::default())?;
+    schedule
+        .timesteps(steps)
+        .map_err(|e| anyhow::anyhow!("{steps} denoising steps: {e}"))?;
     Ok(SamplerConfig { kind, steps })
 }
 
@@ -87,11 +92,17 @@ impl ExperimentConfig {
             "{}: no [[variant]] tables",
             path.display()
         );
-        ensure!(
-            cfg.eval.episodes > 0 && cfg.demos.episodes > 0,
-            "{}: eval.episodes and demos.episodes must be at least 1",
-            path.display()
-        );
+        let most = crate::eval::MAX_EPISODES;
+        for (key, n) in [
+            ("eval.episodes", cfg.eval.episodes),
+            ("demos.episodes", cfg.demos.episodes),
+        ] {
+            ensure!(
+                (1..=most).contains(&n),
+                "{}: {key} = {n} is outside 1..={most}",
+                path.display()
+            );
+        }
         for (i, v) in cfg.variant.iter().enumerate() {
             ensure!(
                 !v.name.is_empty()
@@ -117,6 +128,17 @@ impl ExperimentConfig {
             .join(&cfg.train_config);
         let train = crate::train::Config::load(Some(&base), &[])
             .with_context(|| format!("{}: train_config", path.display()))?;
+        // Every variant's overrides, before the first run trains.
+        for v in &cfg.variant {
+            cfg.run_config(&base, v, cfg.seeds[0], Path::new("demos.zarr"))
+                .with_context(|| path.display().to_string())?;
+        }
+        if let Some(sweep) = &cfg.sweep {
+            for &steps in sweep.ddim_steps.iter().chain(&sweep.ddpm_steps) {
+                parse_sampler("ddim", steps)
+                    .with_context(|| format!("{}: sweep", path.display()))?;
+            }
+        }
         Ok((cfg, train))
     }
 

@@ -5,6 +5,7 @@ use std::path::Path;
 
 use anyhow::{bail, Context, Result};
 use crossway_core::config::{EncoderConfig, ImageEncoderConfig, Trunk, UnetConfig};
+use crossway_core::error::ConfigError;
 use serde::{Deserialize, Serialize};
 
 use crate::data::{DataConfig, LowDimKey};
@@ -346,6 +347,12 @@ impl Config {
             v.range("model.down_dims", c, 1, MAX_WIDTH);
         }
         v.range("model.kernel_size", m.kernel_size, 1, 31);
+        // Convolutions pad k / 2 on each side to keep the length, as the reference does.
+        v.require(
+            "model.kernel_size",
+            m.kernel_size % 2 == 1,
+            format!("= {} is even; it must be odd", m.kernel_size),
+        );
         v.range("model.n_groups", m.n_groups, 1, MAX_WIDTH);
         v.range("model.step_embed_dim", m.step_embed_dim, 4, MAX_WIDTH);
         v.one_of("model.trunk", &m.trunk, &["plain", "resnet18", "none"]);
@@ -371,6 +378,11 @@ impl Config {
                 v.range("model.trunk_strides", s, 1, 8);
             }
             v.range("model.trunk_kernel_size", m.trunk_kernel_size, 1, 15);
+            v.require(
+                "model.trunk_kernel_size",
+                m.trunk_kernel_size % 2 == 1,
+                format!("= {} is even; it must be odd", m.trunk_kernel_size),
+            );
         }
 
         v.range("train.batch_size", t.batch_size, 1, 65536);
@@ -433,6 +445,7 @@ impl Config {
             v.range("decoder.stages", dec.stages, 1, 8);
             v.range("decoder.image_size", dec.image_size, 1, 4096);
             v.range("decoder.kernel_size", dec.kernel_size, 1, 15);
+            v.range("decoder.pos_emb", dec.pos_emb, 4, MAX_WIDTH as usize);
             v.range("decoder.groups", dec.groups, 1, MAX_WIDTH as usize);
             for &c in &dec.channels {
                 v.range("decoder.channels", c, 1, MAX_WIDTH as usize);
@@ -492,10 +505,48 @@ impl Config {
             global_cond_dim: (encoder.frame_features() * m.n_obs_steps as usize) as u32,
             film_scale: m.film_scale,
         };
-        unet.validate().map_err(|e| anyhow::anyhow!("model: {e}"))?;
+        unet.validate()
+            .map_err(|e| anyhow::anyhow!("{}: {e}", keys_of(&e, false)))?;
         encoder
             .validate(m.n_obs_steps, &unet)
-            .map_err(|e| anyhow::anyhow!("model encoder: {e}"))?;
+            .map_err(|e| anyhow::anyhow!("{}: {e}", keys_of(&e, true)))?;
         Ok((unet, encoder))
+    }
+}
+
+/// The configuration keys behind the core's verdict on the U-Net (`encoder` false) or the
+/// observation encoder (`encoder` true), so that its message names what to change.
+fn keys_of(e: &ConfigError, encoder: bool) -> &'static str {
+    use ConfigError as E;
+    match e {
+        E::NoLevels | E::TooManyLevels { .. } => "model.down_dims",
+        E::HorizonNotDivisible { .. } => "model.horizon (with the levels of model.down_dims)",
+        E::ChannelsNotDivisible { .. } if encoder => "model.trunk_widths",
+        E::ChannelsNotDivisible { .. } => "model.down_dims (with model.n_groups)",
+        E::EvenKernel { .. } if encoder => "model.trunk_kernel_size",
+        E::EvenKernel { .. } => "model.kernel_size",
+        E::StepEmbedDim { .. } => "model.step_embed_dim",
+        E::StageCount { .. } => "model.trunk_widths (with model.trunk_strides)",
+        E::CondMismatch { .. } => "model.feature_dim (with model.n_obs_steps)",
+        E::LowDimLayout { .. } => "data.low_dim",
+        E::Zero { field } | E::TooLarge { field, .. } => match *field {
+            "horizon" => "model.horizon",
+            "kernel_size" => "model.kernel_size",
+            "n_groups" => "model.n_groups",
+            "step_embed_dim" => "model.step_embed_dim",
+            "down_dims" => "model.down_dims",
+            "scratch" => "model.down_dims (with model.horizon)",
+            "global_cond_dim" => "model.feature_dim (with model.n_obs_steps and data.low_dim)",
+            "crop_size" => "model.crop_size",
+            "keypoints" => "model.keypoints",
+            "feature_dim" => "model.feature_dim",
+            "frame_size" => "data.image_key (the dataset's frames)",
+            "trunk.widths" => "model.trunk_widths",
+            "trunk.kernel_size" => "model.trunk_kernel_size",
+            "trunk.strides" => "model.trunk_strides",
+            "low_dim" => "data.low_dim",
+            _ if encoder => "model.crop_size (with model.trunk_widths and model.trunk_strides)",
+            _ => "model",
+        },
     }
 }

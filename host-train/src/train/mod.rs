@@ -118,8 +118,8 @@ pub fn to_device(
             )
         }
     });
-    let target_low_dim =
-        (d > 0).then(|| Tensor::<2>::from_data(f(&hb.target_low_dim, vec![n, d]), device));
+    let target_low_dim = (d > 0 && !hb.target_low_dim.is_empty())
+        .then(|| Tensor::<2>::from_data(f(&hb.target_low_dim, vec![n, d]), device));
     DeviceBatch {
         inputs: Inputs { images, low_dim },
         actions: Tensor::from_data(f(&hb.actions, vec![b, t, a]), device),
@@ -218,7 +218,7 @@ struct BatchPlan<'a> {
     batch: usize,
     per_epoch: usize,
     crop: usize,
-    future: usize,
+    targets: Option<usize>,
     shape: [usize; 3],
     acp: &'a [f32],
 }
@@ -242,7 +242,7 @@ impl BatchPlan<'_> {
             .iter()
             .map(|&k| self.ds.train[k])
             .collect();
-        let batch = self.ds.batch(&windows, self.crop, Some(rng), self.future);
+        let batch = self.ds.batch(&windows, self.crop, Some(rng), self.targets);
         let noised = HostNoise::draw(rng, &batch.actions, self.shape, self.acp);
         Prepared {
             batch,
@@ -585,7 +585,7 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
         batch,
         per_epoch,
         crop,
-        future: cfg.decoder.future,
+        targets: cfg.decoder.targets(),
         shape: [batch, t, a],
         acp: &acp,
     };
@@ -724,7 +724,7 @@ fn validate(
     let mut sums = [0f64; 4];
     let mut n = 0;
     for (bi, chunk) in ds.val.chunks(batch).take(cfg.train.val_batches).enumerate() {
-        let hb = ds.batch(chunk, crop, None, cfg.decoder.future);
+        let hb = ds.batch(chunk, crop, None, cfg.decoder.targets());
         let db = to_device(&hb, shape, ds.frame_size(), cfg.decoder.image_size, &dev);
         let b = chunk.len();
         let Noised {
