@@ -543,14 +543,15 @@ mod tests {
             let e = format!("{:#}", ExperimentConfig::load(&p).unwrap_err());
             assert!(e.contains(needle), "{needle:?} not in {e}");
         }
-        // An override the trainer rejects fails when the runs are resolved.
+        // An override the trainer rejects fails when the file is read, before any run trains.
         let p = dir.join("e.toml");
         std::fs::write(&p, good.replace("decoder.design", "decoder.desing")).unwrap();
-        let (cfg, _) = ExperimentConfig::load(&p).unwrap();
-        let e = cfg
-            .run_config(&dir.join("train.toml"), &cfg.variant[0], 0, Path::new("d"))
-            .unwrap_err();
-        assert!(format!("{e:#}").contains("desing"), "{e:#}");
+        let e = format!("{:#}", ExperimentConfig::load(&p).unwrap_err());
+        assert!(e.contains("desing") && e.contains("variant a"), "{e}");
+        // So does a sampler the schedule cannot take.
+        std::fs::write(&p, good.replace("steps = 4", "steps = 500")).unwrap();
+        let e = format!("{:#}", ExperimentConfig::load(&p).unwrap_err());
+        assert!(e.contains("500 denoising steps"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
