@@ -4,6 +4,7 @@ use heapless::Vec;
 use serde::{Deserialize, Serialize};
 
 use crate::error::ConfigError;
+use crate::nn::Conv2dGeom;
 
 /// Most U-Net levels a configuration may have (the reference uses 3).
 pub const MAX_LEVELS: usize = 8;
@@ -30,6 +31,14 @@ pub struct UnetConfig {
     pub global_cond_dim: u32,
     /// FiLM predicts scale and bias (`true` in every reference config) or bias only.
     pub film_scale: bool,
+}
+
+/// Where a residual block sits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stage {
+    Down(u8),
+    Mid,
+    Up(u8),
 }
 
 impl UnetConfig {
@@ -194,8 +203,7 @@ impl UnetConfig {
     }
 
     /// Sequence length inside the blocks of `stage` (the horizon halved once per level down).
-    pub fn stage_len(&self, stage: crate::params::Stage) -> usize {
-        use crate::params::Stage;
+    pub fn stage_len(&self, stage: Stage) -> usize {
         let (t, last) = (self.horizon as usize, self.levels() - 1);
         match stage {
             Stage::Down(i) => t >> i,
@@ -203,39 +211,10 @@ impl UnetConfig {
             Stage::Up(j) => t >> (last - j as usize),
         }
     }
-
-    /// Multiply-accumulates of one U-Net evaluation (convolutions and linear layers;
-    /// ConvTranspose counted at every input position, padding taps included).
-    pub fn macs(&self) -> u64 {
-        use crate::params::{for_each_unet_layer, Layer, Stage};
-        let t = self.horizon as u64;
-        // Output positions per use of each weight, from where the layer sits.
-        let block_len = |s: Stage| self.stage_len(s) as u64;
-        let mut total = 0u64;
-        let _ = for_each_unet_layer(self, &mut |layer, w, _| {
-            let uses = match layer {
-                Layer::BlockConv { norm: true, .. } | Layer::FinalBlock { norm: true } => 0,
-                Layer::ActionNormalizer
-                | Layer::ObsNormalizer
-                | Layer::TrunkConv { .. }
-                | Layer::Keypoints
-                | Layer::ImageFc => 0,
-                Layer::StepLinear { .. } | Layer::BlockCond { .. } => 1,
-                Layer::BlockConv { stage, .. } | Layer::BlockResidual { stage, .. } => {
-                    block_len(stage)
-                }
-                Layer::Resample {
-                    stage: Stage::Down(i),
-                } => t >> (i + 1),
-                Layer::Resample { stage } => block_len(stage),
-                Layer::FinalBlock { .. } | Layer::FinalOut => t,
-            };
-            total = total.saturating_add(w.numel().saturating_mul(uses));
-            Ok::<(), ()>(())
-        });
-        total
-    }
 }
+
+/// Most training timesteps a schedule may have.
+pub const MAX_TRAIN_TIMESTEPS: usize = 1000;
 
 /// Noise schedule family. Only the one every Diffusion Policy config uses is supported.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -279,7 +258,7 @@ impl ScheduleConfig {
                 field: "num_train_timesteps",
             });
         }
-        let max = crate::schedule::MAX_TRAIN_TIMESTEPS as u64;
+        let max = MAX_TRAIN_TIMESTEPS as u64;
         if self.num_train_timesteps as u64 > max {
             return Err(ConfigError::TooLarge {
                 field: "num_train_timesteps",
@@ -377,34 +356,126 @@ pub struct EncoderConfig {
     pub image: Option<ImageEncoderConfig>,
 }
 
-/// One conv layer of the image trunk, as the trunk graph runs it.
+/// One convolution of the image trunk.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Conv2dGeom {
-    pub c_in: usize,
-    pub c_out: usize,
-    pub kernel: usize,
-    pub stride: usize,
-    pub padding: usize,
+pub enum TrunkConv {
+    /// Stage `i` of a [`Trunk::Plain`] trunk.
+    Plain { stage: u8 },
+    /// ResNet-18's 7x7 stem (followed by max pooling).
+    Stem,
+    /// `conv1` or `conv2` (`conv` 0 or 1) of block `block` of ResNet stage `stage` (`layer{stage+1}`).
+    Block { stage: u8, block: u8, conv: u8 },
+    /// The 1x1 shortcut of the first block of a ResNet stage that changes size.
+    Downsample { stage: u8 },
 }
 
-impl Conv2dGeom {
-    /// Output side for a square input of side `size` (PyTorch's formula).
-    /// Saturating: a kernel larger than the padded input gives 1 here and is rejected by
-    /// [`EncoderConfig::validate`].
-    pub fn out_size(&self, size: usize) -> usize {
-        (size + 2 * self.padding).saturating_sub(self.kernel) / self.stride.max(1) + 1
+/// Calls `f(conv, geometry, input_side)` for each trunk convolution in forward order.
+pub fn for_each_trunk_conv<E>(
+    img: &ImageEncoderConfig,
+    f: &mut impl FnMut(TrunkConv, Conv2dGeom, usize) -> Result<(), E>,
+) -> Result<(), E> {
+    let mut size = img.crop_size as usize;
+    match &img.trunk {
+        Trunk::Plain {
+            widths,
+            strides,
+            kernel_size,
+        } => {
+            let mut c_in = 3;
+            for (i, (&w, &s)) in widths.iter().zip(strides).enumerate() {
+                let g = Conv2dGeom {
+                    c_in,
+                    c_out: w as usize,
+                    kernel: *kernel_size as usize,
+                    stride: s as usize,
+                    padding: *kernel_size as usize / 2,
+                };
+                f(TrunkConv::Plain { stage: i as u8 }, g, size)?;
+                size = g.out_size(size);
+                c_in = w as usize;
+            }
+        }
+        Trunk::ResNet18 => {
+            let stem = Conv2dGeom {
+                c_in: 3,
+                c_out: 64,
+                kernel: 7,
+                stride: 2,
+                padding: 3,
+            };
+            f(TrunkConv::Stem, stem, size)?;
+            // Stem, then MaxPool2d(3, stride 2, padding 1).
+            size = resnet_pool_out(stem.out_size(size));
+            let mut c_in = 64;
+            for (si, &(w, stride)) in RESNET18_STAGES.iter().enumerate() {
+                let w = w as usize;
+                for block in 0..2u8 {
+                    let s = if block == 0 { stride as usize } else { 1 };
+                    let conv = |conv: u8, c_in, stride| {
+                        (
+                            TrunkConv::Block {
+                                stage: si as u8,
+                                block,
+                                conv,
+                            },
+                            Conv2dGeom {
+                                c_in,
+                                c_out: w,
+                                kernel: 3,
+                                stride,
+                                padding: 1,
+                            },
+                        )
+                    };
+                    let (n1, g1) = conv(0, c_in, s);
+                    f(n1, g1, size)?;
+                    let mid = g1.out_size(size);
+                    let (n2, g2) = conv(1, w, 1);
+                    f(n2, g2, mid)?;
+                    if s != 1 || c_in != w {
+                        let g = Conv2dGeom {
+                            c_in,
+                            c_out: w,
+                            kernel: 1,
+                            stride: s,
+                            padding: 0,
+                        };
+                        f(TrunkConv::Downsample { stage: si as u8 }, g, size)?;
+                    }
+                    size = mid;
+                    c_in = w;
+                }
+            }
+        }
     }
+    Ok(())
+}
+
+/// Side after ResNet's `MaxPool2d(3, stride 2, padding 1)`.
+pub fn resnet_pool_out(size: usize) -> usize {
+    (size + 2).saturating_sub(3) / 2 + 1
 }
 
 /// ResNet-18's stage widths and the strides of their first blocks.
 pub const RESNET18_STAGES: [(u32, u32); 4] = [(64, 1), (128, 2), (256, 2), (512, 2)];
 
 impl ImageEncoderConfig {
+    /// Activation elements [`crate::encoder::encode_image`] needs (trunk buffers and keypoint
+    /// maps).
+    pub fn act_scratch_len(&self) -> usize {
+        let (_, s) = self.trunk_output();
+        let bufs = match self.trunk {
+            Trunk::Plain { .. } => 2,
+            Trunk::ResNet18 => 3,
+        };
+        bufs * self.max_activation_len() + self.keypoints as usize * s * s
+    }
+
     /// Channels and side of the trunk's output.
     pub fn trunk_output(&self) -> (usize, usize) {
         let mut c = 3;
         let mut s = self.crop_size as usize;
-        crate::params::for_each_trunk_conv(self, &mut |_, g: Conv2dGeom, size_in| {
+        for_each_trunk_conv(self, &mut |_, g: Conv2dGeom, size_in| {
             c = g.c_out;
             s = g.out_size(size_in);
             Ok::<(), ()>(())
@@ -422,7 +493,7 @@ impl ImageEncoderConfig {
     fn max_activation_len_u64(&self) -> u64 {
         let crop = self.crop_size as u64;
         let mut m = 3 * crop * crop;
-        crate::params::for_each_trunk_conv(self, &mut |_, g: Conv2dGeom, size_in| {
+        for_each_trunk_conv(self, &mut |_, g: Conv2dGeom, size_in| {
             let s = g.out_size(size_in) as u64;
             m = m.max((g.c_out as u64).saturating_mul(s * s));
             Ok::<(), ()>(())
@@ -435,7 +506,7 @@ impl ImageEncoderConfig {
     /// Multiply-accumulates of one frame through trunk, keypoints and the linear layer.
     pub fn macs(&self) -> u64 {
         let mut total = 0u64;
-        crate::params::for_each_trunk_conv(self, &mut |_, g: Conv2dGeom, size_in| {
+        for_each_trunk_conv(self, &mut |_, g: Conv2dGeom, size_in| {
             let s = g.out_size(size_in) as u64;
             let per = g.c_out as u64 * g.c_in as u64 * (g.kernel * g.kernel) as u64;
             total = total.saturating_add(s * s * per);
@@ -533,7 +604,7 @@ impl ImageEncoderConfig {
         }
         let mut size = self.crop_size as usize;
         let mut ok = true;
-        crate::params::for_each_trunk_conv(self, &mut |_, g: Conv2dGeom, size_in| {
+        for_each_trunk_conv(self, &mut |_, g: Conv2dGeom, size_in| {
             if size_in + 2 * g.padding < g.kernel {
                 ok = false;
             }
@@ -593,8 +664,8 @@ impl EncoderConfig {
 
     /// f32 elements of scratch for encoding one frame.
     pub fn scratch_len(&self) -> usize {
-        self.image.as_ref().map_or(0, |img| {
-            crate::encoder::image_act_scratch_len(img) + 2 * img.keypoints as usize
-        })
+        self.image
+            .as_ref()
+            .map_or(0, |img| img.act_scratch_len() + 2 * img.keypoints as usize)
     }
 }

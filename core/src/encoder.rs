@@ -2,14 +2,14 @@
 //! ([`EncoderKernels`]) like the U-Net: per frame, the low-dim state is normalized and placed
 //! first, then the image features `ReLU(Linear(SpatialSoftmax(Conv1x1(trunk(crop)))))`.
 
+use crate::config::resnet_pool_out;
 use crate::config::{
-    Conv2dGeom, EncoderConfig, ImageEncoderConfig, Trunk, RESNET18_STAGES, TRUNK_GROUP_CHANNELS,
+    EncoderConfig, ImageEncoderConfig, Trunk, RESNET18_STAGES, TRUNK_GROUP_CHANNELS,
 };
+use crate::cursor::ParamStream;
 use crate::error::{check_len as check, check_scratch, Error};
-use crate::nn::{self, F32Slice};
+use crate::nn::{self, Conv2dGeom, F32Slice};
 use crate::normalizer::Normalizer;
-use crate::params::resnet_pool_out;
-use crate::unet::ParamStream;
 
 /// The operations the image-encoder graph needs, one implementation per number format.
 /// Parameters are consumed in the order of [`crate::params::for_each_encoder_tensor`].
@@ -83,7 +83,7 @@ pub fn centre_crop_offset(frame_size: usize, crop: usize) -> usize {
     (frame_size - crop) / 2
 }
 
-/// Runs the image encoder on one frame. `act` needs [`image_act_scratch_len`] elements,
+/// Runs the image encoder on one frame. `act` needs [`ImageEncoderConfig::act_scratch_len`] elements,
 /// `coords` `2 K`. `top`/`left` place the crop (see [`centre_crop_offset`]).
 #[allow(clippy::too_many_arguments)]
 pub fn encode_image<K: EncoderKernels>(
@@ -112,7 +112,7 @@ pub fn encode_image<K: EncoderKernels>(
             got: top.max(left),
         });
     }
-    check_scratch(act.len(), image_act_scratch_len(img))?;
+    check_scratch(act.len(), img.act_scratch_len())?;
     k.rewind();
     let m = img.max_activation_len();
     let (mut x, rest) = act.split_at_mut(m);
@@ -195,16 +195,6 @@ pub fn encode_image<K: EncoderKernels>(
         }
     };
     k.head(x, xq, ch, side, maps, coords, out)
-}
-
-/// Activation elements [`encode_image`] needs (trunk buffers and keypoint maps).
-pub fn image_act_scratch_len(img: &ImageEncoderConfig) -> usize {
-    let (_, s) = img.trunk_output();
-    let bufs = match img.trunk {
-        Trunk::Plain { .. } => 2,
-        Trunk::ResNet18 => 3,
-    };
-    bufs * img.max_activation_len() + img.keypoints as usize * s * s
 }
 
 /// What the f32 encoder kernels computed at one quantization site, with the layer's
@@ -504,7 +494,7 @@ impl<'a> Encoder<'a> {
             return Ok(());
         };
         check_scratch(scratch.len(), self.scratch_len())?;
-        let (act, coords) = scratch.split_at_mut(image_act_scratch_len(img));
+        let (act, coords) = scratch.split_at_mut(img.act_scratch_len());
         let coords = &mut coords[..2 * img.keypoints as usize];
         let mut k = F32EncoderKernels::new(img, self.image_params);
         encode_image(img, &mut k, frame, top, left, image, act, coords)?;

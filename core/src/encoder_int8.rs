@@ -18,18 +18,19 @@
 //! - the head: `q` of the keypoint maps, i8 weight `(K, C)`, i32 bias, i32 multiplier, i32
 //!   shift per keypoint, f32 exp table `[256]`, f32 fc weight `(F, 2 K)`, f32 fc bias.
 
-use crate::config::{Conv2dGeom, EncoderConfig, ImageEncoderConfig, Trunk, TRUNK_GROUP_CHANNELS};
-use crate::encoder::{encode_image, image_act_scratch_len, EncoderKernels};
+use crate::config::for_each_trunk_conv;
+use crate::config::{EncoderConfig, ImageEncoderConfig, Trunk, TRUNK_GROUP_CHANNELS};
+use crate::cursor::{Blob, Q_LEN, TABLE_LEN};
+use crate::encoder::{encode_image, EncoderKernels};
 use crate::error::{check_consumed, check_len as check, check_scratch, Error};
+use crate::nn::Conv2dGeom;
 use crate::nn::{
     self, conv2d_s8, conv2d_s8_scratch_len, group_norm_acc, max_pool_3s2, requantize_channels,
     spatial_softmax_s8, F32Slice, NormAct,
 };
 use crate::normalizer::Normalizer;
-use crate::params::for_each_trunk_conv;
 use crate::profile::{Op, Profiler};
 use crate::quant::{CodeMap, QParams};
-use crate::unet_int8::{Blob, Q_LEN, TABLE_LEN};
 
 /// Bytes of the int8 image-encoder blob for `img` (the layout in the module docs).
 pub fn encoder_int8_blob_len(img: &ImageEncoderConfig) -> usize {
@@ -307,7 +308,7 @@ impl<'a> Int8Encoder<'a> {
             Some(img) => {
                 let k = img.keypoints as usize;
                 Int8EncoderScratchLen {
-                    act: image_act_scratch_len(img),
+                    act: img.act_scratch_len(),
                     acc: accumulators_len(img) + columns_len(img),
                     coords: 2 * k,
                 }

@@ -100,7 +100,7 @@ pub enum Error {
     NoEncoder,
     /// The U-Net was asked for in the other number format than the file stores.
     WeightFormat {
-        stored: crate::model_file::WeightFormat,
+        stored: crate::quant::WeightFormat,
     },
     /// The parameter stream ran out or did not match the layer asking for it.
     Params {

@@ -65,6 +65,7 @@ extern crate std;
 
 pub mod config;
 pub mod crc;
+mod cursor;
 pub mod encoder;
 pub mod encoder_int8;
 pub mod error;

@@ -33,10 +33,12 @@ use crate::error::{Error, ModelFileError};
 use crate::nn::F32Slice;
 use crate::normalizer::Normalizer;
 use crate::observation::LowDimLayout;
+// The header names its weights' format; the type lives with the number formats, below `error`.
 use crate::params::{
     for_each_encoder_tensor, for_each_policy_tensor, for_each_unet_tensor, Layer, Param, Shape,
     TensorName,
 };
+pub use crate::quant::WeightFormat;
 use crate::schedule::Schedule;
 use crate::unet::Unet;
 
@@ -72,15 +74,6 @@ pub struct Header {
     pub encoder_weights: WeightFormat,
     /// What the encoder's low-dim values are, for the controller that assembles them.
     pub low_dim_layout: LowDimLayout,
-}
-
-/// Number format of the U-Net's stored weights.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub enum WeightFormat {
-    #[default]
-    F32,
-    /// The int8 parameter blob of [`crate::unet_int8`].
-    Int8,
 }
 
 /// The version 3 and 4 header: no low-dim layout.

@@ -6,9 +6,7 @@
 
 use core::fmt;
 
-use crate::config::{
-    Conv2dGeom, EncoderConfig, ImageEncoderConfig, Trunk, UnetConfig, RESNET18_STAGES,
-};
+use crate::config::{for_each_trunk_conv, EncoderConfig, Stage, Trunk, TrunkConv, UnetConfig};
 
 /// A tensor shape of rank 1 to 4.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -73,32 +71,11 @@ pub enum Naming {
     LeRobot,
 }
 
-/// Where a residual block sits.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Stage {
-    Down(u8),
-    Mid,
-    Up(u8),
-}
-
 /// Weight or bias (for GroupNorm: gamma or beta; for a normalizer: scale or offset).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Param {
     Weight,
     Bias,
-}
-
-/// One convolution of the image trunk.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum TrunkConv {
-    /// Stage `i` of a [`Trunk::Plain`] trunk.
-    Plain { stage: u8 },
-    /// ResNet-18's 7x7 stem (followed by max pooling).
-    Stem,
-    /// `conv1` or `conv2` (`conv` 0 or 1) of block `block` of ResNet stage `stage` (`layer{stage+1}`).
-    Block { stage: u8, block: u8, conv: u8 },
-    /// The 1x1 shortcut of the first block of a ResNet stage that changes size.
-    Downsample { stage: u8 },
 }
 
 /// One layer that owns parameters.
@@ -256,93 +233,6 @@ pub fn for_each_tensor<E>(
     f: &mut impl FnMut(TensorName, Shape) -> Result<(), E>,
 ) -> Result<(), E> {
     for_each_model_tensor(cfg, None, f)
-}
-
-/// Calls `f(conv, geometry, input_side)` for each trunk convolution in forward order.
-pub fn for_each_trunk_conv<E>(
-    img: &ImageEncoderConfig,
-    f: &mut impl FnMut(TrunkConv, Conv2dGeom, usize) -> Result<(), E>,
-) -> Result<(), E> {
-    let mut size = img.crop_size as usize;
-    match &img.trunk {
-        Trunk::Plain {
-            widths,
-            strides,
-            kernel_size,
-        } => {
-            let mut c_in = 3;
-            for (i, (&w, &s)) in widths.iter().zip(strides).enumerate() {
-                let g = Conv2dGeom {
-                    c_in,
-                    c_out: w as usize,
-                    kernel: *kernel_size as usize,
-                    stride: s as usize,
-                    padding: *kernel_size as usize / 2,
-                };
-                f(TrunkConv::Plain { stage: i as u8 }, g, size)?;
-                size = g.out_size(size);
-                c_in = w as usize;
-            }
-        }
-        Trunk::ResNet18 => {
-            let stem = Conv2dGeom {
-                c_in: 3,
-                c_out: 64,
-                kernel: 7,
-                stride: 2,
-                padding: 3,
-            };
-            f(TrunkConv::Stem, stem, size)?;
-            // Stem, then MaxPool2d(3, stride 2, padding 1).
-            size = resnet_pool_out(stem.out_size(size));
-            let mut c_in = 64;
-            for (si, &(w, stride)) in RESNET18_STAGES.iter().enumerate() {
-                let w = w as usize;
-                for block in 0..2u8 {
-                    let s = if block == 0 { stride as usize } else { 1 };
-                    let conv = |conv: u8, c_in, stride| {
-                        (
-                            TrunkConv::Block {
-                                stage: si as u8,
-                                block,
-                                conv,
-                            },
-                            Conv2dGeom {
-                                c_in,
-                                c_out: w,
-                                kernel: 3,
-                                stride,
-                                padding: 1,
-                            },
-                        )
-                    };
-                    let (n1, g1) = conv(0, c_in, s);
-                    f(n1, g1, size)?;
-                    let mid = g1.out_size(size);
-                    let (n2, g2) = conv(1, w, 1);
-                    f(n2, g2, mid)?;
-                    if s != 1 || c_in != w {
-                        let g = Conv2dGeom {
-                            c_in,
-                            c_out: w,
-                            kernel: 1,
-                            stride: s,
-                            padding: 0,
-                        };
-                        f(TrunkConv::Downsample { stage: si as u8 }, g, size)?;
-                    }
-                    size = mid;
-                    c_in = w;
-                }
-            }
-        }
-    }
-    Ok(())
-}
-
-/// Side after ResNet's `MaxPool2d(3, stride 2, padding 1)`.
-pub fn resnet_pool_out(size: usize) -> usize {
-    (size + 2).saturating_sub(3) / 2 + 1
 }
 
 /// Calls `f` for every tensor of the observation encoder in forward order: the low-dim
@@ -580,4 +470,37 @@ pub fn unet_param_count(cfg: &UnetConfig) -> u64 {
         Ok::<(), ()>(())
     });
     n
+}
+
+impl UnetConfig {
+    /// Multiply-accumulates of one U-Net evaluation (convolutions and linear layers;
+    /// ConvTranspose counted at every input position, padding taps included).
+    pub fn macs(&self) -> u64 {
+        let t = self.horizon as u64;
+        // Output positions per use of each weight, from where the layer sits.
+        let block_len = |s: Stage| self.stage_len(s) as u64;
+        let mut total = 0u64;
+        let _ = for_each_unet_layer(self, &mut |layer, w, _| {
+            let uses = match layer {
+                Layer::BlockConv { norm: true, .. } | Layer::FinalBlock { norm: true } => 0,
+                Layer::ActionNormalizer
+                | Layer::ObsNormalizer
+                | Layer::TrunkConv { .. }
+                | Layer::Keypoints
+                | Layer::ImageFc => 0,
+                Layer::StepLinear { .. } | Layer::BlockCond { .. } => 1,
+                Layer::BlockConv { stage, .. } | Layer::BlockResidual { stage, .. } => {
+                    block_len(stage)
+                }
+                Layer::Resample {
+                    stage: Stage::Down(i),
+                } => t >> (i + 1),
+                Layer::Resample { stage } => block_len(stage),
+                Layer::FinalBlock { .. } | Layer::FinalOut => t,
+            };
+            total = total.saturating_add(w.numel().saturating_mul(uses));
+            Ok::<(), ()>(())
+        });
+        total
+    }
 }

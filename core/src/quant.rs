@@ -3,6 +3,15 @@
 //! per-tensor int8 activations, int32 accumulators and biases, and requantization by a Q31
 //! fixed-point multiplier with a power-of-two shift ("double rounding").
 
+/// Number format of a model's stored U-Net (and encoder) weights.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum WeightFormat {
+    #[default]
+    F32,
+    /// The int8 parameter blob of [`crate::unet_int8`].
+    Int8,
+}
+
 /// Quantization of one activation tensor: `real = (q - zero_point) * scale`.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct QParams {

@@ -1,11 +1,8 @@
 //! Noise schedules and the DDPM / DDIM update rules, with diffusers semantics (docs/model.md §4).
 //! All arithmetic is f32, as in the reference.
 
-use crate::config::{BetaSchedule, ScheduleConfig};
+use crate::config::{BetaSchedule, ScheduleConfig, MAX_TRAIN_TIMESTEPS};
 use crate::error::{ConfigError, Error, StepsError};
-
-/// Most training timesteps a schedule may have.
-pub const MAX_TRAIN_TIMESTEPS: usize = 1000;
 
 /// Which sampler to run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -3,6 +3,7 @@
 //! ([`crate::unet_int8`]) runs the same [`forward`].
 
 use crate::config::UnetConfig;
+use crate::cursor::ParamStream;
 use crate::error::{check_len, check_scratch, Error};
 use crate::nn::{self, Conv1dSpec, F32Slice};
 
@@ -243,36 +244,6 @@ pub fn forward<K: UnetKernels>(
     xq = k.conv_block(x, xq, ch, len, y, ch, kernel, groups)?;
     core::mem::swap(&mut x, &mut y);
     k.output(x, xq, ch, len, a, eps)
-}
-
-/// A cursor over f32 parameters stored in forward order.
-#[derive(Clone, Copy, Debug)]
-pub struct ParamStream<'a> {
-    data: F32Slice<'a>,
-    pos: usize,
-}
-
-impl<'a> ParamStream<'a> {
-    pub fn new(data: F32Slice<'a>) -> Self {
-        ParamStream { data, pos: 0 }
-    }
-    /// The next `n` values.
-    pub fn take(&mut self, n: usize) -> Result<F32Slice<'a>, Error> {
-        let left = self.data.len() - self.pos;
-        if n > left {
-            return Err(Error::Params {
-                expected: n,
-                got: left,
-            });
-        }
-        let s = self.data.slice(self.pos, n);
-        self.pos += n;
-        Ok(s)
-    }
-    /// Values not yet consumed.
-    pub fn remaining(&self) -> usize {
-        self.data.len() - self.pos
-    }
 }
 
 /// What the f32 kernel set computed at one quantization site, with the layer's parameters and

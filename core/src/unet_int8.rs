@@ -33,66 +33,19 @@
 //! - concat: `q` of the output;
 //! - output conv: i8 weight, i32 bias, f32 scale.
 
+use crate::config::Stage;
 use crate::config::UnetConfig;
+use crate::cursor::{Blob, Q_LEN, TABLE_LEN};
 use crate::error::{check_scratch, Error};
 use crate::nn::{
     self, apply_table, conv1d_s8, conv1d_s8_scratch_len, conv_transpose1d_s8,
     conv_transpose1d_s8_scratch_len, dequantize_channels, group_norm_acc, linear_s8,
-    linear_s8_scratch_len, requantize_channels, Conv1dSpec, F32Slice, I32Slice, I8Slice, NormAct,
+    linear_s8_scratch_len, requantize_channels, Conv1dSpec, I32Slice, I8Slice, NormAct,
 };
-use crate::params::{for_each_unet_layer, Layer, Stage};
+use crate::params::{for_each_unet_layer, Layer};
 use crate::profile::{Op, Profiler};
 use crate::quant::{CodeMap, QParams};
 use crate::unet::{forward, resample_spec, UnetKernels};
-
-/// Bytes of one stored `QParams`.
-pub const Q_LEN: usize = 8;
-/// Entries of a Mish table.
-pub const TABLE_LEN: usize = 256;
-
-/// A cursor over an int8 parameter blob.
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct Blob<'a> {
-    bytes: &'a [u8],
-    pub(crate) pos: usize,
-}
-
-impl<'a> Blob<'a> {
-    pub(crate) fn new(bytes: &'a [u8]) -> Self {
-        Blob { bytes, pos: 0 }
-    }
-    pub(crate) fn remaining(&self) -> usize {
-        self.bytes.len() - self.pos
-    }
-    fn bytes(&mut self, n: usize) -> Result<&'a [u8], Error> {
-        let left = self.bytes.len() - self.pos;
-        if n > left {
-            return Err(Error::Params {
-                expected: n,
-                got: left,
-            });
-        }
-        let b = &self.bytes[self.pos..self.pos + n];
-        self.pos += n;
-        Ok(b)
-    }
-    pub(crate) fn i8s(&mut self, n: usize) -> Result<I8Slice<'a>, Error> {
-        Ok(I8Slice::new(self.bytes(n)?))
-    }
-    pub(crate) fn i32s(&mut self, n: usize) -> Result<I32Slice<'a>, Error> {
-        Ok(I32Slice::new(self.bytes(4 * n)?).expect("a multiple of 4"))
-    }
-    pub(crate) fn f32s(&mut self, n: usize) -> Result<F32Slice<'a>, Error> {
-        Ok(F32Slice::new(self.bytes(4 * n)?).expect("a multiple of 4"))
-    }
-    pub(crate) fn q(&mut self) -> Result<QParams, Error> {
-        let b = self.bytes(Q_LEN)?;
-        Ok(QParams {
-            scale: f32::from_le_bytes([b[0], b[1], b[2], b[3]]),
-            zero_point: i32::from_le_bytes([b[4], b[5], b[6], b[7]]),
-        })
-    }
-}
 
 /// Bytes of the int8 parameter blob for `cfg` (the layout in the module docs).
 pub fn int8_blob_len(cfg: &UnetConfig) -> usize {
@@ -185,10 +138,7 @@ impl<'a, 's> Int8Kernels<'a, 's> {
     /// The kernels over `blob`, reporting each operation to `prof`.
     pub fn new(blob: &'a [u8], scratch: Int8Scratch<'s>, prof: &'s mut dyn Profiler) -> Self {
         Int8Kernels {
-            blob: Blob {
-                bytes: blob,
-                pos: 0,
-            },
+            blob: Blob::new(blob),
             s: scratch,
             prof,
             cond_q: None,
@@ -196,7 +146,7 @@ impl<'a, 's> Int8Kernels<'a, 's> {
     }
     /// Blob bytes the last forward pass left unread (0 after a complete pass).
     pub fn remaining(&self) -> usize {
-        self.blob.bytes.len() - self.blob.pos
+        self.blob.remaining()
     }
 }
 

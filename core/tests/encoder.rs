@@ -4,12 +4,12 @@
 mod common;
 
 use crossway_core::config::{
-    Conv2dGeom, EncoderConfig, ImageEncoderConfig, PolicyConfig, ScheduleConfig, Trunk,
+    EncoderConfig, ImageEncoderConfig, PolicyConfig, ScheduleConfig, Trunk,
 };
 use crossway_core::crc::Crc32;
 use crossway_core::error::{ConfigError, ModelFileError};
 use crossway_core::model_file::{self, Configs, DType, Model, TensorData, TensorEntry, WriteError};
-use crossway_core::nn::{self, F32Slice};
+use crossway_core::nn::{self, Conv2dGeom, F32Slice};
 use crossway_core::observation::{BlockKeypoints, LowDimLayout};
 use crossway_core::params::for_each_model_tensor;
 use serde::Serialize;

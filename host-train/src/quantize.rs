@@ -602,9 +602,7 @@ fn write_quantized(
 // The image encoder.
 
 use crossway_core::config::ImageEncoderConfig;
-use crossway_core::encoder::{
-    encode_image, image_act_scratch_len, EncoderObserver, EncoderSite, F32EncoderKernels,
-};
+use crossway_core::encoder::{encode_image, EncoderObserver, EncoderSite, F32EncoderKernels};
 
 impl EncoderObserver for Calibration {
     type Q = u32;
@@ -635,7 +633,7 @@ pub fn calibrate_encoder(
     frames: &[&[u8]],
 ) -> Result<Calibration> {
     let mut cal = Calibration::default();
-    let mut act = vec![0.0; image_act_scratch_len(img)];
+    let mut act = vec![0.0; img.act_scratch_len()];
     let mut coords = vec![0.0; 2 * img.keypoints as usize];
     let mut out = vec![0.0; img.feature_dim as usize];
     let c =
@@ -751,7 +749,7 @@ pub fn encoder_blob(
             out: Vec::new(),
         },
     );
-    let mut act = vec![0.0; image_act_scratch_len(img)];
+    let mut act = vec![0.0; img.act_scratch_len()];
     let mut coords = vec![0.0; 2 * img.keypoints as usize];
     let mut out = vec![0.0; img.feature_dim as usize];
     let c =

@@ -6,8 +6,9 @@ use std::path::{Path, PathBuf};
 
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor};
+use crossway_core::config::Stage;
 use crossway_core::model_file::Model;
-use crossway_core::params::{Layer, Stage};
+use crossway_core::params::Layer;
 use crossway_train::data::{Dataset, ReplayWriter};
 use crossway_train::model::{Crossway, ModelShape};
 use crossway_train::rng::SplitRng;

@@ -1,5 +1,23 @@
 use super::F32Slice;
-use crate::config::Conv2dGeom;
+
+/// One conv layer of the image trunk, as the trunk graph runs it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv2dGeom {
+    pub c_in: usize,
+    pub c_out: usize,
+    pub kernel: usize,
+    pub stride: usize,
+    pub padding: usize,
+}
+
+impl Conv2dGeom {
+    /// Output side for a square input of side `size` (PyTorch's formula).
+    /// Saturating: a kernel larger than the padded input gives 1 here and is rejected by
+    /// `EncoderConfig::validate`.
+    pub fn out_size(&self, size: usize) -> usize {
+        (size + 2 * self.padding).saturating_sub(self.kernel) / self.stride.max(1) + 1
+    }
+}
 
 /// Output positions `o` of a strided, padded axis whose input `o * stride + k - padding` lies
 /// in `0..len_in`, for kernel tap `k`.

@@ -12,7 +12,7 @@ mod norm;
 
 pub use activation::{mish, mish_in_place};
 pub use conv::{conv1d, conv_transpose1d, Conv1dSpec};
-pub use conv2d::{conv2d, max_pool_3s2, spatial_softmax};
+pub use conv2d::{conv2d, max_pool_3s2, spatial_softmax, Conv2dGeom};
 pub use int8::{
     apply_table, column_words, conv1d_s8, conv1d_s8_scratch_len, conv1d_weights_tap_major,
     conv2d_s8, conv2d_s8_scratch_len, conv2d_weights_tap_major, conv_transpose1d_s8,

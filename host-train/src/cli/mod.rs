@@ -287,7 +287,7 @@ fn in_range<const LO: usize, const HI: usize>(s: &str) -> Result<usize, String> 
 /// Denoising steps: at least 1 and at most the largest schedule a model can have; the model's
 /// own number of training timesteps is checked when it is read.
 fn denoising_steps(s: &str) -> Result<u32, String> {
-    let max = crossway_core::schedule::MAX_TRAIN_TIMESTEPS;
+    let max = crossway_core::config::MAX_TRAIN_TIMESTEPS;
     in_range::<1, { usize::MAX }>(s).and_then(|v| {
         if v <= max {
             Ok(v as u32)

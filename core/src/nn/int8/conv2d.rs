@@ -10,7 +10,7 @@
 
 use super::mat_mult::{pack_gather, pack_group, quad_words, rows_times_columns, Packer};
 use super::{I32Slice, I8Slice};
-use crate::config::Conv2dGeom;
+use crate::nn::Conv2dGeom;
 
 /// Reorders conv2d weights from PyTorch's `(c_out, c_in, k, k)` (`src`) into the tap-major
 /// `(c_out, k, k, c_in)` the int8 kernel reads (`dst`, the same length): the one definition of

@@ -2,7 +2,7 @@
 //! taps of its operation in the plainest order, so the fast kernels must give exactly their
 //! int32 accumulators.
 
-use crate::config::Conv2dGeom;
+use crate::nn::Conv2dGeom;
 
 /// The tests' pseudo-random numbers (a 32-bit LCG, top 24 bits).
 pub(crate) fn lcg(seed: &mut u32) -> u32 {
