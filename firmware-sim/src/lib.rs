@@ -950,7 +950,8 @@ impl Report {
         let f = &self.firmware.facts;
         f.encoder_macs + u64::from(self.firmware.options.steps) * f.unet_macs
     }
-    fn est_ms(&self, instructions: f64) -> f64 {
+    /// Milliseconds `instructions` take at the report's clock and cycles per instruction.
+    pub fn est_ms(&self, instructions: f64) -> f64 {
         instructions * self.cpi / (self.clock_mhz * 1e3)
     }
 

@@ -404,6 +404,9 @@ fn quickstart_runs_every_stage_and_resumes() {
         "Cortex-M7, QEMU mps2-an500",
         "Cortex-M4, QEMU mps2-an386",
         "| firmware vs the host's int8 policy | | bit-identical |",
+        "| flash, stm32h743: model + firmware code | | ",
+        "| RAM: statics (scratch included) + stack high-water | | ",
+        "## Firmware (int8, QEMU)",
         "| DDIM-16 | 1 |",
     ] {
         assert!(report.contains(needle), "{needle:?} not in\n{report}");

@@ -331,7 +331,7 @@ fn run(cli: Cli) -> Result<()> {
             o.calib = calib;
             o.error_windows = 2 * calib;
             o.firmware = !no_firmware;
-            let report = crate::pipeline::quickstart::run(&o)?;
+            let report = crate::pipeline::quickstart(&o)?;
             emit(&format!("report: {}\n", report.display()))
         }
         Command::Experiment { config, out } => {

@@ -13,9 +13,11 @@ use crossway_core::sampler::SamplerConfig;
 use crossway_core::schedule::SchedulerKind;
 use serde::{Deserialize, Serialize};
 
-use super::quickstart::{demos_stage, export_stage, train_stage, DemoStats, TrainStats};
-use super::report::{minutes, score_vs_steps, StepPoint};
-use super::{eval_model, sampler_name, EvalResult, Record, Stages};
+use super::format::{host_description, minutes, score_vs_steps, StepPoint};
+use super::stages::{
+    demos_stage, eval_model, export_stage, sampler_name, train_stage, DemoStats, EvalResult,
+    Record, Stages, TrainStats,
+};
 use crate::model_io::write_atomic;
 
 /// `experiment.toml`.
@@ -345,7 +347,7 @@ pub fn run(config: &Path, out: &Path) -> Result<Results> {
         + sweep.iter().map(|s| s.wall_s).sum::<f64>();
     let results = Results {
         config: cfg,
-        host: super::report::host_description(),
+        host: host_description(),
         demos,
         runs,
         best,

@@ -3,16 +3,16 @@
 //! closed-loop evaluation of both, score against denoising steps, the int8 firmware under QEMU
 //! on a Cortex-M7 and a Cortex-M4, and `report.md`.
 
-use std::path::{Path, PathBuf};
-use std::time::Duration;
+use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use crossway_core::sampler::SamplerConfig;
-use crossway_core::schedule::SchedulerKind;
 use serde::{Deserialize, Serialize};
 
-use super::{eval_model, train_or_resume, EvalResult, Record, Stages};
-use crate::model_io::{parse_model, read_model, write_atomic};
+use super::stages::{
+    action_error_stage, ddim, demos_stage, eval_model, export_stage, firmware_stage, train_stage,
+    DemoStats, EvalResult, ExportStats, FirmwareFigures, Record, Stages, TrainStats, EVAL_STEPS,
+};
+use crate::model_io::write_atomic;
 use crate::quantize::ActionError;
 
 /// The quick settings (the defaults are what `crossway quickstart` runs).
@@ -90,197 +90,6 @@ impl Paths {
     }
 }
 
-/// What the demonstration stage recorded.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct DemoStats {
-    pub episodes: usize,
-    pub kept: usize,
-    pub steps: usize,
-    pub expert_score: f64,
-    pub expert_successes: usize,
-}
-
-/// What the training stage recorded.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct TrainStats {
-    pub steps: usize,
-    /// Training time over every invocation (0 for runs trained before this was recorded).
-    pub train_wall_s: f64,
-    pub first_loss: f32,
-    pub last_loss: f32,
-    pub last_diffusion: f32,
-    pub last_recon_image: Option<f32>,
-    /// The last validation losses.
-    pub val_diffusion: Option<f32>,
-    pub val_recon_image: Option<f32>,
-}
-
-/// What an export stage recorded.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct ExportStats {
-    pub path: PathBuf,
-    pub bytes: usize,
-}
-
-/// The QEMU figures of one machine (`crossway_firmware_sim::Report::to_json`).
-pub type FirmwareStats = serde_json::Value;
-
-fn ddim(steps: u32) -> SamplerConfig {
-    SamplerConfig {
-        kind: SchedulerKind::Ddim,
-        steps,
-    }
-}
-
-/// The sampler of the main evaluations (diffusion_policy's Push-T evaluation uses DDIM-10 on
-/// edge devices' budget; the reference trains with 100 DDPM steps).
-pub const EVAL_STEPS: u32 = 10;
-
-/// Records expert demonstrations into `out` (a dataset left there by an interrupted stage
-/// is rebuilt: demonstrations are deterministic in their seeds).
-pub fn demos_stage(out: &Path, episodes: usize, seed: u32) -> Result<DemoStats> {
-    if out.exists() {
-        eprintln!(
-            "    {} exists without a stage record; recording it again",
-            out.display()
-        );
-        std::fs::remove_dir_all(out).with_context(|| format!("removing {}", out.display()))?;
-    }
-    let bar = super::progress_bar(episodes, "expert episodes");
-    let s = crate::envs::demos::gen_demos(out, episodes, seed, false, Some(&bar))?;
-    bar.finish_and_clear();
-    eprintln!(
-        "    expert score {:.3}, {} of {} successful episodes kept ({} steps)",
-        s.score, s.kept, s.episodes, s.steps
-    );
-    Ok(DemoStats {
-        episodes: s.episodes,
-        kept: s.kept,
-        steps: s.steps,
-        expert_score: s.score,
-        expert_successes: s.successes,
-    })
-}
-
-/// Trains (or resumes) `cfg` into `run`; the figures come from the whole `metrics.jsonl`,
-/// so a run finished earlier reports the same.
-pub fn train_stage(cfg: &crate::train::Config, run: &Path) -> Result<TrainStats> {
-    let s = train_or_resume(cfg, run)?;
-    let ms = crate::train::read_metrics(&crate::train::RunDir(run.to_path_buf()).metrics())?;
-    let train: Vec<_> = ms.iter().filter(|m| m.kind == "train").collect();
-    let val = ms.iter().rev().find(|m| m.kind == "val");
-    let (first, last) = (train.first().copied(), train.last().copied());
-    Ok(TrainStats {
-        steps: s.steps,
-        train_wall_s: s.wall_s,
-        first_loss: first.map_or(f32::NAN, |m| m.loss),
-        last_loss: last.map_or(f32::NAN, |m| m.loss),
-        last_diffusion: last.map_or(f32::NAN, |m| m.diffusion),
-        last_recon_image: last.and_then(|m| m.recon_image),
-        val_diffusion: val.map(|m| m.diffusion),
-        val_recon_image: val.and_then(|m| m.recon_image),
-    })
-}
-
-/// Exports `run` (f32, or int8 calibrated on `calib` windows) to `out`.
-pub fn export_stage(run: &Path, out: &Path, int8_calib: Option<usize>) -> Result<ExportStats> {
-    let bytes = match int8_calib {
-        None => crate::export::export_run(run)?,
-        Some(n) => crate::export::export_run_int8(run, n)?,
-    };
-    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
-    write_atomic(out, &bytes)?;
-    Ok(ExportStats {
-        path: out.to_path_buf(),
-        bytes: bytes.len(),
-    })
-}
-
-/// The int8 model's action error against its f32 model on `n` observations of the dataset
-/// (same noise), DDIM-`EVAL_STEPS`.
-pub fn action_error_stage(
-    f32_path: &Path,
-    int8_path: &Path,
-    dataset: &crate::data::DataConfig,
-    n: usize,
-) -> Result<ActionError> {
-    let (fb, qb) = (read_model(f32_path)?, read_model(int8_path)?);
-    let (f, q) = (parse_model(f32_path, &fb)?, parse_model(int8_path, &qb)?);
-    let policy = crossway_core::policy::Policy::new(&f)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", f32_path.display()))?;
-    let keys: Vec<String> = dataset.low_dim.iter().map(|k| k.key.clone()).collect();
-    let buf = crate::data::ReplayBuffer::load(
-        &dataset.path,
-        &dataset.action_key,
-        &keys,
-        dataset.image_key.as_deref(),
-    )?;
-    let windows = crate::quantize::dataset_windows(&policy, &buf, &dataset.low_dim, n)?;
-    let e = crate::quantize::action_error(&f, &q, &windows, ddim(EVAL_STEPS), 0)?;
-    eprintln!(
-        "    int8 vs f32 on {} observations: mean |diff| {:.4}, max {:.4} (normalized units)",
-        e.windows, e.mean_abs, e.max_abs
-    );
-    Ok(e)
-}
-
-/// Whether the firmware can be built and run here (installing the Rust target if needed);
-/// `Err` says what is missing.
-pub fn firmware_prerequisites() -> Result<()> {
-    crossway_firmware_sim::ensure_target()?;
-    let qemu = std::process::Command::new("qemu-system-arm")
-        .arg("--version")
-        .output();
-    anyhow::ensure!(
-        qemu.map(|o| o.status.success()).unwrap_or(false),
-        "qemu-system-arm not found: install it (Debian/Ubuntu: apt-get install -y qemu-system-arm)"
-    );
-    Ok(())
-}
-
-/// Builds the firmware around `int8_path` (default part, STM32H743) and runs it on `machine`.
-pub fn firmware_stage(
-    int8_path: &Path,
-    f32_path: &Path,
-    machine: crossway_firmware_sim::Machine,
-) -> Result<FirmwareStats> {
-    firmware_prerequisites()?;
-    let mut opts = crossway_firmware_sim::BuildOptions::new(int8_path);
-    opts.inputs = 1;
-    opts.steps = EVAL_STEPS;
-    opts.f32_reference = Some(f32_path.to_path_buf());
-    eprintln!("    building the firmware ({})", opts.part.name);
-    let fw = crossway_firmware_sim::build(&opts)?;
-    eprintln!(
-        "    running it on QEMU {} ({})",
-        machine.name(),
-        machine.cpu()
-    );
-    let report = crossway_firmware_sim::run(&fw, machine, Duration::from_secs(1800), None, 1.0)?;
-    anyhow::ensure!(
-        report.parity_ok(),
-        "the firmware's actions differ from the host's int8 policy (max |diff| {})",
-        report.max_abs_diff
-    );
-    eprintln!(
-        "    {:.3} G instructions per action chunk (DDIM-{EVAL_STEPS}), bit-identical to the host",
-        report.chunk_instructions() / 1e9
-    );
-    let mut json = report.to_json();
-    // Whether the f32 model would fit the same part (the edge preset's does not).
-    let fb = read_model(f32_path)?;
-    let f = parse_model(f32_path, &fb)?;
-    let facts = crossway_firmware_sim::model_facts(&f)?;
-    json["f32_fit"] = match crossway_firmware_sim::check_fits(&facts, 0, &opts.part) {
-        Ok(()) => serde_json::Value::String("fits".into()),
-        Err(e) => serde_json::Value::String(format!("{e:#}")),
-    };
-    json["f32_model_bytes"] = facts.file_len.into();
-    Ok(json)
-}
-
 /// Everything the report shows.
 #[derive(Clone, Debug, Default)]
 pub struct QuickstartResults {
@@ -292,14 +101,19 @@ pub struct QuickstartResults {
     pub eval_int8: Option<Record<EvalResult>>,
     pub action_error: Option<Record<ActionError>>,
     pub sweep: Vec<Record<EvalResult>>,
-    pub firmware: Vec<Record<FirmwareStats>>,
+    pub firmware: Vec<Record<FirmwareFigures>>,
     /// Why the firmware stages did not run, when they did not.
     pub firmware_missing: Option<String>,
 }
 
-/// Runs every stage not yet recorded in `o.out`, then writes `report.md`. Returns an error
-/// after writing the report if the firmware stages could not run.
-pub fn run(o: &QuickstartOptions) -> Result<PathBuf> {
+/// Stages of a quickstart with options `o`, the report included.
+pub fn stage_count(o: &QuickstartOptions) -> usize {
+    8 + o.sweep_steps.len() + if o.firmware { 2 } else { 0 }
+}
+
+/// Runs every stage not yet recorded in `o.out` and returns what they found (the report is
+/// [`super::report::quickstart_report`]; [`super::quickstart`] runs both).
+pub fn run(o: &QuickstartOptions) -> Result<QuickstartResults> {
     let p = Paths {
         root: o.out.clone(),
     };
@@ -327,8 +141,7 @@ pub fn run(o: &QuickstartOptions) -> Result<PathBuf> {
         Err(_) => write_atomic(&options_path, serde_json::to_string_pretty(o)?.as_bytes())?,
     }
     let cfg = o.train_config()?;
-    let n_stages = 8 + o.sweep_steps.len() + if o.firmware { 2 } else { 0 };
-    let mut st = Stages::new(&p.root, n_stages)?;
+    let mut st = Stages::new(&p.root, stage_count(o))?;
     let mut r = QuickstartResults {
         demos: Some(st.run(
             "demos",
@@ -414,13 +227,5 @@ pub fn run(o: &QuickstartOptions) -> Result<PathBuf> {
             }
         }
     }
-    let report = super::report::quickstart_report(o, &r)?;
-    eprintln!("[{n_stages}/{n_stages}] wrote {}", report.display());
-    if let Some(why) = &r.firmware_missing {
-        anyhow::bail!(
-            "the report is written, without the firmware stages: {why}\nrerun the same \
-             command once that is fixed; finished stages are kept"
-        );
-    }
-    Ok(report)
+    Ok(r)
 }

@@ -1,146 +1,14 @@
-//! The reports of `quickstart` and `experiment`: markdown tables and the score-vs-steps plot.
+//! The quickstart's `report.md`, one function per section.
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use plotters::prelude::*;
 
+use super::format::{host_description, kb, mb, minutes, score_vs_steps, StepPoint};
 use super::quickstart::{QuickstartOptions, QuickstartResults};
-use super::EvalResult;
+use super::stages::{EvalResult, FirmwareFigures, Record};
 use crate::model_io::write_atomic;
-use crate::train::figures::font_available;
-
-/// One point of a score-vs-steps curve.
-#[derive(Clone, Debug)]
-pub struct StepPoint {
-    pub steps: u32,
-    pub ddpm: bool,
-    pub score: f64,
-    pub ci95: f64,
-}
-
-impl StepPoint {
-    pub fn of(e: &EvalResult) -> Self {
-        StepPoint {
-            steps: e.steps,
-            ddpm: e.scheduler == "ddpm",
-            score: e.summary.score,
-            ci95: e.summary.score_ci95,
-        }
-    }
-}
-
-/// Plots score (with 95% intervals) against denoising steps, log-scaled; DDIM points are
-/// joined, DDPM points drawn apart as squares.
-pub fn score_vs_steps(series: &[(String, Vec<StepPoint>)], title: &str, out: &Path) -> Result<()> {
-    let pts = series.iter().flat_map(|(_, p)| p);
-    let max_steps = pts.clone().map(|p| p.steps).max().unwrap_or(16).max(2) as f64;
-    let hi = pts
-        .map(|p| p.score + p.ci95)
-        .fold(0.0f64, f64::max)
-        .clamp(0.1, 1.0);
-    crate::model_io::write_atomic_with(out, |tmp| {
-        let root = BitMapBackend::new(tmp, (760, 460)).into_drawing_area();
-        root.fill(&WHITE)?;
-        let text = font_available();
-        let mut chart = ChartBuilder::on(&root);
-        chart.margin(16);
-        if text {
-            chart
-                .caption(title, ("sans-serif", 20))
-                .x_label_area_size(40)
-                .y_label_area_size(56);
-        }
-        let mut chart = chart.build_cartesian_2d(
-            (0.8f64..max_steps * 1.3).log_scale(),
-            0f64..(hi * 1.15).min(1.05),
-        )?;
-        if text {
-            chart
-                .configure_mesh()
-                .x_desc("denoising steps per action chunk")
-                .y_desc("Push-T score")
-                .x_label_formatter(&|v| format!("{v:.0}"))
-                .y_label_formatter(&|v| format!("{v:.2}"))
-                .light_line_style(WHITE)
-                .draw()?;
-        }
-        let colors = [BLUE, RED, GREEN, MAGENTA, CYAN, BLACK];
-        for (i, (label, points)) in series.iter().enumerate() {
-            let c = colors[i % colors.len()];
-            let ddim: Vec<(f64, f64)> = points
-                .iter()
-                .filter(|p| !p.ddpm)
-                .map(|p| (p.steps as f64, p.score))
-                .collect();
-            let s = chart.draw_series(LineSeries::new(ddim.clone(), c.stroke_width(2)))?;
-            if text {
-                s.label(label.as_str())
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
-            }
-            chart.draw_series(
-                ddim.iter()
-                    .map(|&(x, y)| Circle::new((x, y), 4, c.filled())),
-            )?;
-            chart.draw_series(points.iter().filter(|p| p.ddpm).map(|p| {
-                Rectangle::new(
-                    [
-                        (p.steps as f64 * 0.96, p.score - 0.008),
-                        (p.steps as f64 * 1.04, p.score + 0.008),
-                    ],
-                    c.filled(),
-                )
-            }))?;
-            chart.draw_series(points.iter().map(|p| {
-                let x = p.steps as f64;
-                PathElement::new(
-                    vec![(x, (p.score - p.ci95).max(0.0)), (x, p.score + p.ci95)],
-                    c,
-                )
-            }))?;
-        }
-        if text {
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .draw()?;
-        }
-        root.present()?;
-        Ok(())
-    })
-}
-
-/// `1.55 MB`.
-pub fn mb(bytes: f64) -> String {
-    format!("{:.2} MB", bytes / 1e6)
-}
-
-/// `KB` with one decimal.
-pub fn kb(bytes: f64) -> String {
-    format!("{:.1} KB", bytes / 1e3)
-}
-
-/// `m:ss`.
-pub fn minutes(s: f64) -> String {
-    format!("{}:{:02}", (s / 60.0) as u64, (s % 60.0) as u64)
-}
-
-/// What this machine is, for the report's header.
-pub fn host_description() -> String {
-    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|t| {
-            t.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split(':').nth(1))
-                .map(|s| s.trim().to_string())
-        })
-        .unwrap_or_else(|| std::env::consts::ARCH.to_string());
-    format!("{cores} cores, {cpu}, {}", std::env::consts::OS)
-}
 
 fn score_cell(e: &EvalResult) -> String {
     format!(
@@ -149,14 +17,30 @@ fn score_cell(e: &EvalResult) -> String {
     )
 }
 
-fn json_f64(v: &serde_json::Value, path: &[&str]) -> Option<f64> {
-    path.iter().try_fold(v, |v, k| v.get(k))?.as_f64()
-}
-
 /// Writes `report.md` (and `score_vs_steps.png`) into the quickstart directory.
 pub fn quickstart_report(o: &QuickstartOptions, r: &QuickstartResults) -> Result<PathBuf> {
-    let dir = &o.out;
     let mut t = String::new();
+    header(&mut t, o, r)?;
+    summary(&mut t, r)?;
+    settings(&mut t, o)?;
+    training(&mut t, r)?;
+    rollouts(&mut t)?;
+    sweep(&mut t, o, r)?;
+    firmware(&mut t, r)?;
+    stage_times(&mut t, o)?;
+    let path = o.out.join("report.md");
+    write_atomic(&path, t.as_bytes())?;
+    Ok(path)
+}
+
+/// The firmware record of the machine with `cpu`.
+fn firmware_of<'r>(r: &'r QuickstartResults, cpu: &str) -> Option<&'r FirmwareFigures> {
+    r.firmware.iter().map(|f| &f.result).find(|f| f.cpu == cpu)
+}
+
+/// The title, the host and the total wall time.
+fn header(t: &mut String, o: &QuickstartOptions, r: &QuickstartResults) -> Result<()> {
+    let dir = &o.out;
     let total: f64 = [
         r.demos.as_ref().map(|x| x.wall_s),
         r.train.as_ref().map(|x| x.wall_s),
@@ -185,11 +69,11 @@ pub fn quickstart_report(o: &QuickstartOptions, r: &QuickstartResults) -> Result
          edge preset trained with Crossway Design A, exported in f32 and int8 and run by \
          `crossway-core` in closed loop; the int8 model also in the Cortex-M firmware under QEMU.\n"
     )?;
-    let fw = |cpu: &str| {
-        r.firmware
-            .iter()
-            .find(|f| f.result["cpu"].as_str() == Some(cpu))
-    };
+    Ok(())
+}
+
+/// Scores, sizes, action error, instructions, memory and parity, f32 beside int8.
+fn summary(t: &mut String, r: &QuickstartResults) -> Result<()> {
     writeln!(t, "## Summary\n")?;
     writeln!(t, "| | f32 | int8 |\n|---|---|---|")?;
     if let (Some(a), Some(b)) = (&r.eval_f32, &r.eval_int8) {
@@ -222,45 +106,46 @@ pub fn quickstart_report(o: &QuickstartOptions, r: &QuickstartResults) -> Result
         )?;
     }
     for cpu in ["Cortex-M7", "Cortex-M4"] {
-        if let Some(f) = fw(cpu) {
-            let f = &f.result;
+        if let Some(f) = firmware_of(r, cpu) {
             writeln!(
                 t,
                 "| instructions per action chunk (DDIM-10), {cpu}, QEMU {} | {} | {:.3} G (estimate at {:.0} MHz, 1 instruction/cycle: {:.2} s) |",
-                f["machine"].as_str().unwrap_or("?"),
-                if f["f32_fit"].as_str() == Some("fits") {
+                f.machine,
+                if f.f32_fit == "fits" {
                     "not run (the firmware runs the int8 model)".to_string()
                 } else {
-                    format!("does not fit the {} ({} model)", f["part"].as_str().unwrap_or("?"), mb(f["f32_model_bytes"].as_f64().unwrap_or(0.0)))
+                    format!("does not fit the {} ({} model)", f.part, mb(f.f32_model_bytes as f64))
                 },
-                json_f64(f, &["instructions", "action_chunk"]).unwrap_or(0.0) / 1e9,
-                json_f64(f, &["estimate", "clock_mhz"]).unwrap_or(0.0),
-                json_f64(f, &["estimate", "action_chunk_ms"]).unwrap_or(0.0) / 1e3,
+                f.instructions.action_chunk / 1e9,
+                f.estimate.clock_mhz,
+                f.estimate.action_chunk_ms / 1e3,
             )?;
         }
     }
     if let Some(f) = r.firmware.first() {
         let f = &f.result;
-        let g = |k: &str| json_f64(f, &["memory", k]).unwrap_or(0.0);
+        let m = &f.memory;
+        let (model, code) = (m.flash_model as f64, m.flash_code as f64);
+        let (ram, stack) = (m.ram_static as f64, m.stack_used as f64);
         writeln!(
             t,
             "| flash, {}: model + firmware code | | {} + {} = {} |",
-            f["part"].as_str().unwrap_or("?"),
-            mb(g("flash_model")),
-            kb(g("flash_code")),
-            mb(g("flash_model") + g("flash_code"))
+            f.part,
+            mb(model),
+            kb(code),
+            mb(model + code)
         )?;
         writeln!(
             t,
             "| RAM: statics (scratch included) + stack high-water | | {} + {} = {} |",
-            kb(g("ram_static")),
-            kb(g("stack_used")),
-            kb(g("ram_static") + g("stack_used"))
+            kb(ram),
+            kb(stack),
+            kb(ram + stack)
         )?;
         writeln!(
             t,
             "| firmware vs the host's int8 policy | | {} |",
-            if f["parity"]["bit_identical"].as_bool() == Some(true) {
+            if f.parity.bit_identical {
                 "bit-identical"
             } else {
                 "DIFFERENT"
@@ -278,6 +163,12 @@ pub fn quickstart_report(o: &QuickstartOptions, r: &QuickstartResults) -> Result
             d.result.expert_score, d.result.expert_successes, d.result.episodes, d.result.steps
         )?;
     }
+    Ok(())
+}
+
+/// What the run did, in a few lines.
+fn settings(t: &mut String, o: &QuickstartOptions) -> Result<()> {
+    let dir = &o.out;
     writeln!(t, "## Quick settings\n")?;
     writeln!(
         t,
@@ -315,6 +206,11 @@ pub fn quickstart_report(o: &QuickstartOptions, r: &QuickstartResults) -> Result
          policy: the paper trains for thousands of epochs on a GPU. `configs/edge.toml` with \
          `crossway train` is the full-length run.\n"
     )?;
+    Ok(())
+}
+
+/// The losses, the loss curves and the reconstructions.
+fn training(t: &mut String, r: &QuickstartResults) -> Result<()> {
     writeln!(t, "## Training\n")?;
     if let Some(tr) = &r.train {
         writeln!(
@@ -335,6 +231,11 @@ pub fn quickstart_report(o: &QuickstartOptions, r: &QuickstartResults) -> Result
         "Validation frames (top) and the state decoder's reconstructions from the U-Net's \
          intersection (bottom):\n\n![reconstructions](run/reconstruction.png)\n"
     )?;
+    Ok(())
+}
+
+/// The first episode of each evaluation, animated.
+fn rollouts(t: &mut String) -> Result<()> {
     writeln!(t, "## Rollouts (seed 100000)\n")?;
     writeln!(
         t,
@@ -345,6 +246,12 @@ pub fn quickstart_report(o: &QuickstartOptions, r: &QuickstartResults) -> Result
         "The planned action sequence is drawn over each frame; the bar is the coverage (green \
          at success). `eval-*/episodes.csv` has every episode.\n"
     )?;
+    Ok(())
+}
+
+/// Score against the number of denoising steps, with its plot.
+fn sweep(t: &mut String, o: &QuickstartOptions, r: &QuickstartResults) -> Result<()> {
+    let dir = &o.out;
     writeln!(t, "## Score against denoising steps (f32)\n")?;
     let mut pts: Vec<StepPoint> = r.sweep.iter().map(|e| StepPoint::of(&e.result)).collect();
     pts.sort_by_key(|p| p.steps);
@@ -363,7 +270,7 @@ pub fn quickstart_report(o: &QuickstartOptions, r: &QuickstartResults) -> Result
             writeln!(
                 t,
                 "| {} | {} | {:.3} ± {:.3} | {:.2} |",
-                super::sampler_name(crossway_core::sampler::SamplerConfig {
+                super::stages::sampler_name(crossway_core::sampler::SamplerConfig {
                     kind: if e.result.scheduler == "ddpm" {
                         crossway_core::schedule::SchedulerKind::Ddpm
                     } else {
@@ -379,25 +286,36 @@ pub fn quickstart_report(o: &QuickstartOptions, r: &QuickstartResults) -> Result
         }
         writeln!(t)?;
     }
-    if let Some(f) = fw("Cortex-M7") {
-        let f = &f.result;
+    Ok(())
+}
+
+/// Instructions per encoder call, U-Net step and action chunk on the Cortex-M7.
+fn firmware(t: &mut String, r: &QuickstartResults) -> Result<()> {
+    if let Some(f) = firmware_of(r, "Cortex-M7") {
         writeln!(t, "## Firmware (int8, QEMU)\n")?;
         writeln!(
             t,
             "Instructions retired, counted by QEMU icount (not cycles): encoder {:.1} M, one \
              U-Net step {:.1} M, action chunk {:.3} G. The same ELF gives the same counts on the \
              Cortex-M4 machine. `firmware-sim/README.md` explains the measurement.\n",
-            json_f64(f, &["instructions", "encoder"]).unwrap_or(0.0) / 1e6,
-            json_f64(f, &["instructions", "unet_step"]).unwrap_or(0.0) / 1e6,
-            json_f64(f, &["instructions", "action_chunk"]).unwrap_or(0.0) / 1e9,
+            f.instructions.encoder / 1e6,
+            f.instructions.unet_step / 1e6,
+            f.instructions.action_chunk / 1e9,
         )?;
     }
+    Ok(())
+}
+
+/// The wall time of every recorded stage, in the order they finished.
+fn stage_times(t: &mut String, o: &QuickstartOptions) -> Result<()> {
+    let dir = &o.out;
     writeln!(t, "## Stages\n\n| stage | wall time (min:s) |\n|---|---|")?;
     let stages = dir.join("stages");
     let mut names: Vec<(std::time::SystemTime, String, f64)> = Vec::new();
     for e in std::fs::read_dir(&stages).with_context(|| format!("reading {}", stages.display()))? {
         let e = e?;
-        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(e.path())?)?;
+        let v: Record<serde::de::IgnoredAny> = serde_json::from_slice(&std::fs::read(e.path())?)
+            .with_context(|| format!("{}: not a stage record", e.path().display()))?;
         names.push((
             e.metadata()?.modified()?,
             e.path()
@@ -405,14 +323,12 @@ pub fn quickstart_report(o: &QuickstartOptions, r: &QuickstartResults) -> Result
                 .unwrap_or_default()
                 .to_string_lossy()
                 .into(),
-            v["wall_s"].as_f64().unwrap_or(0.0),
+            v.wall_s,
         ));
     }
     names.sort_by(|a, b| a.0.cmp(&b.0).then_with(|| a.1.cmp(&b.1)));
     for (_, n, s) in names {
         writeln!(t, "| {n} | {} |", minutes(s))?;
     }
-    let path = dir.join("report.md");
-    write_atomic(&path, t.as_bytes())?;
-    Ok(path)
+    Ok(())
 }
