@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-use crossway_core::config::{EncoderConfig, ImageEncoderConfig, PolicyConfig, Trunk, UnetConfig};
+use crossway_core::config::{EncoderConfig, PolicyConfig, UnetConfig};
 use crossway_core::model_file::Model;
 use crossway_core::policy::{Observation, Policy};
 use crossway_firmware_sim::parts::Machine;
@@ -22,34 +22,36 @@ use crossway_firmware_sim::{
 /// A small model with an image encoder: 24x24 frames cropped to 20, a two-stage plain trunk,
 /// U-Net down_dims [16, 32], horizon 8.
 fn small_model() -> PathBuf {
-    let encoder = EncoderConfig {
-        low_dim: 2,
-        image: Some(ImageEncoderConfig {
-            frame_size: 24,
-            crop_size: 20,
-            trunk: Trunk::Plain {
-                widths: heapless::Vec::from_slice(&[16, 16]).unwrap(),
-                strides: heapless::Vec::from_slice(&[2, 2]).unwrap(),
-                kernel_size: 3,
-            },
-            keypoints: 8,
-            feature_dim: 12,
-        }),
-    };
-    let unet = UnetConfig {
-        action_dim: 2,
-        horizon: 8,
-        down_dims: heapless::Vec::from_slice(&[16, 32]).unwrap(),
-        kernel_size: 3,
-        n_groups: 8,
-        step_embed_dim: 16,
-        global_cond_dim: 2 * 14,
-        film_scale: true,
-    };
+    let (unet, encoder) = preset_configs(
+        "edge",
+        24,
+        &[
+            "model.crop_size=20",
+            "model.trunk_widths=[16, 16]",
+            "model.trunk_strides=[2, 2]",
+            "model.keypoints=8",
+            "model.feature_dim=12",
+            "model.horizon=8",
+            // The trainer checks the executed actions fit the horizon; the firmware only samples.
+            "model.n_action_steps=7",
+            "model.down_dims=[16, 32]",
+            "model.kernel_size=3",
+            "model.step_embed_dim=16",
+        ],
+    );
     let bytes =
         crossway_firmware_sim::synthetic_model(&unet, &encoder, &PolicyConfig::default(), 11)
             .unwrap();
     write_model("small.crwy", &bytes)
+}
+
+/// The U-Net and encoder of a trainer preset with `overrides`, for Push-T's 2-D actions and
+/// agent position and frames of side `frame`.
+fn preset_configs(preset: &str, frame: usize, overrides: &[&str]) -> (UnetConfig, EncoderConfig) {
+    let mut o = vec![format!("preset={preset:?}")];
+    o.extend(overrides.iter().map(|s| s.to_string()));
+    let cfg = crossway_train::train::Config::load(None, &o).unwrap();
+    cfg.core_configs(2, 2, frame).unwrap()
 }
 
 /// Writes `bytes` to the tests' model directory unless it already holds them (keeps the mtime,
@@ -414,38 +416,11 @@ fn a_linker_overflow_is_explained() {
 #[ignore]
 fn edge_sized_model_on_both_machines() {
     require_qemu();
-    let encoder = EncoderConfig {
-        low_dim: 2,
-        image: Some(ImageEncoderConfig {
-            frame_size: 96,
-            crop_size: 84,
-            trunk: Trunk::Plain {
-                widths: heapless::Vec::from_slice(&[16, 32, 32, 64]).unwrap(),
-                strides: heapless::Vec::from_slice(&[2, 2, 1, 2]).unwrap(),
-                kernel_size: 3,
-            },
-            keypoints: 32,
-            feature_dim: 64,
-        }),
-    };
-    let unet = UnetConfig {
-        action_dim: 2,
-        horizon: 16,
-        down_dims: heapless::Vec::from_slice(&[32, 64]).unwrap(),
-        kernel_size: 5,
-        n_groups: 8,
-        step_embed_dim: 64,
-        global_cond_dim: 2 * 66,
-        film_scale: true,
-    };
+    let (unet, encoder) = preset_configs("edge", 96, &["model.down_dims=[32, 64]"]);
     let bytes =
         crossway_firmware_sim::synthetic_model(&unet, &encoder, &PolicyConfig::default(), 5)
             .unwrap();
-    let path = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware/edge_small.crwy");
-    std::fs::create_dir_all(path.parent().unwrap()).unwrap();
-    if std::fs::read(&path).ok().as_deref() != Some(&bytes[..]) {
-        write_atomic(&path, &bytes);
-    }
+    let path = write_model("edge_small.crwy", &bytes);
     let int8_path = quantized(&path, "edge_small_int8.crwy", 4);
     let mut opts = BuildOptions::new(&path);
     opts.inputs = 1;
@@ -479,30 +454,7 @@ fn edge_sized_model_on_both_machines() {
 #[ignore]
 fn edge_preset_int8_on_both_machines() {
     require_qemu();
-    let encoder = EncoderConfig {
-        low_dim: 2,
-        image: Some(ImageEncoderConfig {
-            frame_size: 96,
-            crop_size: 84,
-            trunk: Trunk::Plain {
-                widths: heapless::Vec::from_slice(&[16, 32, 32, 64]).unwrap(),
-                strides: heapless::Vec::from_slice(&[2, 2, 1, 2]).unwrap(),
-                kernel_size: 3,
-            },
-            keypoints: 32,
-            feature_dim: 64,
-        }),
-    };
-    let unet = UnetConfig {
-        action_dim: 2,
-        horizon: 16,
-        down_dims: heapless::Vec::from_slice(&[32, 64, 128]).unwrap(),
-        kernel_size: 5,
-        n_groups: 8,
-        step_embed_dim: 64,
-        global_cond_dim: 2 * 66,
-        film_scale: true,
-    };
+    let (unet, encoder) = preset_configs("edge", 96, &[]);
     let bytes =
         crossway_firmware_sim::synthetic_model(&unet, &encoder, &PolicyConfig::default(), 7)
             .unwrap();
