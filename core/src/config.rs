@@ -36,8 +36,13 @@ pub struct UnetConfig {
 /// Where a residual block sits.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Stage {
+    /// Level `i` of the down path, from the input (`down_modules.{i}`).
     Down(u8),
+    /// The bottleneck after the last level (`mid_modules`).
     Mid,
+    /// Stage `j` of the up path, from the bottleneck (`up_modules.{j}`): its blocks run at the
+    /// length of level `levels - 1 - j`, the first on the skip concatenation, and give the
+    /// channels of level `levels - 2 - j`; then it upsamples.
     Up(u8),
 }
 
@@ -233,8 +238,11 @@ pub enum Prediction {
 /// The training-time diffusion schedule (docs/model.md §4).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ScheduleConfig {
+    /// Training diffusion timesteps `N` (100 in the reference), 1 to [`MAX_TRAIN_TIMESTEPS`].
     pub num_train_timesteps: u32,
+    /// How the betas are spaced over the training timesteps.
     pub beta_schedule: BetaSchedule,
+    /// What the network's output is.
     pub prediction: Prediction,
     /// Clamp the predicted x0 to [-1, 1].
     pub clip_sample: bool,
@@ -252,6 +260,7 @@ impl Default for ScheduleConfig {
 }
 
 impl ScheduleConfig {
+    /// Checks that `num_train_timesteps` is in `1..=MAX_TRAIN_TIMESTEPS`.
     pub fn validate(&self) -> Result<(), ConfigError> {
         if self.num_train_timesteps == 0 {
             return Err(ConfigError::Zero {
@@ -324,8 +333,11 @@ pub enum Trunk {
     /// Conv stages, each `Conv2d(k, stride, padding k/2) -> GroupNorm(C/16) -> ReLU`: the
     /// microcontroller-sized trunk.
     Plain {
+        /// Output channels of each stage, multiples of [`TRUNK_GROUP_CHANNELS`] up to 4096.
         widths: Vec<u32, MAX_STAGES>,
+        /// Stride of each stage (1 to 4), one per width.
         strides: Vec<u32, MAX_STAGES>,
+        /// Side of every stage's square kernel (odd, at most 15).
         kernel_size: u32,
     },
     /// torchvision's ResNet-18 without its pooling and classifier, every BatchNorm replaced by
@@ -340,6 +352,7 @@ pub struct ImageEncoderConfig {
     pub frame_size: u32,
     /// Side of the centre crop the trunk sees (84); training crops at random offsets.
     pub crop_size: u32,
+    /// The convolutions from the RGB crop to the feature maps the keypoints read.
     pub trunk: Trunk,
     /// Spatial-softmax keypoints (`Conv2d(C, K, 1)`), giving `2 K` expected coordinates.
     pub keypoints: u32,
@@ -353,20 +366,34 @@ pub struct ImageEncoderConfig {
 pub struct EncoderConfig {
     /// Low-dim state values per frame (agent_pos: 2; a keypoint observation: more).
     pub low_dim: u32,
+    /// The image encoder; `None` for a policy that sees only the low-dim state.
     pub image: Option<ImageEncoderConfig>,
 }
 
 /// One convolution of the image trunk.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum TrunkConv {
-    /// Stage `i` of a [`Trunk::Plain`] trunk.
-    Plain { stage: u8 },
+    /// A stage of a [`Trunk::Plain`] trunk.
+    Plain {
+        /// Index into the trunk's `widths` and `strides`, from 0.
+        stage: u8,
+    },
     /// ResNet-18's 7x7 stem (followed by max pooling).
     Stem,
-    /// `conv1` or `conv2` (`conv` 0 or 1) of block `block` of ResNet stage `stage` (`layer{stage+1}`).
-    Block { stage: u8, block: u8, conv: u8 },
+    /// `conv1` or `conv2` of a basic block of ResNet-18.
+    Block {
+        /// ResNet stage, 0 to 3 (`layer{stage+1}`).
+        stage: u8,
+        /// Block within the stage, 0 or 1.
+        block: u8,
+        /// 0 for `conv1`, 1 for `conv2`.
+        conv: u8,
+    },
     /// The 1x1 shortcut of the first block of a ResNet stage that changes size.
-    Downsample { stage: u8 },
+    Downsample {
+        /// ResNet stage (`layer{stage+1}`): 1 to 3, as stage 0 keeps 64 channels and stride 1.
+        stage: u8,
+    },
 }
 
 /// Calls `f(conv, geometry, input_side)` for each trunk convolution in forward order.

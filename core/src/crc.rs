@@ -31,6 +31,7 @@ impl Default for Crc32 {
 }
 
 impl Crc32 {
+    /// Feeds `bytes` into the checksum.
     pub fn update(&mut self, bytes: &[u8]) {
         let mut c = self.0;
         for &b in bytes {
@@ -38,6 +39,7 @@ impl Crc32 {
         }
         self.0 = c;
     }
+    /// The CRC-32 of all bytes fed so far.
     pub fn finish(self) -> u32 {
         !self.0
     }

@@ -15,6 +15,7 @@ use crate::normalizer::Normalizer;
 /// Parameters are consumed in the order of [`crate::params::for_each_encoder_tensor`].
 /// Activations are channel-major `(channels, side, side)`.
 pub trait EncoderKernels {
+    /// Activation element type.
     type Act: Copy;
     /// Encoding of one activation tensor (`()` in f32), passed in and returned like the
     /// U-Net's ([`crate::unet::UnetKernels::Q`]).
@@ -203,39 +204,71 @@ pub fn encode_image<K: EncoderKernels>(
 #[derive(Clone, Copy, Debug)]
 pub enum EncoderSite<'e, Q> {
     /// The cropped, scaled frame.
-    Crop { out: &'e [f32] },
+    Crop {
+        /// The crop as activations `(3, crop, crop)`, pixels mapped to `[-1, 1]`.
+        out: &'e [f32],
+    },
     /// A trunk conv with its GroupNorm (and ReLU): the block's output.
     ConvNorm {
+        /// Id of the conv's input activations.
         input: Q,
+        /// The conv's geometry.
         geom: Conv2dGeom,
+        /// The conv weight `(c_out, c_in, kernel, kernel)`, as a little-endian view.
         w: F32Slice<'e>,
+        /// The conv bias (`c_out` values); `None` for the bias-free ResNet-18 convs.
         b: Option<F32Slice<'e>>,
+        /// The GroupNorm scale, `c_out` values.
         gamma: F32Slice<'e>,
+        /// The GroupNorm shift, `c_out` values.
         beta: F32Slice<'e>,
+        /// The output after GroupNorm (and ReLU where the layer has one),
+        /// `(c_out, side, side)`.
         out: &'e [f32],
     },
     /// A max pool (its output is encoded like its input).
-    Pool { input: Q },
+    Pool {
+        /// Id of the pool's input; the output shares its encoding, so observers return it.
+        input: Q,
+    },
     /// A residual `ReLU(y + shortcut)`.
-    AddRelu { y: Q, shortcut: Q, out: &'e [f32] },
+    AddRelu {
+        /// Id of `y`, the basic block's second conv output (after its GroupNorm).
+        y: Q,
+        /// Id of the shortcut: the block's input, or its `1 x 1` shortcut conv's output.
+        shortcut: Q,
+        /// The block's output `(C, side, side)`.
+        out: &'e [f32],
+    },
     /// The keypoint conv (its maps before the softmax) and the Linear after the softmax.
     Head {
+        /// Id of the trunk's output activations.
         input: Q,
+        /// The keypoint conv's weight `(K, C)`, as a little-endian view.
         w: F32Slice<'e>,
+        /// The keypoint conv's bias, `K` values.
         b: F32Slice<'e>,
+        /// The keypoint maps `(K, side, side)`, before the spatial softmax.
         maps: &'e [f32],
+        /// The Linear's weight `(feature_dim, 2 K)`, row-major.
         fc_w: F32Slice<'e>,
+        /// The Linear's bias, `feature_dim` values.
         fc_b: F32Slice<'e>,
     },
 }
 
 /// Receives every [`EncoderSite`] of an f32 encoder pass, in order.
 pub trait EncoderObserver {
+    /// Whether sites are wanted at all (`false` lets the f32 path skip the extra work).
     const ACTIVE: bool = true;
+    /// Id of one activation tensor, as the observer assigns them.
     type Q: Copy + Default;
+    /// Records `site` and returns the id of its output tensor, which later sites quote as
+    /// their inputs (the id returned for `Head` is ignored).
     fn site(&mut self, site: EncoderSite<'_, Self::Q>) -> Self::Q;
 }
 
+/// No observation (the normal f32 path).
 impl EncoderObserver for () {
     const ACTIVE: bool = false;
     type Q = ();
@@ -254,12 +287,15 @@ pub struct F32EncoderKernels<'a, O: EncoderObserver = ()> {
 }
 
 impl<'a> F32EncoderKernels<'a> {
+    /// A kernel set for `img` over `params` (the image encoder's, in forward order, as
+    /// [`Encoder::image_params`] gives them) that reports nothing.
     pub fn new(img: &ImageEncoderConfig, params: F32Slice<'a>) -> Self {
         F32EncoderKernels::with_observer(img, params, ())
     }
 }
 
 impl<'a, O: EncoderObserver> F32EncoderKernels<'a, O> {
+    /// A kernel set that reports each site to `observer`.
     pub fn with_observer(img: &ImageEncoderConfig, params: F32Slice<'a>, observer: O) -> Self {
         let s = ParamStream::new(params);
         F32EncoderKernels {
@@ -274,6 +310,7 @@ impl<'a, O: EncoderObserver> F32EncoderKernels<'a, O> {
     pub fn remaining(&self) -> usize {
         self.params.remaining()
     }
+    /// Gives back the observer, with what it recorded.
     pub fn into_observer(self) -> O {
         self.observer
     }
@@ -449,6 +486,7 @@ impl<'a> Encoder<'a> {
         })
     }
 
+    /// The encoder's configuration.
     pub fn config(&self) -> &EncoderConfig {
         &self.cfg
     }

@@ -294,10 +294,13 @@ impl<'a> Int8Encoder<'a> {
         })
     }
 
+    /// The encoder's configuration.
     pub fn config(&self) -> &EncoderConfig {
         &self.cfg
     }
 
+    /// Element counts of the scratch one [`Int8Encoder::encode_frame`] needs (all 0 without
+    /// an image encoder).
     pub fn scratch_len(&self) -> Int8EncoderScratchLen {
         match &self.cfg.image {
             None => Int8EncoderScratchLen {

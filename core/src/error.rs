@@ -8,27 +8,74 @@ pub enum ConfigError {
     /// `down_dims` is empty.
     NoLevels,
     /// More U-Net levels than [`crate::config::MAX_LEVELS`].
-    TooManyLevels { levels: usize, max: usize },
+    TooManyLevels {
+        /// Levels the configuration has (`down_dims.len()`).
+        levels: usize,
+        /// The most supported, [`crate::config::MAX_LEVELS`].
+        max: usize,
+    },
     /// A dimension that must be positive is zero.
-    Zero { field: &'static str },
+    Zero {
+        /// The field as the configuration names it (`"n_obs_steps"`, `"trunk.strides"`), or
+        /// the derived size that came out zero.
+        field: &'static str,
+    },
     /// The horizon must be divisible by `2^(levels - 1)`: every level but the last halves it.
-    HorizonNotDivisible { horizon: u32, divisor: u32 },
-    /// GroupNorm needs `channels % n_groups == 0`.
-    ChannelsNotDivisible { channels: u32, n_groups: u32 },
+    HorizonNotDivisible {
+        /// The configured `horizon`.
+        horizon: u32,
+        /// `2^(levels - 1)`.
+        divisor: u32,
+    },
+    /// GroupNorm needs `channels % n_groups == 0` (an image trunk's width is also refused
+    /// here when it is 0 or above 4096).
+    ChannelsNotDivisible {
+        /// The offending channel count: a `down_dims` entry or an image trunk width.
+        channels: u32,
+        /// The U-Net's `n_groups`, or for a trunk width the channels per group,
+        /// [`crate::config::TRUNK_GROUP_CHANNELS`].
+        n_groups: u32,
+    },
     /// `padding = k / 2` keeps the length only for odd kernels.
-    EvenKernel { kernel_size: u32 },
+    EvenKernel {
+        /// The even kernel size (the U-Net's or the plain image trunk's).
+        kernel_size: u32,
+    },
     /// The sinusoidal step embedding needs an even width of at least 4 (`half - 1 > 0`).
-    StepEmbedDim { dim: u32 },
+    StepEmbedDim {
+        /// The configured `step_embed_dim`.
+        dim: u32,
+    },
     /// A plain image trunk lists a different number of widths and strides.
-    StageCount { widths: usize, strides: usize },
+    StageCount {
+        /// Entries in `widths`.
+        widths: usize,
+        /// Entries in `strides`.
+        strides: usize,
+    },
     /// The encoder's features for all observation frames differ from the U-Net's condition.
-    CondMismatch { encoder: u64, unet: u32 },
+    CondMismatch {
+        /// Features the encoder gives for all frames: `frame_features() * n_obs_steps`.
+        encoder: u64,
+        /// The U-Net's `global_cond_dim`.
+        unet: u32,
+    },
     /// The recorded low-dim layout describes another number of values than the encoder takes.
-    LowDimLayout { layout: usize, encoder: u32 },
+    LowDimLayout {
+        /// Values a frame the layout describes
+        /// ([`crate::observation::LowDimLayout::width`]).
+        layout: usize,
+        /// The encoder's `low_dim`.
+        encoder: u32,
+    },
     /// A size exceeds what the format or the int32 accumulators support.
     TooLarge {
+        /// The field as the configuration names it, or the derived size (`"scratch"`,
+        /// `"trunk activations"`).
         field: &'static str,
+        /// The value found.
         value: u64,
+        /// The largest value accepted.
         max: u64,
     },
 }
@@ -39,37 +86,78 @@ pub enum StepsError {
     /// Zero inference steps.
     Zero,
     /// More inference steps than training timesteps: the step ratio would be 0.
-    MoreThanTrainSteps { steps: u32, train_steps: u32 },
+    MoreThanTrainSteps {
+        /// Inference steps requested.
+        steps: u32,
+        /// The schedule's `num_train_timesteps`.
+        train_steps: u32,
+    },
 }
 
 /// Why a byte string is not a valid model file.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ModelFileError {
     /// The input ends before a structure it must contain.
-    Truncated { needed: u64, len: u64 },
+    Truncated {
+        /// Bytes the input must hold: the fixed prelude, or the file length it records.
+        needed: u64,
+        /// Bytes the input holds.
+        len: u64,
+    },
     /// The first four bytes are not `CRWY`.
     BadMagic([u8; 4]),
     /// A format version this core does not read.
-    UnsupportedVersion { found: u16, supported: u16 },
+    UnsupportedVersion {
+        /// The version the file records.
+        found: u16,
+        /// The newest version this core reads, [`crate::model_file::FORMAT_VERSION`] (it
+        /// reads every one from 1).
+        supported: u16,
+    },
     /// An int8 U-Net in a version-3 file: its upsampling weights are in the layout before
     /// version 4 (`(in, out, k)`, not by output phase).
-    OutdatedInt8Layout { found: u16 },
+    OutdatedInt8Layout {
+        /// The version the file records (3).
+        found: u16,
+    },
     /// The stored CRC-32 does not match the contents.
-    ChecksumMismatch { stored: u32, computed: u32 },
+    ChecksumMismatch {
+        /// The CRC-32 in the prelude.
+        stored: u32,
+        /// The CRC-32 of the bytes it covers.
+        computed: u32,
+    },
     /// The postcard header could not be decoded.
     MalformedHeader,
     /// The header's configuration is invalid.
     Config(ConfigError),
     /// A tensor table entry could not be decoded.
-    MalformedTensorEntry { index: u32 },
+    MalformedTensorEntry {
+        /// Position of the entry in the table, from 0.
+        index: u32,
+    },
     /// The tensor table does not list what the configuration needs, in order.
-    TensorNameMismatch { index: u32 },
+    TensorNameMismatch {
+        /// Position of the entry in the table, from 0.
+        index: u32,
+    },
     /// A tensor has the wrong shape or data type for the configuration.
-    TensorShapeMismatch { index: u32 },
+    TensorShapeMismatch {
+        /// Position of the entry in the table, from 0.
+        index: u32,
+    },
     /// A tensor's data lies outside the data section, overlaps another, or is misaligned.
-    TensorOutOfBounds { index: u32 },
+    TensorOutOfBounds {
+        /// Position of the entry in the table, from 0.
+        index: u32,
+    },
     /// The table has a different number of tensors than the configuration needs.
-    TensorCount { expected: u32, found: u32 },
+    TensorCount {
+        /// Tensors the configuration needs.
+        expected: u32,
+        /// Tensors the header's `tensor_count` records.
+        found: u32,
+    },
     /// Header layout fields are inconsistent (offsets, lengths, padding).
     Layout,
 }
@@ -77,34 +165,49 @@ pub enum ModelFileError {
 /// The core's error type.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Error {
+    /// A configuration the network cannot be built from.
     Config(ConfigError),
+    /// A sampler step count the schedule cannot run.
     Steps(StepsError),
+    /// A byte string that is not a valid model file.
     ModelFile(ModelFileError),
     /// A caller-provided buffer has the wrong length.
     BufferLength {
+        /// Which buffer (`"actions"`, `"condition"`, ...).
         what: &'static str,
+        /// Elements the operation needs.
         expected: usize,
+        /// Elements the buffer holds.
         got: usize,
     },
     /// A caller-provided scratch buffer is too small.
     ScratchTooSmall {
+        /// Elements the operation needs at least.
         needed: usize,
+        /// Elements the buffer holds.
         got: usize,
     },
     /// A diffusion timestep outside `0..num_train_timesteps`.
     Timestep {
+        /// The timestep asked for.
         t: u32,
+        /// The schedule's `num_train_timesteps`.
         train_steps: u32,
     },
     /// A policy over observations was asked of a model without an observation encoder.
     NoEncoder,
-    /// The U-Net was asked for in the other number format than the file stores.
+    /// The U-Net or the observation encoder was asked for in the other number format than the
+    /// file stores.
     WeightFormat {
+        /// The format the file stores that network in.
         stored: crate::quant::WeightFormat,
     },
     /// The parameter stream ran out or did not match the layer asking for it.
     Params {
+        /// What the layer needs: f32 values (f32 graphs) or bytes (int8 blobs); 0 when a
+        /// forward pass ends with parameters left over.
         expected: usize,
+        /// What is left in the stream.
         got: usize,
     },
 }

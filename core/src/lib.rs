@@ -59,6 +59,8 @@
 #![no_std]
 // Safe code throughout, but for `nn::int8::dsp`'s Arm instructions (docs/int8-kernels.md).
 #![deny(unsafe_code)]
+// Every public item says what it is; CI builds with -D warnings.
+#![warn(missing_docs)]
 
 #[cfg(test)]
 extern crate std;

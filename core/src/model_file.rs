@@ -62,11 +62,15 @@ pub const MAX_NAME_LEN: usize = 96;
 /// Configurations stored in the header.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Header {
+    /// The denoising U-Net's architecture.
     pub unet: UnetConfig,
+    /// The training noise schedule.
     pub schedule: ScheduleConfig,
+    /// Observation frames and executed actions per policy call.
     pub policy: PolicyConfig,
     /// The observation encoder; `None` when the condition is given as features (imported U-Nets).
     pub encoder: Option<EncoderConfig>,
+    /// Entries of the tensor table that follows the header.
     pub tensor_count: u32,
     /// How the U-Net's weights are stored.
     pub unet_weights: WeightFormat,
@@ -174,12 +178,14 @@ fn take_header<'a, H: Deserialize<'a> + Into<Header>>(
 /// Element type of a stored tensor.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum DType {
+    /// Little-endian IEEE 754 `f32`.
     F32,
     /// Raw bytes (the int8 parameter blob).
     I8,
 }
 
 impl DType {
+    /// Bytes of one element.
     pub fn size(self) -> usize {
         match self {
             DType::F32 => 4,
@@ -191,8 +197,12 @@ impl DType {
 /// One row of the tensor table.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct TensorEntry<'a> {
+    /// A [`TensorName`] in diffusion_policy naming, or [`INT8_UNET_TENSOR`] or
+    /// [`INT8_ENCODER_TENSOR`].
     pub name: &'a str,
+    /// Element type of the data.
     pub dtype: DType,
+    /// Dimensions, outermost first (for an int8 blob, its length in bytes).
     pub shape: heapless::Vec<u32, 4>,
     /// Byte offset from the start of the data section.
     pub offset: u32,
@@ -368,6 +378,7 @@ impl<'a> Model<'a> {
         Ok(())
     }
 
+    /// The parsed header: configurations, weight formats and low-dim layout.
     pub fn header(&self) -> &Header {
         &self.header
     }
@@ -499,8 +510,12 @@ impl<'a> Model<'a> {
 /// One tensor to write.
 #[derive(Clone, Copy, Debug)]
 pub struct TensorData<'a> {
+    /// The name the table lists: the tensor's [`TensorName`] in diffusion_policy naming (its
+    /// `Display`), at most [`MAX_NAME_LEN`] bytes.
     pub name: &'a str,
+    /// Dimensions, outermost first (rank 1 to 4).
     pub shape: &'a [u32],
+    /// The values in row-major order, as many as `shape` has elements.
     pub data: &'a [f32],
 }
 
@@ -508,9 +523,18 @@ pub struct TensorData<'a> {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum WriteError {
     /// The output buffer is smaller than [`encoded_len`].
-    BufferTooSmall { needed: usize, got: usize },
-    /// A name is longer than [`MAX_NAME_LEN`], a shape has rank 0 or above 4, or data and shape disagree.
-    BadTensor { index: usize },
+    BufferTooSmall {
+        /// Bytes the file needs.
+        needed: usize,
+        /// Bytes the output buffer holds.
+        got: usize,
+    },
+    /// A name is longer than [`MAX_NAME_LEN`], a shape has rank 0 or above 4, or data and
+    /// shape disagree.
+    BadTensor {
+        /// Position of the tensor in `tensors` (int8 blobs counted after them).
+        index: usize,
+    },
     /// The file would exceed 4 GiB.
     TooLarge,
     /// The result does not parse: the tensors do not match the configuration.
@@ -636,10 +660,15 @@ fn encode(
 /// The configurations a model file stores.
 #[derive(Clone, Copy, Debug)]
 pub struct Configs<'c> {
+    /// The denoising U-Net's architecture.
     pub unet: &'c UnetConfig,
+    /// The training noise schedule.
     pub schedule: &'c ScheduleConfig,
+    /// Observation frames and executed actions per policy call.
     pub policy: &'c PolicyConfig,
+    /// The observation encoder; `None` when the condition is given as features.
     pub encoder: Option<&'c EncoderConfig>,
+    /// What the encoder's low-dim values are ([`LowDimLayout::Unrecorded`] when not known).
     pub low_dim_layout: &'c LowDimLayout,
 }
 
@@ -744,7 +773,10 @@ fn write_header(
 /// The int8 blobs of a model: the U-Net's, and the image encoder's when it is int8 too.
 #[derive(Clone, Copy, Debug)]
 pub struct Int8Parts<'a> {
+    /// The int8 image encoder's blob ([`crate::encoder_int8`]); `None` keeps the encoder, if
+    /// any, in f32.
     pub encoder: Option<&'a [u8]>,
+    /// The int8 U-Net's blob ([`crate::unet_int8`]).
     pub unet: &'a [u8],
 }
 

@@ -24,9 +24,11 @@ impl<'a> Normalizer<'a> {
     pub fn dim(&self) -> usize {
         self.scale.len()
     }
+    /// Per-dimension multipliers (`dim()` values).
     pub fn scale(&self) -> F32Slice<'a> {
         self.scale
     }
+    /// Per-dimension offsets, added after the scale (`dim()` values).
     pub fn offset(&self) -> F32Slice<'a> {
         self.offset
     }

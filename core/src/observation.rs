@@ -26,14 +26,18 @@ pub enum LowDimLayout {
 /// `p + R(angle) local[k]`, the rigid transform of the block's body.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BlockKeypoints {
+    /// Each keypoint's `(x, y)` in the block's body frame, in the units of the pose.
     pub local: heapless::Vec<[f32; 2], MAX_KEYPOINTS>,
 }
 
 /// A block pose: position and angle (radians), as Push-T's `state[2..5]` stores it.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BlockPose {
+    /// Body position x (`state[2]`).
     pub x: f32,
+    /// Body position y (`state[3]`).
     pub y: f32,
+    /// Rotation of the body in radians (`state[4]`).
     pub angle: f32,
 }
 

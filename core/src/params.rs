@@ -38,6 +38,7 @@ impl Shape {
             rank: N as u8,
         }
     }
+    /// The dimensions, outermost first (1 to 4 of them).
     pub fn dims(&self) -> &[u32] {
         &self.dims[..self.rank as usize]
     }
@@ -65,7 +66,8 @@ impl fmt::Display for Shape {
 /// Which published state-dict naming to produce.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Naming {
-    /// `real-stanford/diffusion_policy` (and the Crossway fork): `down_modules.0.0.blocks.0.block.0.weight`.
+    /// `real-stanford/diffusion_policy` (and the Crossway fork):
+    /// `down_modules.0.0.blocks.0.block.0.weight`.
     DiffusionPolicy,
     /// `huggingface/lerobot`: `down_modules.0.0.conv1.block.0.weight`.
     LeRobot,
@@ -74,7 +76,9 @@ pub enum Naming {
 /// Weight or bias (for GroupNorm: gamma or beta; for a normalizer: scale or offset).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Param {
+    /// `weight` (GroupNorm: gamma; a normalizer: `scale`).
     Weight,
+    /// `bias` (GroupNorm: beta; a normalizer: `offset`).
     Bias,
 }
 
@@ -86,28 +90,58 @@ pub enum Layer {
     /// The low-dim observation normalizer (`scale`, `offset`).
     ObsNormalizer,
     /// A trunk convolution (`norm = false`) or the GroupNorm after it (`norm = true`).
-    TrunkConv { conv: TrunkConv, norm: bool },
+    TrunkConv {
+        /// Which convolution of the trunk.
+        conv: TrunkConv,
+        /// `true` for the GroupNorm, `false` for the convolution.
+        norm: bool,
+    },
     /// The spatial-softmax keypoint projection `Conv2d(C, K, 1)`.
     Keypoints,
     /// `Linear(2 K, feature_dim)` after the spatial softmax.
     ImageFc,
     /// `diffusion_step_encoder.{1,3}`: the Linear layers of the step MLP.
-    StepLinear { index: u8 },
+    StepLinear {
+        /// Position in `diffusion_step_encoder`: 1 (`Linear(d, 4 d)`) or 3 (`Linear(4 d, d)`),
+        /// `d` the step embedding width.
+        index: u8,
+    },
     /// Conv (`norm = false`) or GroupNorm (`norm = true`) of `Conv1dBlock` `conv` (0 or 1).
     BlockConv {
+        /// Where the residual block sits.
         stage: Stage,
+        /// Residual block within the stage, 0 or 1.
         block: u8,
+        /// `Conv1dBlock` within the residual block, 0 or 1.
         conv: u8,
+        /// `true` for the GroupNorm, `false` for the convolution.
         norm: bool,
     },
     /// The FiLM Linear of a residual block.
-    BlockCond { stage: Stage, block: u8 },
+    BlockCond {
+        /// Where the residual block sits.
+        stage: Stage,
+        /// Residual block within the stage, 0 or 1.
+        block: u8,
+    },
     /// The 1x1 residual Conv1d (only where in != out channels).
-    BlockResidual { stage: Stage, block: u8 },
+    BlockResidual {
+        /// Where the residual block sits.
+        stage: Stage,
+        /// Residual block within the stage, 0 or 1.
+        block: u8,
+    },
     /// The Downsample1d / Upsample1d conv after the two blocks of a level.
-    Resample { stage: Stage },
+    Resample {
+        /// `Stage::Down(i)` for every level but the last, or `Stage::Up(j)`; never
+        /// `Stage::Mid`.
+        stage: Stage,
+    },
     /// The final `Conv1dBlock` (conv or GroupNorm).
-    FinalBlock { norm: bool },
+    FinalBlock {
+        /// `true` for the GroupNorm, `false` for the convolution.
+        norm: bool,
+    },
     /// The final 1x1 Conv1d to `action_dim` channels.
     FinalOut,
 }
@@ -115,7 +149,9 @@ pub enum Layer {
 /// The name of one parameter tensor.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct TensorName {
+    /// The layer that owns the tensor.
     pub layer: Layer,
+    /// Which of the layer's tensors.
     pub param: Param,
 }
 

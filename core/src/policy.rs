@@ -47,12 +47,15 @@ impl<'a> Policy<'a> {
         })
     }
 
+    /// The f32 observation encoder.
     pub fn encoder(&self) -> &Encoder<'a> {
         &self.encoder
     }
+    /// The f32 U-Net.
     pub fn unet(&self) -> &Unet<'a> {
         &self.unet
     }
+    /// The training noise schedule the sampler steps through.
     pub fn schedule(&self) -> &Schedule {
         &self.schedule
     }
@@ -159,11 +162,14 @@ impl<'a> Policy<'a> {
 /// The encoder of an int8 model: int8, or f32 when only the U-Net was quantized.
 #[derive(Clone, Debug)]
 pub enum Int8PolicyEncoder<'a> {
+    /// The f32 encoder of a model whose encoder was not quantized.
     F32(Encoder<'a>),
+    /// The int8 encoder ([`crate::encoder_int8`]).
     Int8(Int8Encoder<'a>),
 }
 
 impl Int8PolicyEncoder<'_> {
+    /// The encoder's configuration.
     pub fn config(&self) -> &EncoderConfig {
         match self {
             Int8PolicyEncoder::F32(e) => e.config(),
@@ -195,6 +201,7 @@ pub struct Int8PolicyScratchLen {
 }
 
 impl Int8PolicyScratchLen {
+    /// Bytes of the three buffers together.
     pub fn bytes(&self) -> usize {
         4 * self.f32 + self.i8 + 4 * self.i32
     }
@@ -229,6 +236,7 @@ impl<'a> Int8Policy<'a> {
         })
     }
 
+    /// The observation encoder, int8 or f32.
     pub fn encoder(&self) -> &Int8PolicyEncoder<'a> {
         &self.encoder
     }
@@ -236,15 +244,19 @@ impl<'a> Int8Policy<'a> {
     pub fn encoder_config(&self) -> &EncoderConfig {
         self.f32_parts.encoder.config()
     }
+    /// The int8 U-Net.
     pub fn unet(&self) -> &Int8Unet<'a> {
         &self.unet
     }
+    /// Number of observation frames.
     pub fn n_obs(&self) -> usize {
         self.f32_parts.n_obs
     }
+    /// Bytes of one frame (0 without an image encoder).
     pub fn frame_len(&self) -> usize {
         self.f32_parts.frame_len()
     }
+    /// Length of the U-Net condition.
     pub fn cond_len(&self) -> usize {
         self.f32_parts.cond_len()
     }

@@ -6,16 +6,20 @@
 /// Number format of a model's stored U-Net (and encoder) weights.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum WeightFormat {
+    /// One little-endian f32 tensor per parameter, as [`crate::params`] lists them.
     #[default]
     F32,
-    /// The int8 parameter blob of [`crate::unet_int8`].
+    /// The int8 parameter blob of [`crate::unet_int8`] (for the encoder,
+    /// [`crate::encoder_int8`]).
     Int8,
 }
 
 /// Quantization of one activation tensor: `real = (q - zero_point) * scale`.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct QParams {
+    /// Real value of one code step.
     pub scale: f32,
+    /// The code that stands for real 0.
     pub zero_point: i32,
 }
 
@@ -55,6 +59,7 @@ impl QParams {
         self.zero_point.clamp(-128, 127) as i8
     }
 
+    /// `(q - zero_point) * scale`: the real value of code `q`.
     #[inline]
     pub fn dequantize(&self, q: i8) -> f32 {
         (q as i32 - self.zero_point) as f32 * self.scale

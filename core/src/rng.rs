@@ -4,6 +4,7 @@
 /// Something that fills buffers with standard Gaussian noise. The sampler draws the initial
 /// sample first, then one buffer per DDPM step with `t > 0`.
 pub trait NoiseSource {
+    /// Fills `out` with independent standard Gaussian values.
     fn fill_gaussian(&mut self, out: &mut [f32]);
 }
 

@@ -56,6 +56,7 @@ pub struct Step<'a> {
 
 /// Receives every denoising step. `()` ignores them at no cost.
 pub trait Observer {
+    /// Called once per step, in loop order, after the scheduler step.
     fn on_step(&mut self, step: Step<'_>);
 }
 
@@ -73,11 +74,14 @@ impl<F: FnMut(Step<'_>)> Observer for F {
 /// Sampler settings.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct SamplerConfig {
+    /// DDPM or DDIM.
     pub kind: SchedulerKind,
+    /// Inference steps, 1 to the schedule's `num_train_timesteps` (docs/model.md §4).
     pub steps: u32,
 }
 
-/// f32 elements of sampler scratch for actions of `action_len` (predicted noise, next sample, step noise).
+/// f32 elements of sampler scratch for actions of `action_len` (predicted noise, next sample,
+/// step noise).
 pub const fn sampler_scratch_len(action_len: usize) -> usize {
     3 * action_len
 }

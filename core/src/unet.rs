@@ -252,51 +252,97 @@ pub fn forward<K: UnetKernels>(
 #[derive(Clone, Copy, Debug)]
 pub enum Site<'e, Q> {
     /// A Linear layer of the step MLP (kept in f32).
-    StepLinear { w: F32Slice<'e>, b: F32Slice<'e> },
+    StepLinear {
+        /// Its weight `(out, in)`, row-major, as a little-endian view.
+        w: F32Slice<'e>,
+        /// Its bias, `out` values.
+        b: F32Slice<'e>,
+    },
     /// The sample, channel-major.
-    Sample { out: &'e [f32] },
+    Sample {
+        /// The noisy sample as activations `(action_dim, horizon)`.
+        out: &'e [f32],
+    },
     /// A `Conv1dBlock`'s GroupNorm output, before Mish (reported just before its block).
-    ConvPre { out: &'e [f32] },
+    ConvPre {
+        /// The GroupNorm output (with its affine) `(c_out, len)`, before Mish.
+        out: &'e [f32],
+    },
     /// A `Conv1dBlock` and its output.
     ConvBlock {
+        /// Id of the block's input activations.
         input: Q,
+        /// The conv's geometry (stride 1, padding `kernel / 2`).
         spec: Conv1dSpec,
+        /// The conv weight `(c_out, c_in, kernel)`, as a little-endian view.
         w: F32Slice<'e>,
+        /// The conv bias, `c_out` values.
         b: F32Slice<'e>,
+        /// The GroupNorm scale, `c_out` values.
         gamma: F32Slice<'e>,
+        /// The GroupNorm shift, `c_out` values.
         beta: F32Slice<'e>,
+        /// The block's output after Mish, `(c_out, len)`.
         out: &'e [f32],
     },
     /// A FiLM layer: its input `h`, the Mish of the condition, and the modulated activations.
     Film {
+        /// Id of `h`, the first `Conv1dBlock`'s output that FiLM modulates.
         input: Q,
+        /// The projection's weight `(n, cond_dim)`, row-major: `n = 2 C` (the `C` scales,
+        /// then the `C` biases) with FiLM scale, else `n = C` (biases only).
         w: F32Slice<'e>,
+        /// The projection's bias, `n` values.
         b: F32Slice<'e>,
+        /// `Mish(cond)`, the `cond_dim` values every FiLM layer reads.
         cond: &'e [f32],
+        /// The modulated activations `(C, len)`.
         out: &'e [f32],
     },
     /// A residual sum `y + x` (or `y + conv(x)`; `conv` holds its weight and bias).
     Residual {
+        /// Id of `x`, the residual block's input.
         x: Q,
+        /// Id of `y`, the block's second `Conv1dBlock` output.
         y: Q,
+        /// When the channel count changes, the 1x1 conv's weight `(c_out, c_in, 1)` and bias
+        /// (`c_out` values); `None` for the identity shortcut.
         conv: Option<(F32Slice<'e>, F32Slice<'e>)>,
+        /// The sum `(c_out, len)`.
         out: &'e [f32],
     },
     /// Downsample (`transposed = false`) or Upsample.
     Resample {
+        /// Id of the input activations.
         input: Q,
+        /// The geometry from [`resample_spec`].
         spec: Conv1dSpec,
+        /// `true` for the Upsample's ConvTranspose1d, `false` for the Downsample's Conv1d.
         transposed: bool,
+        /// The weight as a little-endian view: `(out, in, 3)` for the Downsample, PyTorch's
+        /// transposed `(in, out, 4)` for the Upsample.
         w: F32Slice<'e>,
+        /// The bias, one value per channel.
         b: F32Slice<'e>,
+        /// The output `(C, len / 2)` or `(C, 2 len)`.
         out: &'e [f32],
     },
     /// A skip concatenation's output.
-    Concat { x: Q, skip: Q, out: &'e [f32] },
+    Concat {
+        /// Id of the running activations (the first half of the channels).
+        x: Q,
+        /// Id of the skip (the second half).
+        skip: Q,
+        /// The concatenation `(2 C, len)`.
+        out: &'e [f32],
+    },
     /// The final 1x1 conv.
     Output {
+        /// Id of its input activations (the final `Conv1dBlock`'s output).
         input: Q,
+        /// The weight `(action_dim, c_in)`, row-major, as a little-endian view.
         w: F32Slice<'e>,
+        /// The bias, `action_dim` values.
         b: F32Slice<'e>,
     },
 }
@@ -306,7 +352,10 @@ pub enum Site<'e, Q> {
 pub trait SiteObserver {
     /// Whether sites are wanted at all (`false` lets the f32 path skip the extra work).
     const ACTIVE: bool = true;
+    /// Id of one activation tensor, as the observer assigns them.
     type Q: Copy + Default;
+    /// Records `site` and returns the id of its output tensor. The f32 kernels ignore the id
+    /// returned for `StepLinear`, `ConvPre` and `Output` (no later site quotes them).
     fn site(&mut self, site: Site<'_, Self::Q>) -> Self::Q;
 }
 
@@ -327,6 +376,7 @@ pub struct F32Kernels<'a, O: SiteObserver = ()> {
 }
 
 impl<'a> F32Kernels<'a> {
+    /// A kernel set over `params` (the U-Net's, in forward order) that reports nothing.
     pub fn new(params: F32Slice<'a>) -> Self {
         F32Kernels::with_observer(params, ())
     }
@@ -346,9 +396,11 @@ impl<'a, O: SiteObserver> F32Kernels<'a, O> {
     pub fn remaining(&self) -> usize {
         self.params.remaining()
     }
+    /// The observer, for use between passes.
     pub fn observer_mut(&mut self) -> &mut O {
         &mut self.observer
     }
+    /// Gives back the observer, with what it recorded.
     pub fn into_observer(self) -> O {
         self.observer
     }
@@ -612,6 +664,7 @@ impl<'a> Unet<'a> {
         Ok(Unet { cfg, params })
     }
 
+    /// The validated configuration.
     pub fn config(&self) -> &UnetConfig {
         &self.cfg
     }

@@ -505,10 +505,12 @@ impl<'a> Int8Unet<'a> {
         Ok(Int8Unet { cfg, blob })
     }
 
+    /// The validated configuration.
     pub fn config(&self) -> &UnetConfig {
         &self.cfg
     }
 
+    /// Element counts of the scratch one [`Int8Unet::forward`] needs.
     pub fn scratch_len(&self) -> Int8ScratchLen {
         let m = self.cfg.max_activation_len();
         Int8ScratchLen {
@@ -588,9 +590,13 @@ impl<'a> Int8Unet<'a> {
 
 /// The scratch of one int8 U-Net evaluation (sizes from [`Int8Unet::scratch_len`]).
 pub struct Int8Buffers<'s> {
+    /// int8 activations, [`Int8ScratchLen::act`] values.
     pub act: &'s mut [i8],
+    /// int32 accumulators then im2col columns, [`Int8ScratchLen::acc`] words.
     pub acc: &'s mut [i32],
+    /// f32 condition buffers, [`Int8ScratchLen::real`] values.
     pub real: &'s mut [f32],
+    /// The quantized FiLM condition, [`Int8ScratchLen::cond`] values.
     pub cond: &'s mut [i8],
 }
 

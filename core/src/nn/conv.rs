@@ -3,10 +3,15 @@ use super::F32Slice;
 /// Geometry of a 1-D convolution (zero padding, no dilation).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Conv1dSpec {
+    /// Input channels.
     pub c_in: usize,
+    /// Output channels.
     pub c_out: usize,
+    /// Kernel width in taps.
     pub kernel: usize,
+    /// Step between output positions, in input positions.
     pub stride: usize,
+    /// Zero positions added at each end of the input.
     pub padding: usize,
 }
 

@@ -3,10 +3,15 @@ use super::F32Slice;
 /// One conv layer of the image trunk, as the trunk graph runs it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Conv2dGeom {
+    /// Input channels.
     pub c_in: usize,
+    /// Output channels.
     pub c_out: usize,
+    /// Side of the square `kernel x kernel` window.
     pub kernel: usize,
+    /// Step between output positions on both axes, in input positions.
     pub stride: usize,
+    /// Zero rows and columns added on every side of the input.
     pub padding: usize,
 }
 

@@ -44,6 +44,7 @@ impl<'a> F32Slice<'a> {
     pub fn len(&self) -> usize {
         self.bytes.len() / 4
     }
+    /// Whether the view holds no values.
     pub fn is_empty(&self) -> bool {
         self.bytes.is_empty()
     }

@@ -40,19 +40,24 @@ pub struct I8Slice<'a> {
 }
 
 impl<'a> I8Slice<'a> {
+    /// Views each byte of `bytes` as one two's-complement int8 value.
     pub fn new(bytes: &'a [u8]) -> Self {
         I8Slice { bytes }
     }
+    /// Number of int8 values (the byte length).
     pub fn len(&self) -> usize {
         self.bytes.len()
     }
+    /// Whether the view holds no values.
     pub fn is_empty(&self) -> bool {
         self.bytes.is_empty()
     }
+    /// Value `i`, sign-extended to i32. Panics only if `i >= len()`, which callers rule out.
     #[inline(always)]
     pub fn get(&self, i: usize) -> i32 {
         self.bytes[i] as i8 as i32
     }
+    /// The raw bytes, one per value.
     pub fn as_bytes(&self) -> &'a [u8] {
         self.bytes
     }
@@ -69,12 +74,15 @@ impl<'a> I32Slice<'a> {
     pub fn new(bytes: &'a [u8]) -> Option<Self> {
         (bytes.len() % 4 == 0).then_some(I32Slice { bytes })
     }
+    /// Number of i32 values.
     pub fn len(&self) -> usize {
         self.bytes.len() / 4
     }
+    /// Whether the view holds no values.
     pub fn is_empty(&self) -> bool {
         self.bytes.is_empty()
     }
+    /// Value `i`. Panics only if `i >= len()`, which callers rule out.
     #[inline(always)]
     pub fn get(&self, i: usize) -> i32 {
         let b = &self.bytes[4 * i..4 * i + 4];
