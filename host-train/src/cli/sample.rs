@@ -141,9 +141,13 @@ fn observation(
                     row.extend_from_slice(c.row(r));
                 }
                 if row.len() < d {
+                    let keys: Vec<&str> = buf.low_dim.iter().map(|(k, _)| k.as_str()).collect();
                     bail!(
-                        "{}: the low-dim keys give {} values, the model needs {d}",
+                        "{}: the low-dim keys ({}) give {} values a frame, the model takes {d}; \
+                         name its keys in its order with --low-dim-key (a Push-T keypoint \
+                         model: --low-dim-key keypoint --low-dim-key state)",
                         path.display(),
+                        keys.join(", "),
                         row.len()
                     );
                 }
