@@ -423,13 +423,7 @@ pub fn for_each_trunk_conv<E>(
             }
         }
         Trunk::ResNet18 => {
-            let stem = Conv2dGeom {
-                c_in: 3,
-                c_out: 64,
-                kernel: 7,
-                stride: 2,
-                padding: 3,
-            };
+            let stem = RESNET18_STEM;
             f(TrunkConv::Stem, stem, size)?;
             // Stem, then MaxPool2d(3, stride 2, padding 1).
             size = resnet_pool_out(stem.out_size(size));
@@ -482,6 +476,16 @@ pub fn for_each_trunk_conv<E>(
 pub fn resnet_pool_out(size: usize) -> usize {
     (size + 2).saturating_sub(3) / 2 + 1
 }
+
+/// ResNet-18's stem: a 7x7 stride-2 convolution from RGB to 64 channels (then max pooling,
+/// [`resnet_pool_out`]).
+pub const RESNET18_STEM: Conv2dGeom = Conv2dGeom {
+    c_in: 3,
+    c_out: 64,
+    kernel: 7,
+    stride: 2,
+    padding: 3,
+};
 
 /// ResNet-18's stage widths and the strides of their first blocks.
 pub const RESNET18_STAGES: [(u32, u32); 4] = [(64, 1), (128, 2), (256, 2), (512, 2)];

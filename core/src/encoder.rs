@@ -4,7 +4,7 @@
 
 use crate::config::resnet_pool_out;
 use crate::config::{
-    EncoderConfig, ImageEncoderConfig, Trunk, RESNET18_STAGES, TRUNK_GROUP_CHANNELS,
+    EncoderConfig, ImageEncoderConfig, Trunk, RESNET18_STAGES, RESNET18_STEM, TRUNK_GROUP_CHANNELS,
 };
 use crate::cursor::ParamStream;
 use crate::error::{check_len as check, check_scratch, Error};
@@ -144,18 +144,12 @@ pub fn encode_image<K: EncoderKernels>(
         }
         Trunk::ResNet18 => {
             let (h, maps) = rest.split_at_mut(m);
-            let stem = Conv2dGeom {
-                c_in: 3,
-                c_out: 64,
-                kernel: 7,
-                stride: 2,
-                padding: 3,
-            };
+            let stem = RESNET18_STEM;
             let yq = k.conv_norm(x, xq, stem, side, y, false, true)?;
             side = stem.out_size(side);
-            xq = k.max_pool(y, yq, 64, side, x);
+            xq = k.max_pool(y, yq, stem.c_out, side, x);
             side = resnet_pool_out(side);
-            ch = 64;
+            ch = stem.c_out;
             for &(w, stride) in RESNET18_STAGES.iter() {
                 let w = w as usize;
                 for block in 0..2 {
@@ -489,15 +483,6 @@ impl<'a> Encoder<'a> {
     /// The encoder's configuration.
     pub fn config(&self) -> &EncoderConfig {
         &self.cfg
-    }
-
-    /// An encoder without parameters, never run (the f32 slot of an int8 policy).
-    pub(crate) fn empty(cfg: EncoderConfig) -> Self {
-        Encoder {
-            cfg,
-            obs_normalizer: None,
-            image_params: F32Slice::from_words(&[]),
-        }
     }
 
     /// The image encoder's parameters in forward order (after the low-dim normalizer).

@@ -9,18 +9,16 @@
 //! ResNet blocks, the softmax's weighted sums and the final `Linear(2 K, features)` (a few
 //! thousand MACs). The low-dim state is normalized in f32 as in the f32 encoder.
 //!
-//! Blob records, in forward order (`q` = an activation's `QParams`):
+//! Blob records, in forward order (`q` = an activation's [`QParams`]), each record's fields
+//! defined once by its type below (size, reader, writer):
 //! - the crop: `q`;
-//! - a trunk conv with its norm: `q` of the output, i8 weight `(o, k, k, i)` (tap-major,
-//!   [`crate::nn::conv2d_weights_tap_major`]), i32 bias (0 for
-//!   bias-free convs), f32 dequantization scale `s_x s_w`, f32 gamma, f32 beta;
-//! - a ResNet block's residual sum: `q`;
-//! - the head: `q` of the keypoint maps, i8 weight `(K, C)`, i32 bias, i32 multiplier, i32
-//!   shift per keypoint, f32 exp table `[256]`, f32 fc weight `(F, 2 K)`, f32 fc bias.
+//! - each trunk conv with its norm: [`ConvNorm`];
+//! - each ResNet block's residual sum: `q`;
+//! - the head: [`KeypointHead`].
 
 use crate::config::for_each_trunk_conv;
 use crate::config::{EncoderConfig, ImageEncoderConfig, Trunk, TRUNK_GROUP_CHANNELS};
-use crate::cursor::{Blob, Q_LEN, TABLE_LEN};
+use crate::cursor::{record, Blob, Q_LEN, TABLE_LEN};
 use crate::encoder::{encode_image, EncoderKernels};
 use crate::error::{check_consumed, check_len as check, check_scratch, Error};
 use crate::nn::Conv2dGeom;
@@ -32,20 +30,61 @@ use crate::normalizer::Normalizer;
 use crate::profile::{Op, Profiler};
 use crate::quant::{CodeMap, QParams};
 
+record! {
+    /// A trunk convolution with its GroupNorm (and ReLU).
+    ConvNorm, ConvNormOut (c_out, c_in, kernel) {
+        /// The output's quantization.
+        out: q,
+        /// `(o, k, k, i)`, tap-major ([`crate::nn::conv2d_weights_tap_major`]).
+        w: i8 [c_out * kernel * kernel * c_in],
+        /// Per output channel, on the accumulator's scale (0 for bias-free convs).
+        bias: i32 [c_out],
+        /// Dequantization scale `s_x s_w` per output channel.
+        scale: f32 [c_out],
+        /// GroupNorm weight.
+        gamma: f32 [c_out],
+        /// GroupNorm bias.
+        beta: f32 [c_out],
+    }
+}
+
+record! {
+    /// The keypoint head: the 1x1 keypoint conv, the spatial softmax, the f32 Linear.
+    KeypointHead, KeypointHeadOut (keypoints, channels, features) {
+        /// The keypoint maps' quantization.
+        maps: q,
+        /// `(K, C)`.
+        w: i8 [keypoints * channels],
+        /// Per keypoint, on the accumulator's scale.
+        bias: i32 [keypoints],
+        /// Q31 multiplier per keypoint.
+        mult: i32 [keypoints],
+        /// Shift per keypoint.
+        shift: i32 [keypoints],
+        /// `exp(-d s)` by the distance `d` to a map's maximum code.
+        exp: f32 [TABLE_LEN],
+        /// `(F, 2 K)`.
+        fc_w: f32 [features * 2 * keypoints],
+        /// `F` values.
+        fc_b: f32 [features],
+    }
+}
+
 /// Bytes of the int8 image-encoder blob for `img` (the layout in the module docs).
 pub fn encoder_int8_blob_len(img: &ImageEncoderConfig) -> usize {
+    // The crop's q, then the trunk's convs.
     let mut n = Q_LEN;
     for_each_trunk_conv(img, &mut |_, g, _| {
-        n += Q_LEN + g.c_out * g.c_in * g.kernel * g.kernel + 16 * g.c_out;
+        n += ConvNorm::len(g.c_out, g.c_in, g.kernel);
         Ok::<(), ()>(())
     })
     .ok();
+    // One residual-sum q per ResNet block.
     if let Trunk::ResNet18 = img.trunk {
         n += Q_LEN * 8;
     }
     let (c, _) = img.trunk_output();
-    let (k, f) = (img.keypoints as usize, img.feature_dim as usize);
-    n + Q_LEN + k * c + 12 * k + 4 * TABLE_LEN + 4 * (f * 2 * k + f)
+    n + KeypointHead::len(img.keypoints as usize, c, img.feature_dim as usize)
 }
 
 /// int32 accumulators of the largest conv output (trunk or keypoint maps).
@@ -138,12 +177,14 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
         _bias: bool,
         relu: bool,
     ) -> Result<QParams, Error> {
-        let out = self.blob.q()?;
-        let w = self.blob.i8s(g.c_out * g.c_in * g.kernel * g.kernel)?;
-        let bias = self.blob.i32s(g.c_out)?;
-        let scale = self.blob.f32s(g.c_out)?;
-        let gamma = self.blob.f32s(g.c_out)?;
-        let beta = self.blob.f32s(g.c_out)?;
+        let ConvNorm {
+            out,
+            w,
+            bias,
+            scale,
+            gamma,
+            beta,
+        } = ConvNorm::read(&mut self.blob, g.c_out, g.c_in, g.kernel)?;
         let s_out = g.out_size(s_in);
         let plane = s_out * s_out;
         let n = g.c_out * plane;
@@ -220,14 +261,16 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
         out: &mut [f32],
     ) -> Result<(), Error> {
         let k = self.keypoints;
-        let mq = self.blob.q()?;
-        let w = self.blob.i8s(k * channels)?;
-        let bias = self.blob.i32s(k)?;
-        let mult = self.blob.i32s(k)?;
-        let shift = self.blob.i32s(k)?;
-        let table = self.blob.f32s(TABLE_LEN)?;
-        let fc_w = self.blob.f32s(self.feature_dim * 2 * k)?;
-        let fc_b = self.blob.f32s(self.feature_dim)?;
+        let KeypointHead {
+            maps: mq,
+            w,
+            bias,
+            mult,
+            shift,
+            exp: table,
+            fc_w,
+            fc_b,
+        } = KeypointHead::read(&mut self.blob, k, channels, self.feature_dim)?;
         let g = Conv2dGeom {
             c_in: channels,
             c_out: k,
@@ -381,5 +424,64 @@ impl<'a> Int8Encoder<'a> {
             &mut coords[..need.coords],
         )?;
         check_consumed(k.blob.remaining())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::vec::Vec;
+
+    #[test]
+    fn encoder_records_round_trip() {
+        let (c_out, c_in, k) = (4, 3, 3);
+        let w: Vec<i8> = (0..c_out * c_in * k * k)
+            .map(|i| (i % 200) as i8 - 100)
+            .collect();
+        let bias: Vec<i32> = (0..c_out as i32).map(|i| i * 1_000_003 - 7).collect();
+        let f = |at: f32| -> Vec<f32> { (0..c_out).map(|i| at + i as f32).collect() };
+        let (scale, gamma, beta) = (f(0.5), f(-1.0), f(2.0));
+        let out = QParams::from_range(-3.0, 1.0);
+        let mut bytes = Vec::new();
+        ConvNormOut {
+            out,
+            w: &w,
+            bias: &bias,
+            scale: &scale,
+            gamma: &gamma,
+            beta: &beta,
+        }
+        .write(c_out, c_in, k, &mut |b: &[u8]| bytes.extend_from_slice(b))
+        .unwrap();
+        assert_eq!(bytes.len(), ConvNorm::len(c_out, c_in, k));
+        let r = ConvNorm::read(&mut Blob::new(&bytes), c_out, c_in, k).unwrap();
+        assert_eq!(r.out, out);
+        assert!((0..w.len()).all(|i| r.w.get(i) == w[i] as i32));
+        assert!((0..c_out).all(|i| r.bias.get(i) == bias[i] && r.beta.get(i) == beta[i]));
+
+        let (kp, ch, feat) = (2, 5, 3);
+        let hw: Vec<i8> = (0..kp * ch).map(|i| i as i8 - 4).collect();
+        let hv: Vec<i32> = (0..kp as i32).map(|i| -i - 1).collect();
+        let exp: Vec<f32> = (0..TABLE_LEN).map(|d| -(d as f32)).collect();
+        let fc_w: Vec<f32> = (0..feat * 2 * kp).map(|i| i as f32 * 0.5).collect();
+        let fc_b = [9.0, 8.0, 7.0];
+        bytes.clear();
+        KeypointHeadOut {
+            maps: out,
+            w: &hw,
+            bias: &hv,
+            mult: &hv,
+            shift: &hv,
+            exp: &exp,
+            fc_w: &fc_w,
+            fc_b: &fc_b,
+        }
+        .write(kp, ch, feat, &mut |b: &[u8]| bytes.extend_from_slice(b))
+        .unwrap();
+        assert_eq!(bytes.len(), KeypointHead::len(kp, ch, feat));
+        let r = KeypointHead::read(&mut Blob::new(&bytes), kp, ch, feat).unwrap();
+        assert_eq!(r.exp.get(255), -255.0);
+        assert_eq!(r.fc_b.get(2), 7.0);
+        assert_eq!(r.fc_w.get(11), 5.5);
     }
 }

@@ -1,7 +1,12 @@
 //! The whole policy as a controller runs it: observation -> encoder -> condition -> denoising
-//! loop -> unnormalized actions, with all memory in one caller-provided scratch slice.
+//! loop -> unnormalized actions, with all memory in caller-provided scratch.
+//!
+//! One [`Policy`] serves every model file: its encoder and its U-Net are each f32 or int8, as
+//! the file's header says ([`PolicyEncoder`], [`PolicyUnet`]), and callers never match on the
+//! format. Scratch is described once ([`ScratchLen`]: f32, i8 and i32 elements) and passed as
+//! one [`Scratch`]; an f32 model needs no i8 or i32 elements, so empty slices do.
 
-use crate::config::EncoderConfig;
+use crate::config::{EncoderConfig, UnetConfig};
 use crate::encoder::Encoder;
 use crate::encoder_int8::Int8Encoder;
 use crate::error::{check_len as check, check_scratch, Error};
@@ -10,7 +15,7 @@ use crate::normalizer::Normalizer;
 use crate::profile::Profiler;
 use crate::quant::WeightFormat;
 use crate::rng::NoiseSource;
-use crate::sampler::{sample, sampler_scratch_len, Denoiser, Observer, SamplerConfig};
+use crate::sampler::{sample, sampler_scratch_len, Observer, SamplerConfig};
 use crate::schedule::Schedule;
 use crate::unet::Unet;
 use crate::unet_int8::{Int8Buffers, Int8Unet};
@@ -24,35 +29,284 @@ pub struct Observation<'o> {
     pub low_dim: &'o [f32],
 }
 
-/// An f32 policy over a parsed model file with an encoder.
+/// Elements of scratch, by type: what [`Policy::scratch_len`] asks for.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ScratchLen {
+    /// f32: the condition, the sampler's buffers, the encoder's and U-Net's f32 buffers.
+    pub f32: usize,
+    /// int8 activations of the encoder or the U-Net (they never run at once); 0 in f32.
+    pub i8: usize,
+    /// int32 accumulators; 0 in f32.
+    pub i32: usize,
+}
+
+impl ScratchLen {
+    /// Bytes of the three buffers together.
+    pub fn bytes(&self) -> usize {
+        4 * self.f32 + self.i8 + 4 * self.i32
+    }
+
+    /// Enough for either of two parts that never run at once.
+    fn max(self, o: ScratchLen) -> ScratchLen {
+        ScratchLen {
+            f32: self.f32.max(o.f32),
+            i8: self.i8.max(o.i8),
+            i32: self.i32.max(o.i32),
+        }
+    }
+}
+
+/// The caller's working memory, sized by [`ScratchLen`] (longer slices are fine).
+#[derive(Debug)]
+pub struct Scratch<'s> {
+    /// [`ScratchLen::f32`] values or more.
+    pub f32: &'s mut [f32],
+    /// [`ScratchLen::i8`] values or more.
+    pub i8: &'s mut [i8],
+    /// [`ScratchLen::i32`] values or more.
+    pub i32: &'s mut [i32],
+}
+
+impl<'s> Scratch<'s> {
+    /// Scratch for a model that is f32 throughout (no i8 or i32 elements).
+    pub fn f32_only(f32: &'s mut [f32]) -> Self {
+        Scratch {
+            f32,
+            i8: &mut [],
+            i32: &mut [],
+        }
+    }
+
+    /// The same buffers, borrowed again for a shorter while.
+    pub fn reborrow(&mut self) -> Scratch<'_> {
+        Scratch {
+            f32: &mut *self.f32,
+            i8: &mut *self.i8,
+            i32: &mut *self.i32,
+        }
+    }
+
+    fn check(&self, need: ScratchLen) -> Result<(), Error> {
+        check_scratch(self.f32.len(), need.f32)?;
+        check_scratch(self.i8.len(), need.i8)?;
+        check_scratch(self.i32.len(), need.i32)
+    }
+}
+
+/// A policy's observation encoder, in the format its model file stores.
+#[derive(Clone, Debug)]
+pub enum PolicyEncoder<'a> {
+    /// f32 weights ([`crate::encoder`]).
+    F32(Encoder<'a>),
+    /// int8 weights ([`crate::encoder_int8`]).
+    Int8(Int8Encoder<'a>),
+}
+
+impl PolicyEncoder<'_> {
+    /// The encoder's configuration.
+    pub fn config(&self) -> &EncoderConfig {
+        match self {
+            PolicyEncoder::F32(e) => e.config(),
+            PolicyEncoder::Int8(e) => e.config(),
+        }
+    }
+
+    /// The weights' number format.
+    pub fn format(&self) -> WeightFormat {
+        match self {
+            PolicyEncoder::F32(_) => WeightFormat::F32,
+            PolicyEncoder::Int8(_) => WeightFormat::Int8,
+        }
+    }
+
+    /// Scratch of one [`PolicyEncoder::encode_frame`].
+    pub fn scratch_len(&self) -> ScratchLen {
+        match self {
+            PolicyEncoder::F32(e) => ScratchLen {
+                f32: e.scratch_len(),
+                ..ScratchLen::default()
+            },
+            PolicyEncoder::Int8(e) => {
+                let n = e.scratch_len();
+                ScratchLen {
+                    f32: n.coords,
+                    i8: n.act,
+                    i32: n.acc,
+                }
+            }
+        }
+    }
+
+    /// Encodes one frame (centre crop) into `out`, reporting each int8 operation to `prof`
+    /// (the f32 encoder reports nothing).
+    pub fn encode_frame(
+        &self,
+        frame: &[u8],
+        low_dim: &[f32],
+        out: &mut [f32],
+        s: Scratch<'_>,
+        prof: &mut dyn Profiler,
+    ) -> Result<(), Error> {
+        match self {
+            PolicyEncoder::F32(e) => e.encode_frame(frame, low_dim, None, out, s.f32),
+            PolicyEncoder::Int8(e) => {
+                e.encode_frame_profiled(frame, low_dim, None, out, s.i8, s.i32, s.f32, prof)
+            }
+        }
+    }
+}
+
+/// A policy's U-Net, in the format its model file stores.
+#[derive(Clone, Debug)]
+pub enum PolicyUnet<'a> {
+    /// f32 weights ([`crate::unet`]).
+    F32(Unet<'a>),
+    /// int8 weights ([`crate::unet_int8`]).
+    Int8(Int8Unet<'a>),
+}
+
+impl<'a> PolicyUnet<'a> {
+    /// The U-Net of `model`, in the format its header records (a model without an encoder has
+    /// one too: it denoises a given condition).
+    pub fn new(model: &Model<'a>) -> Result<Self, Error> {
+        Ok(match model.header().unet_weights {
+            WeightFormat::F32 => PolicyUnet::F32(model.unet()?),
+            WeightFormat::Int8 => PolicyUnet::Int8(model.int8_unet()?),
+        })
+    }
+
+    /// The U-Net's configuration.
+    pub fn config(&self) -> &UnetConfig {
+        match self {
+            PolicyUnet::F32(u) => u.config(),
+            PolicyUnet::Int8(u) => u.config(),
+        }
+    }
+
+    /// The weights' number format.
+    pub fn format(&self) -> WeightFormat {
+        match self {
+            PolicyUnet::F32(_) => WeightFormat::F32,
+            PolicyUnet::Int8(_) => WeightFormat::Int8,
+        }
+    }
+
+    /// Scratch of one forward pass.
+    pub fn scratch_len(&self) -> ScratchLen {
+        match self {
+            PolicyUnet::F32(u) => ScratchLen {
+                f32: u.scratch_len(),
+                ..ScratchLen::default()
+            },
+            PolicyUnet::Int8(u) => {
+                let n = u.scratch_len();
+                ScratchLen {
+                    f32: n.real,
+                    i8: n.act + n.cond,
+                    i32: n.acc,
+                }
+            }
+        }
+    }
+
+    /// Scratch of [`PolicyUnet::sample`]: the sampler's buffers, then one forward pass's.
+    pub fn sample_scratch_len(&self) -> ScratchLen {
+        let f = self.scratch_len();
+        ScratchLen {
+            f32: sampler_scratch_len(self.config().action_len()) + f.f32,
+            ..f
+        }
+    }
+
+    /// The denoising loop on condition `cond`: `actions` (normalized units) from the noise
+    /// of `noise`, each step reported to `observer`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn sample<N: NoiseSource + ?Sized, O: Observer + ?Sized>(
+        &self,
+        schedule: &Schedule,
+        sampler: SamplerConfig,
+        cond: &[f32],
+        noise: &mut N,
+        observer: &mut O,
+        actions: &mut [f32],
+        s: Scratch<'_>,
+    ) -> Result<(), Error> {
+        s.check(self.sample_scratch_len())?;
+        let (samp, net) = s
+            .f32
+            .split_at_mut(sampler_scratch_len(self.config().action_len()));
+        let work = Scratch {
+            f32: net,
+            i8: s.i8,
+            i32: s.i32,
+        };
+        match self {
+            PolicyUnet::F32(u) => sample(
+                u, schedule, sampler, cond, noise, observer, actions, samp, work.f32,
+            ),
+            PolicyUnet::Int8(u) => sample(
+                &u.denoiser(),
+                schedule,
+                sampler,
+                cond,
+                noise,
+                observer,
+                actions,
+                samp,
+                &mut int8_buffers(u, work),
+            ),
+        }
+    }
+}
+
+/// The int8 U-Net's buffers carved out of a policy's scratch.
+fn int8_buffers<'s>(u: &Int8Unet<'_>, s: Scratch<'s>) -> Int8Buffers<'s> {
+    let n = u.scratch_len();
+    let (act, rest) = s.i8.split_at_mut(n.act);
+    Int8Buffers {
+        act,
+        acc: s.i32,
+        real: &mut s.f32[..n.real],
+        cond: &mut rest[..n.cond],
+    }
+}
+
+/// The policy of a model file with an observation encoder, f32 or int8 part by part.
 #[derive(Clone, Debug)]
 pub struct Policy<'a> {
-    encoder: Encoder<'a>,
-    unet: Unet<'a>,
+    encoder: PolicyEncoder<'a>,
+    unet: PolicyUnet<'a>,
     schedule: Schedule,
     action_normalizer: Normalizer<'a>,
     n_obs: usize,
 }
 
 impl<'a> Policy<'a> {
-    /// The policy of `model`; an error if the model has no observation encoder.
+    /// The policy of `model`, each part in the format the header records; an error if the
+    /// model has no observation encoder.
     pub fn new(model: &Model<'a>) -> Result<Self, Error> {
-        let encoder = model.encoder()?.ok_or(Error::NoEncoder)?;
+        let header = model.header();
+        let encoder = match header.encoder_weights {
+            WeightFormat::F32 => PolicyEncoder::F32(model.encoder()?.ok_or(Error::NoEncoder)?),
+            WeightFormat::Int8 => {
+                PolicyEncoder::Int8(model.int8_encoder()?.ok_or(Error::NoEncoder)?)
+            }
+        };
         Ok(Policy {
             encoder,
-            unet: model.unet()?,
+            unet: PolicyUnet::new(model)?,
             schedule: model.schedule()?,
             action_normalizer: model.action_normalizer(),
-            n_obs: model.header().policy.n_obs_steps as usize,
+            n_obs: header.policy.n_obs_steps as usize,
         })
     }
 
-    /// The f32 observation encoder.
-    pub fn encoder(&self) -> &Encoder<'a> {
+    /// The observation encoder.
+    pub fn encoder(&self) -> &PolicyEncoder<'a> {
         &self.encoder
     }
-    /// The f32 U-Net.
-    pub fn unet(&self) -> &Unet<'a> {
+    /// The U-Net.
+    pub fn unet(&self) -> &PolicyUnet<'a> {
         &self.unet
     }
     /// The training noise schedule the sampler steps through.
@@ -78,12 +332,20 @@ impl<'a> Policy<'a> {
         self.unet.config().global_cond_dim as usize
     }
 
-    /// f32 elements of scratch for [`Policy::act`]: the condition, the sampler's buffers and
-    /// the larger of the encoder's and the U-Net's working memory (they never overlap in time).
-    pub fn scratch_len(&self) -> usize {
-        self.cond_len()
-            + sampler_scratch_len(self.unet.config().action_len())
-            + self.encoder.scratch_len().max(self.unet.scratch_len())
+    /// f32 elements at the head of the scratch that [`Policy::act`] keeps across the loop:
+    /// the condition, then the sampler's buffers.
+    pub fn head_len(&self) -> usize {
+        self.cond_len() + sampler_scratch_len(self.unet.config().action_len())
+    }
+
+    /// Scratch of [`Policy::act`]: the head ([`Policy::head_len`]), then the larger of the
+    /// encoder's and the U-Net's working memory (they never run at once).
+    pub fn scratch_len(&self) -> ScratchLen {
+        let work = self.encoder.scratch_len().max(self.unet.scratch_len());
+        ScratchLen {
+            f32: self.head_len() + work.f32,
+            ..work
+        }
     }
 
     /// Encodes the observation into the U-Net condition `cond`, frame-major.
@@ -91,21 +353,34 @@ impl<'a> Policy<'a> {
         &self,
         obs: &Observation<'_>,
         cond: &mut [f32],
-        scratch: &mut [f32],
+        s: Scratch<'_>,
+    ) -> Result<(), Error> {
+        self.encode_profiled(obs, cond, s, &mut ())
+    }
+
+    /// [`Policy::encode`], reporting each int8 operation to `prof` (an f32 encoder reports
+    /// nothing).
+    pub fn encode_profiled(
+        &self,
+        obs: &Observation<'_>,
+        cond: &mut [f32],
+        mut s: Scratch<'_>,
+        prof: &mut dyn Profiler,
     ) -> Result<(), Error> {
         let (fl, dl) = (self.frame_len(), self.encoder.config().low_dim as usize);
         let n = self.n_obs;
         check("observation frames", obs.frames.len(), n * fl)?;
         check("observation low-dim states", obs.low_dim.len(), n * dl)?;
         check("condition", cond.len(), self.cond_len())?;
+        s.check(self.encoder.scratch_len())?;
         let ff = self.encoder.config().frame_features();
         for i in 0..n {
             self.encoder.encode_frame(
                 &obs.frames[i * fl..(i + 1) * fl],
                 &obs.low_dim[i * dl..(i + 1) * dl],
-                None,
                 &mut cond[i * ff..(i + 1) * ff],
-                scratch,
+                s.reborrow(),
+                prof,
             )?;
         }
         Ok(())
@@ -119,221 +394,45 @@ impl<'a> Policy<'a> {
         noise: &mut N,
         observer: &mut O,
         actions: &mut [f32],
-        scratch: &mut [f32],
+        s: Scratch<'_>,
     ) -> Result<(), Error> {
-        check_scratch(scratch.len(), self.scratch_len())?;
-        let (cond, rest) = scratch.split_at_mut(self.cond_len());
-        let (samp, net) = rest.split_at_mut(sampler_scratch_len(self.unet.config().action_len()));
-        self.encode(obs, cond, net)?;
-        self.denoise(
-            &self.unet, sampler, cond, noise, observer, actions, samp, net,
-        )
-    }
-
-    /// The sampler over `denoiser`, then the actions unnormalized.
-    #[allow(clippy::too_many_arguments)]
-    fn denoise<D: Denoiser + ?Sized, N: NoiseSource + ?Sized, O: Observer + ?Sized>(
-        &self,
-        denoiser: &D,
-        sampler: SamplerConfig,
-        cond: &[f32],
-        noise: &mut N,
-        observer: &mut O,
-        actions: &mut [f32],
-        samp: &mut [f32],
-        net: &mut D::Scratch,
-    ) -> Result<(), Error> {
-        sample(
-            denoiser,
+        s.check(self.scratch_len())?;
+        let (cond, rest) = s.f32.split_at_mut(self.cond_len());
+        let mut rest = Scratch {
+            f32: rest,
+            i8: s.i8,
+            i32: s.i32,
+        };
+        // The encoder's memory starts after the sampler's, which the loop keeps.
+        let (_, enc) = rest
+            .f32
+            .split_at_mut(sampler_scratch_len(self.unet.config().action_len()));
+        self.encode(
+            obs,
+            cond,
+            Scratch {
+                f32: enc,
+                i8: &mut *rest.i8,
+                i32: &mut *rest.i32,
+            },
+        )?;
+        self.unet.sample(
             &self.schedule,
             sampler,
             cond,
             noise,
             observer,
             actions,
-            samp,
-            net,
+            rest.reborrow(),
         )?;
         self.action_normalizer.unnormalize(actions);
         Ok(())
     }
-}
-
-/// The encoder of an int8 model: int8, or f32 when only the U-Net was quantized.
-#[derive(Clone, Debug)]
-pub enum Int8PolicyEncoder<'a> {
-    /// The f32 encoder of a model whose encoder was not quantized.
-    F32(Encoder<'a>),
-    /// The int8 encoder ([`crate::encoder_int8`]).
-    Int8(Int8Encoder<'a>),
-}
-
-impl Int8PolicyEncoder<'_> {
-    /// The encoder's configuration.
-    pub fn config(&self) -> &EncoderConfig {
-        match self {
-            Int8PolicyEncoder::F32(e) => e.config(),
-            Int8PolicyEncoder::Int8(e) => e.config(),
-        }
-    }
-}
-
-/// The policy of an int8 model: the encoder (int8, or f32), then the int8 U-Net
-/// ([`crate::unet_int8`]) in the denoising loop.
-#[derive(Clone, Debug)]
-pub struct Int8Policy<'a> {
-    encoder: Int8PolicyEncoder<'a>,
-    /// Policy's schedule, normalizer and loop; its f32 encoder and U-Net slots are not run
-    /// when the encoder is int8.
-    f32_parts: Policy<'a>,
-    unet: Int8Unet<'a>,
-}
-
-/// Scratch of [`Int8Policy::act`], by element type.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Int8PolicyScratchLen {
-    /// f32: the condition, the sampler, the encoder's f32 buffers, the U-Net's condition buffers.
-    pub f32: usize,
-    /// int8 activations of the encoder or the U-Net (they never run at once).
-    pub i8: usize,
-    /// int32 accumulators.
-    pub i32: usize,
-}
-
-impl Int8PolicyScratchLen {
-    /// Bytes of the three buffers together.
-    pub fn bytes(&self) -> usize {
-        4 * self.f32 + self.i8 + 4 * self.i32
-    }
-}
-
-impl<'a> Int8Policy<'a> {
-    /// The policy of an int8 model file (an error for an f32 one or one without an encoder).
-    pub fn new(model: &Model<'a>) -> Result<Self, Error> {
-        let unet = model.int8_unet()?;
-        let header = model.header();
-        let cfg = header.encoder.clone().ok_or(Error::NoEncoder)?;
-        let encoder = match header.encoder_weights {
-            WeightFormat::F32 => Int8PolicyEncoder::F32(model.encoder()?.ok_or(Error::NoEncoder)?),
-            WeightFormat::Int8 => {
-                Int8PolicyEncoder::Int8(model.int8_encoder()?.ok_or(Error::NoEncoder)?)
-            }
-        };
-        let f32_parts = Policy {
-            encoder: match &encoder {
-                Int8PolicyEncoder::F32(e) => e.clone(),
-                Int8PolicyEncoder::Int8(_) => Encoder::empty(cfg),
-            },
-            unet: Unet::empty(unet.config().clone()),
-            schedule: model.schedule()?,
-            action_normalizer: model.action_normalizer(),
-            n_obs: header.policy.n_obs_steps as usize,
-        };
-        Ok(Int8Policy {
-            encoder,
-            f32_parts,
-            unet,
-        })
-    }
-
-    /// The observation encoder, int8 or f32.
-    pub fn encoder(&self) -> &Int8PolicyEncoder<'a> {
-        &self.encoder
-    }
-    /// The encoder's configuration.
-    pub fn encoder_config(&self) -> &EncoderConfig {
-        self.f32_parts.encoder.config()
-    }
-    /// The int8 U-Net.
-    pub fn unet(&self) -> &Int8Unet<'a> {
-        &self.unet
-    }
-    /// Number of observation frames.
-    pub fn n_obs(&self) -> usize {
-        self.f32_parts.n_obs
-    }
-    /// Bytes of one frame (0 without an image encoder).
-    pub fn frame_len(&self) -> usize {
-        self.f32_parts.frame_len()
-    }
-    /// Length of the U-Net condition.
-    pub fn cond_len(&self) -> usize {
-        self.f32_parts.cond_len()
-    }
-
-    /// Elements of scratch [`Int8Policy::act`] needs, by type.
-    pub fn scratch_len(&self) -> Int8PolicyScratchLen {
-        let u = self.unet.scratch_len();
-        let cfg = self.unet.config();
-        let head = self.cond_len() + sampler_scratch_len(cfg.action_len());
-        match &self.encoder {
-            Int8PolicyEncoder::F32(e) => Int8PolicyScratchLen {
-                f32: head + e.scratch_len().max(u.real),
-                i8: u.act + u.cond,
-                i32: u.acc,
-            },
-            Int8PolicyEncoder::Int8(e) => {
-                let en = e.scratch_len();
-                Int8PolicyScratchLen {
-                    f32: head + en.coords.max(u.real),
-                    i8: en.act.max(u.act + u.cond),
-                    i32: en.acc.max(u.acc),
-                }
-            }
-        }
-    }
-
-    /// Encodes the observation into the U-Net condition `cond`, frame-major.
-    pub fn encode(
-        &self,
-        obs: &Observation<'_>,
-        cond: &mut [f32],
-        f32_scratch: &mut [f32],
-        i8_scratch: &mut [i8],
-        i32_scratch: &mut [i32],
-    ) -> Result<(), Error> {
-        self.encode_profiled(obs, cond, f32_scratch, i8_scratch, i32_scratch, &mut ())
-    }
-
-    /// [`Int8Policy::encode`], reporting each int8 operation to `prof` (an f32 encoder reports
-    /// nothing).
-    pub fn encode_profiled(
-        &self,
-        obs: &Observation<'_>,
-        cond: &mut [f32],
-        f32_scratch: &mut [f32],
-        i8_scratch: &mut [i8],
-        i32_scratch: &mut [i32],
-        prof: &mut dyn Profiler,
-    ) -> Result<(), Error> {
-        let enc = match &self.encoder {
-            Int8PolicyEncoder::F32(_) => return self.f32_parts.encode(obs, cond, f32_scratch),
-            Int8PolicyEncoder::Int8(e) => e,
-        };
-        let (fl, dl) = (self.frame_len(), enc.config().low_dim as usize);
-        let n = self.n_obs();
-        check("observation frames", obs.frames.len(), n * fl)?;
-        check("observation low-dim states", obs.low_dim.len(), n * dl)?;
-        check("condition", cond.len(), self.cond_len())?;
-        let ff = enc.config().frame_features();
-        for i in 0..n {
-            enc.encode_frame_profiled(
-                &obs.frames[i * fl..(i + 1) * fl],
-                &obs.low_dim[i * dl..(i + 1) * dl],
-                None,
-                &mut cond[i * ff..(i + 1) * ff],
-                i8_scratch,
-                i32_scratch,
-                f32_scratch,
-                prof,
-            )?;
-        }
-        Ok(())
-    }
 
     /// One U-Net forward of `sample` at `timestep` on the condition of `obs`, the encoder's
-    /// operations reported to `encoder_prof` and the U-Net's to `unet_prof`; the predicted
-    /// noise goes to `eps`. For measurements (the firmware's per-op report).
+    /// operations reported to `encoder_prof` and the U-Net's to `unet_prof` (int8 parts
+    /// report, f32 ones do not); the predicted noise goes to `eps`. For measurements (the
+    /// firmware's per-op report).
     #[allow(clippy::too_many_arguments)]
     pub fn profile(
         &self,
@@ -343,66 +442,26 @@ impl<'a> Int8Policy<'a> {
         eps: &mut [f32],
         encoder_prof: &mut dyn Profiler,
         unet_prof: &mut dyn Profiler,
-        f32_scratch: &mut [f32],
-        i8_scratch: &mut [i8],
-        i32_scratch: &mut [i32],
+        s: Scratch<'_>,
     ) -> Result<(), Error> {
-        let need = self.scratch_len();
-        check_scratch(f32_scratch.len(), need.f32)?;
-        check_scratch(i8_scratch.len(), need.i8)?;
-        check_scratch(i32_scratch.len(), need.i32)?;
-        let (cond, net) = f32_scratch.split_at_mut(self.cond_len());
-        self.encode_profiled(obs, cond, net, i8_scratch, i32_scratch, encoder_prof)?;
-        let u = self.unet.scratch_len();
-        let (act, rest8) = i8_scratch.split_at_mut(u.act);
-        let buffers = Int8Buffers {
-            act,
-            acc: i32_scratch,
-            real: &mut net[..u.real],
-            cond: &mut rest8[..u.cond],
+        s.check(self.scratch_len())?;
+        let (cond, net) = s.f32.split_at_mut(self.cond_len());
+        let mut work = Scratch {
+            f32: net,
+            i8: s.i8,
+            i32: s.i32,
         };
-        self.unet
-            .forward_profiled(sample, timestep, cond, eps, buffers, unet_prof)
-    }
-
-    /// Predicts an action sequence `(horizon, action_dim)` in the dataset's units.
-    #[allow(clippy::too_many_arguments)]
-    pub fn act<N: NoiseSource + ?Sized, O: Observer + ?Sized>(
-        &self,
-        obs: &Observation<'_>,
-        sampler: SamplerConfig,
-        noise: &mut N,
-        observer: &mut O,
-        actions: &mut [f32],
-        f32_scratch: &mut [f32],
-        i8_scratch: &mut [i8],
-        i32_scratch: &mut [i32],
-    ) -> Result<(), Error> {
-        let need = self.scratch_len();
-        check_scratch(f32_scratch.len(), need.f32)?;
-        check_scratch(i8_scratch.len(), need.i8)?;
-        check_scratch(i32_scratch.len(), need.i32)?;
-        let p = &self.f32_parts;
-        let (cond, rest) = f32_scratch.split_at_mut(p.cond_len());
-        let (samp, net) = rest.split_at_mut(sampler_scratch_len(self.unet.config().action_len()));
-        self.encode(obs, cond, net, i8_scratch, i32_scratch)?;
-        let u = self.unet.scratch_len();
-        let (act, rest8) = i8_scratch.split_at_mut(u.act);
-        let mut buffers = Int8Buffers {
-            act,
-            acc: i32_scratch,
-            real: &mut net[..u.real],
-            cond: &mut rest8[..u.cond],
-        };
-        p.denoise(
-            &self.unet.denoiser(),
-            sampler,
-            cond,
-            noise,
-            observer,
-            actions,
-            samp,
-            &mut buffers,
-        )
+        self.encode_profiled(obs, cond, work.reborrow(), encoder_prof)?;
+        match &self.unet {
+            PolicyUnet::F32(u) => u.forward(sample, timestep, cond, eps, work.f32),
+            PolicyUnet::Int8(u) => u.forward_profiled(
+                sample,
+                timestep,
+                cond,
+                eps,
+                int8_buffers(u, work),
+                unet_prof,
+            ),
+        }
     }
 }

@@ -34,6 +34,26 @@ impl Default for QParams {
 }
 
 impl QParams {
+    /// Bytes of one stored `QParams` in a blob: the f32 scale, then the i32 zero point,
+    /// little-endian.
+    pub const STORED_LEN: usize = 8;
+
+    /// The stored form ([`QParams::STORED_LEN`] bytes).
+    pub fn to_le_bytes(&self) -> [u8; 8] {
+        let mut b = [0u8; 8];
+        b[..4].copy_from_slice(&self.scale.to_le_bytes());
+        b[4..].copy_from_slice(&self.zero_point.to_le_bytes());
+        b
+    }
+
+    /// Reads the stored form back.
+    pub fn from_le_bytes(b: [u8; 8]) -> QParams {
+        QParams {
+            scale: f32::from_le_bytes([b[0], b[1], b[2], b[3]]),
+            zero_point: i32::from_le_bytes([b[4], b[5], b[6], b[7]]),
+        }
+    }
+
     /// Parameters covering `[lo, hi]` (widened to contain 0, so zero padding is exact), as
     /// TFLite's converter chooses them: 256 levels, the zero point rounded and clamped.
     pub fn from_range(lo: f32, hi: f32) -> QParams {

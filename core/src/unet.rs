@@ -669,14 +669,6 @@ impl<'a> Unet<'a> {
         &self.cfg
     }
 
-    /// A U-Net without parameters, never run (the f32 half of an int8 policy).
-    pub(crate) fn empty(cfg: UnetConfig) -> Self {
-        Unet {
-            cfg,
-            params: F32Slice::from_words(&[]),
-        }
-    }
-
     /// The parameters in forward order, as stored in the model file.
     pub fn params(&self) -> F32Slice<'a> {
         self.params

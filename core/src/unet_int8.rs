@@ -16,26 +16,22 @@
 //!   need extra rescaling passes;
 //! - the step embedding and its MLP stay f32 (two small Linears per denoising step).
 //!
-//! The parameters are one byte blob, read in place, records in forward order (all little-endian;
-//! `q` = an activation's `QParams`: f32 scale, i32 zero point):
-//! - step Linear (x2): f32 weight, f32 bias;
-//! - sample: `q`;
-//! - conv block: `q` of the GroupNorm output, `q` of the block output, i8 weight `(o, k, i)`
-//!   (tap-major, [`crate::nn::conv1d_weights_tap_major`]; so the downsample's too),
-//!   i32 bias, f32 dequantization scale per channel (`s_x s_w`), f32 gamma, f32 beta, i8 Mish
-//!   table `[256]`;
-//! - FiLM: `q` of the condition, `q` of the output, i8 weight, i32 bias, f32 scale;
-//! - residual: `q` of the sum, then (only when channels change) i8 weight `(o, i)`, i32 bias,
-//!   f32 scale;
-//! - resample: `q` of the output, i8 weight (the upsampling's by output phase, see
-//!   [`crate::nn::transposed_weights_by_phase`]), i32 bias, i32 multiplier, i32 shift per
-//!   channel;
-//! - concat: `q` of the output;
-//! - output conv: i8 weight, i32 bias, f32 scale.
+//! The parameters are one byte blob, read in place, records in forward order (all
+//! little-endian; `q` = an activation's [`QParams`], [`QParams::to_le_bytes`]), each record's
+//! fields defined once by its type below (size, reader, writer):
+//! - the step MLP: [`StepLinear`] x2;
+//! - the sample: `q`;
+//! - per residual block: [`ConvBlock`], [`Film`], [`ConvBlock`], then `q` of the residual sum
+//!   and, only when channels change, the 1x1 projection as [`Dequantized`];
+//! - per level change: [`Resample`] (a downsampling conv or an upsampling transposed conv);
+//! - per up level: `q` of the skip concatenation;
+//! - the final block's [`ConvBlock`], then the output conv as [`Dequantized`].
+//!
+//! [`int8_blob_len`] walks the same layers and adds the records' sizes.
 
 use crate::config::Stage;
 use crate::config::UnetConfig;
-use crate::cursor::{Blob, Q_LEN, TABLE_LEN};
+use crate::cursor::{record, Blob, Q_LEN, TABLE_LEN};
 use crate::error::{check_scratch, Error};
 use crate::nn::{
     self, apply_table, conv1d_s8, conv1d_s8_scratch_len, conv_transpose1d_s8,
@@ -47,26 +43,100 @@ use crate::profile::{Op, Profiler};
 use crate::quant::{CodeMap, QParams};
 use crate::unet::{forward, resample_spec, UnetKernels};
 
+record! {
+    /// A step-embedding Linear, kept f32.
+    StepLinear, StepLinearOut (out_dim, in_dim) {
+        /// `(out, in)`.
+        w: f32 [out_dim * in_dim],
+        /// `out` values.
+        b: f32 [out_dim],
+    }
+}
+
+record! {
+    /// A block's convolution with its GroupNorm and Mish.
+    ConvBlock, ConvBlockOut (c_out, c_in, kernel) {
+        /// The GroupNorm output's quantization (the Mish table's input codes).
+        pre: q,
+        /// The block output's quantization (the Mish table's output codes).
+        out: q,
+        /// `(o, k, i)`, tap-major ([`crate::nn::conv1d_weights_tap_major`]).
+        w: i8 [c_out * c_in * kernel],
+        /// Per output channel, on the accumulator's scale.
+        bias: i32 [c_out],
+        /// Dequantization scale `s_x s_w` per output channel.
+        scale: f32 [c_out],
+        /// GroupNorm weight.
+        gamma: f32 [c_out],
+        /// GroupNorm bias.
+        beta: f32 [c_out],
+        /// Mish from `pre` codes to `out` codes.
+        table: i8 [TABLE_LEN],
+    }
+}
+
+record! {
+    /// A block's FiLM projection of the condition.
+    Film, FilmOut (rows, cond_dim) {
+        /// The (Mish of the) condition's quantization.
+        cond: q,
+        /// The modulated block output's quantization.
+        out: q,
+        /// `(rows, cond_dim)`.
+        w: i8 [rows * cond_dim],
+        /// Per row, on the accumulator's scale.
+        bias: i32 [rows],
+        /// Dequantization scale per row.
+        scale: f32 [rows],
+    }
+}
+
+record! {
+    /// A 1x1 convolution whose accumulators are dequantized: a residual projection (after its
+    /// block's `q`) and the output conv.
+    Dequantized, DequantizedOut (rows, cols) {
+        /// `(rows, cols)`.
+        w: i8 [rows * cols],
+        /// Per row, on the accumulator's scale.
+        bias: i32 [rows],
+        /// Dequantization scale per row.
+        scale: f32 [rows],
+    }
+}
+
+record! {
+    /// A down- or upsampling convolution, requantized in integers.
+    Resample, ResampleOut (channels, kernel) {
+        /// The output's quantization.
+        out: q,
+        /// Tap-major; the upsampling's by output phase
+        /// ([`crate::nn::transposed_weights_by_phase`]).
+        w: i8 [channels * channels * kernel],
+        /// Per channel, on the accumulator's scale.
+        bias: i32 [channels],
+        /// Q31 multiplier per channel.
+        mult: i32 [channels],
+        /// Shift per channel.
+        shift: i32 [channels],
+    }
+}
+
 /// Bytes of the int8 parameter blob for `cfg` (the layout in the module docs).
 pub fn int8_blob_len(cfg: &UnetConfig) -> usize {
     let mut n = 0;
     let levels = cfg.levels();
     let _ = for_each_unet_layer(cfg, &mut |layer, w, b| {
+        let d = w.dims();
         let (wn, bn) = (w.numel() as usize, b.numel() as usize);
         n += match layer {
-            Layer::StepLinear { .. } => 4 * (wn + bn),
-            // The conv of a block: q pre, q out, w, bias, scale; its GroupNorm: gamma, beta,
-            // table.
+            Layer::StepLinear { .. } => StepLinear::len(bn, wn / bn),
+            // The conv's record holds its GroupNorm too.
             Layer::BlockConv { norm: false, .. } | Layer::FinalBlock { norm: false } => {
-                2 * Q_LEN + wn + 8 * bn
+                ConvBlock::len(bn, d[1] as usize, d[2] as usize)
             }
-            Layer::BlockConv { norm: true, .. } | Layer::FinalBlock { norm: true } => {
-                4 * (wn + bn) + TABLE_LEN
-            }
-            Layer::BlockCond { .. } => 2 * Q_LEN + wn + 8 * bn,
-            Layer::BlockResidual { .. } => wn + 8 * bn,
-            Layer::Resample { .. } => Q_LEN + wn + 12 * bn,
-            Layer::FinalOut => wn + 8 * bn,
+            Layer::BlockCond { .. } => Film::len(bn, wn / bn),
+            Layer::BlockResidual { .. } | Layer::FinalOut => Dequantized::len(bn, wn / bn),
+            Layer::Resample { .. } => Resample::len(bn, wn / (bn * bn)),
             _ => 0,
         };
         Ok::<(), ()>(())
@@ -166,10 +236,9 @@ impl UnetKernels for Int8Kernels<'_, '_> {
     }
 
     fn step_linear(&mut self, x: &[f32], y: &mut [f32]) -> Result<(), Error> {
-        let w = self.blob.f32s(y.len() * x.len())?;
-        let b = self.blob.f32s(y.len())?;
+        let r = StepLinear::read(&mut self.blob, y.len(), x.len())?;
         self.prof.begin();
-        nn::linear(x, w, b, y);
+        nn::linear(x, r.w, r.b, y);
         self.prof.end(Op::StepMlp, (x.len() * y.len()) as u64);
         Ok(())
     }
@@ -206,34 +275,27 @@ impl UnetKernels for Int8Kernels<'_, '_> {
             stride: 1,
             padding: kernel / 2,
         };
-        let pre = self.blob.q()?;
-        let out = self.blob.q()?;
-        let w = self.blob.i8s(c_out * c_in * kernel)?;
-        let bias = self.blob.i32s(c_out)?;
-        let scale = self.blob.f32s(c_out)?;
-        let gamma = self.blob.f32s(c_out)?;
-        let beta = self.blob.f32s(c_out)?;
-        let table = self.blob.i8s(TABLE_LEN)?;
+        let r = ConvBlock::read(&mut self.blob, c_out, c_in, kernel)?;
         let class = if kernel == 1 { Op::Conv1x1 } else { Op::ConvK };
-        let n = self.conv1d(spec, x, len, xq.zero_point, w, bias, class);
+        let n = self.conv1d(spec, x, len, xq.zero_point, r.w, r.bias, class);
         let acc = &self.s.acc[..n];
         self.prof.begin();
         let y = &mut y[..n];
         group_norm_acc(
             acc,
-            scale,
+            r.scale,
             c_out,
             len,
             groups,
-            gamma,
-            beta,
+            r.gamma,
+            r.beta,
             NormAct::Identity,
-            pre,
+            r.pre,
             y,
         );
-        apply_table(y, table);
+        apply_table(y, r.table);
         self.prof.end(Op::GroupNorm, 0);
-        Ok(out)
+        Ok(r.out)
     }
 
     fn film(
@@ -247,11 +309,13 @@ impl UnetKernels for Int8Kernels<'_, '_> {
         with_scale: bool,
     ) -> Result<QParams, Error> {
         let n = if with_scale { 2 * channels } else { channels };
-        let cq = self.blob.q()?;
-        let out = self.blob.q()?;
-        let w = self.blob.i8s(n * mish_cond.len())?;
-        let bias = self.blob.i32s(n)?;
-        let scale = self.blob.f32s(n)?;
+        let Film {
+            cond: cq,
+            out,
+            w,
+            bias,
+            scale,
+        } = Film::read(&mut self.blob, n, mish_cond.len())?;
         let cond = &mut self.s.cond[..mish_cond.len()];
         self.prof.begin();
         if self.cond_q != Some(cq) {
@@ -310,9 +374,7 @@ impl UnetKernels for Int8Kernels<'_, '_> {
             stride: 1,
             padding: 0,
         };
-        let w = self.blob.i8s(c_out * c_in)?;
-        let bias = self.blob.i32s(c_out)?;
-        let scale = self.blob.f32s(c_out)?;
+        let Dequantized { w, bias, scale } = Dequantized::read(&mut self.blob, c_out, c_in)?;
         self.conv1d(spec, x, len, xq.zero_point, w, bias, Op::Conv1x1);
         let acc = &self.s.acc[..n];
         self.prof.begin();
@@ -362,9 +424,7 @@ impl UnetKernels for Int8Kernels<'_, '_> {
         action_dim: usize,
         eps: &mut [f32],
     ) -> Result<(), Error> {
-        let w = self.blob.i8s(action_dim * c_in)?;
-        let bias = self.blob.i32s(action_dim)?;
-        let scale = self.blob.f32s(action_dim)?;
+        let Dequantized { w, bias, scale } = Dequantized::read(&mut self.blob, action_dim, c_in)?;
         let spec = Conv1dSpec {
             c_in,
             c_out: action_dim,
@@ -440,11 +500,13 @@ impl Int8Kernels<'_, '_> {
         up: bool,
     ) -> Result<QParams, Error> {
         let spec = resample_spec(channels, up);
-        let out = self.blob.q()?;
-        let w = self.blob.i8s(channels * channels * spec.kernel)?;
-        let bias = self.blob.i32s(channels)?;
-        let mult = self.blob.i32s(channels)?;
-        let shift = self.blob.i32s(channels)?;
+        let Resample {
+            out,
+            w,
+            bias,
+            mult,
+            shift,
+        } = Resample::read(&mut self.blob, channels, spec.kernel)?;
         let len_out = if up {
             spec.transposed_out_len(len)
         } else {
@@ -639,5 +701,148 @@ impl<'s> crate::sampler::Denoiser for Int8Denoiser<'_, '_, 's> {
             &mut s.real[..],
             &mut s.cond[..],
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::vec::Vec;
+
+    /// Distinct values for every field, so a swapped or shifted field shows.
+    fn ramp_i8(n: usize, at: i32) -> Vec<i8> {
+        (0..n)
+            .map(|i| ((i as i32 * 7 + at) % 251 - 125) as i8)
+            .collect()
+    }
+    fn ramp_i32(n: usize, at: i32) -> Vec<i32> {
+        (0..n as i32).map(|i| i * 100_003 - at).collect()
+    }
+    fn ramp_f32(n: usize, at: f32) -> Vec<f32> {
+        (0..n).map(|i| at + i as f32 * 0.25).collect()
+    }
+    fn sink(buf: &mut Vec<u8>) -> impl FnMut(&[u8]) + '_ {
+        |b| buf.extend_from_slice(b)
+    }
+
+    #[test]
+    fn conv_block_round_trips_through_its_record() {
+        let (c_out, c_in, kernel) = (3, 2, 5);
+        let (pre, out) = (
+            QParams::from_range(-1.0, 2.0),
+            QParams::from_range(-0.5, 0.7),
+        );
+        let (w, bias) = (ramp_i8(c_out * c_in * kernel, 1), ramp_i32(c_out, 9));
+        let (scale, gamma, beta) = (
+            ramp_f32(c_out, 1.5),
+            ramp_f32(c_out, -2.0),
+            ramp_f32(c_out, 3.0),
+        );
+        let table = ramp_i8(TABLE_LEN, 40);
+        let rec = ConvBlockOut {
+            pre,
+            out,
+            w: &w,
+            bias: &bias,
+            scale: &scale,
+            gamma: &gamma,
+            beta: &beta,
+            table: &table,
+        };
+        let mut bytes = Vec::new();
+        rec.write(c_out, c_in, kernel, &mut sink(&mut bytes))
+            .unwrap();
+        assert_eq!(bytes.len(), ConvBlock::len(c_out, c_in, kernel));
+        let mut blob = Blob::new(&bytes);
+        let r = ConvBlock::read(&mut blob, c_out, c_in, kernel).unwrap();
+        assert_eq!(blob.remaining(), 0);
+        assert_eq!((r.pre, r.out), (pre, out));
+        assert!((0..w.len()).all(|i| r.w.get(i) == w[i] as i32));
+        assert!((0..c_out).all(|i| r.bias.get(i) == bias[i]));
+        assert!((0..c_out).all(|i| r.scale.get(i) == scale[i]
+            && r.gamma.get(i) == gamma[i]
+            && r.beta.get(i) == beta[i]));
+        assert!((0..TABLE_LEN).all(|i| r.table.get(i) == table[i] as i32));
+        // One byte short: the reader says how much it needed.
+        let err = ConvBlock::read(
+            &mut Blob::new(&bytes[..bytes.len() - 1]),
+            c_out,
+            c_in,
+            kernel,
+        )
+        .unwrap_err();
+        assert!(matches!(err, Error::Params { .. }), "{err:?}");
+    }
+
+    #[test]
+    fn every_unet_record_writes_its_len_and_refuses_a_wrong_field() {
+        let q = QParams::from_range(-1.0, 1.0);
+        let (rows, cols, k) = (4, 6, 3);
+        let (w, bias, scale) = (
+            ramp_i8(rows * cols, 0),
+            ramp_i32(rows, 0),
+            ramp_f32(rows, 0.5),
+        );
+        let mut bytes = Vec::new();
+        let film = FilmOut {
+            cond: q,
+            out: q,
+            w: &w,
+            bias: &bias,
+            scale: &scale,
+        };
+        film.write(rows, cols, &mut sink(&mut bytes)).unwrap();
+        assert_eq!(bytes.len(), Film::len(rows, cols));
+        let r = Film::read(&mut Blob::new(&bytes), rows, cols).unwrap();
+        assert_eq!(r.w.get(5), w[5] as i32);
+        assert_eq!(r.scale.get(3), scale[3]);
+
+        bytes.clear();
+        let deq = DequantizedOut {
+            w: &w,
+            bias: &bias,
+            scale: &scale,
+        };
+        deq.write(rows, cols, &mut sink(&mut bytes)).unwrap();
+        assert_eq!(bytes.len(), Dequantized::len(rows, cols));
+
+        bytes.clear();
+        let wr = ramp_i8(rows * rows * k, 3);
+        let (mult, shift) = (ramp_i32(rows, 5), ramp_i32(rows, -5));
+        let res = ResampleOut {
+            out: q,
+            w: &wr,
+            bias: &bias,
+            mult: &mult,
+            shift: &shift,
+        };
+        res.write(rows, k, &mut sink(&mut bytes)).unwrap();
+        assert_eq!(bytes.len(), Resample::len(rows, k));
+        let r = Resample::read(&mut Blob::new(&bytes), rows, k).unwrap();
+        assert_eq!((r.mult.get(2), r.shift.get(2)), (mult[2], shift[2]));
+
+        bytes.clear();
+        let (lw, lb) = (ramp_f32(rows * cols, 1.0), ramp_f32(rows, 2.0));
+        StepLinearOut { w: &lw, b: &lb }
+            .write(rows, cols, &mut sink(&mut bytes))
+            .unwrap();
+        assert_eq!(bytes.len(), StepLinear::len(rows, cols));
+
+        // A field of the wrong length is named, and nothing is written.
+        bytes.clear();
+        let err = deq
+            .write(rows, cols + 1, &mut sink(&mut bytes))
+            .unwrap_err();
+        assert!(
+            matches!(
+                err,
+                Error::BufferLength {
+                    what: "Dequantized.w",
+                    ..
+                }
+            ),
+            "{err:?}"
+        );
+        assert!(bytes.is_empty());
     }
 }

@@ -12,6 +12,7 @@ use crossway_core::model_file::{self, Configs, DType, Model, TensorData, TensorE
 use crossway_core::nn::{self, Conv2dGeom, F32Slice};
 use crossway_core::observation::{BlockKeypoints, LowDimLayout};
 use crossway_core::params::for_each_model_tensor;
+use crossway_core::policy::Scratch;
 use serde::Serialize;
 
 fn lcg(seed: u32, n: usize) -> Vec<f32> {
@@ -279,7 +280,7 @@ fn a_model_with_an_encoder_runs_and_rejects_wrong_inputs() {
     let policy = crossway_core::policy::Policy::new(&model).unwrap();
     let frames: Vec<u8> = (0..2 * 24 * 24 * 3).map(|i| (i % 251) as u8).collect();
     let low = [0.5, -0.5, 0.25, 0.0];
-    let mut scratch = vec![0.0; policy.scratch_len()];
+    let mut scratch = vec![0.0; policy.scratch_len().f32];
     let mut actions = vec![0.0; 16];
     let obs = crossway_core::policy::Observation {
         frames: &frames,
@@ -296,7 +297,7 @@ fn a_model_with_an_encoder_runs_and_rejects_wrong_inputs() {
             &mut crossway_core::rng::GaussianRng::new(1),
             &mut (),
             &mut actions,
-            &mut scratch,
+            Scratch::f32_only(&mut scratch),
         )
         .unwrap();
     assert!(actions.iter().all(|a| a.is_finite()));
@@ -311,7 +312,7 @@ fn a_model_with_an_encoder_runs_and_rejects_wrong_inputs() {
             &mut crossway_core::rng::GaussianRng::new(1),
             &mut (),
             &mut actions,
-            &mut scratch,
+            Scratch::f32_only(&mut scratch),
         )
         .unwrap_err();
     assert!(
@@ -331,7 +332,7 @@ fn a_model_with_an_encoder_runs_and_rejects_wrong_inputs() {
             &mut crossway_core::rng::GaussianRng::new(1),
             &mut (),
             &mut actions,
-            &mut scratch[..10],
+            Scratch::f32_only(&mut scratch[..10]),
         )
         .unwrap_err();
     assert!(matches!(err, crossway_core::Error::ScratchTooSmall { .. }));
@@ -433,15 +434,15 @@ proptest::proptest! {
         common::reseal(&mut file);
         if let Ok(model) = Model::parse(&file) {
             if let Ok(policy) = crossway_core::policy::Policy::new(&model) {
-                if policy.scratch_len() < 1 << 22 && policy.frame_len() < 1 << 20 {
+                if policy.scratch_len().f32 < 1 << 22 && policy.frame_len() < 1 << 20 {
                     let enc = policy.encoder().config().clone();
                     let frames = vec![128u8; policy.n_obs() * policy.frame_len()];
                     let low = vec![0.1f32; policy.n_obs() * enc.low_dim as usize];
-                    let mut scratch = vec![0.0; policy.scratch_len()];
+                    let mut scratch = vec![0.0; policy.scratch_len().f32];
                     let mut actions = vec![0.0; model.header().unet.action_len()];
                     let obs = crossway_core::policy::Observation { frames: &frames, low_dim: &low };
                     let sampler = crossway_core::sampler::SamplerConfig { kind: crossway_core::schedule::SchedulerKind::Ddim, steps: 2 };
-                    let _ = policy.act(&obs, sampler, &mut crossway_core::rng::GaussianRng::new(0), &mut (), &mut actions, &mut scratch);
+                    let _ = policy.act(&obs, sampler, &mut crossway_core::rng::GaussianRng::new(0), &mut (), &mut actions, Scratch::f32_only(&mut scratch));
                 }
             }
         }

@@ -4,7 +4,7 @@
 //! offset  size  field (little-endian)
 //!      0     4  magic "CWIN"
 //!      4     1  version = 1
-//!      5     1  precision: 0 = f32 (`Policy`), 1 = int8 (`Int8Policy`)
+//!      5     1  precision: 0 = f32 U-Net, 1 = int8 U-Net
 //!      6     2  reserved, 0
 //!      8     4  number of inputs N
 //!     12     4  sampler steps K
@@ -18,12 +18,12 @@
 use crossway_core::rng::GaussianRng;
 use crossway_core::schedule::SchedulerKind;
 
-/// Which inference path the firmware runs.
+/// The model's U-Net format, and so the parity the host asks of the firmware.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Precision {
-    /// `Policy`: the f32 encoder and U-Net.
+    /// The f32 encoder and U-Net: parity within a bound.
     F32 = 0,
-    /// `Int8Policy`: a model file whose U-Net weights are int8 (`WeightFormat::Int8`).
+    /// A model file whose U-Net weights are int8 (`WeightFormat::Int8`): parity bit for bit.
     Int8 = 1,
 }
 

@@ -2,10 +2,9 @@
 //! test inputs, runs it under `qemu-system-arm` (`-icount shift=0`, semihosting), runs the same
 //! inputs through the host core, and reports parity, instructions and memory.
 //!
-//! Both model formats: an f32 model runs `Policy` (parity with the host within
-//! [`PARITY_BOUND`]), an int8 one (`unet_weights = Int8`) runs `Int8Policy` (parity with the
-//! host's `Int8Policy` bit for bit; given the f32 model it was quantized from, the int8-vs-f32
-//! action error is reported too).
+//! Both model formats run the core's `Policy`: an f32 model with parity with the host within
+//! [`PARITY_BOUND`], an int8 one (`unet_weights = Int8`) bit for bit with the host's `Policy`
+//! (given the f32 model it was quantized from, the int8-vs-f32 action error is reported too).
 //!
 //! Instruction counts come from QEMU's icount (one instruction = 1 ns of virtual time; the mps2
 //! SysTick counts the 25 MHz core clock, one tick per 40 instructions): they are instructions
@@ -26,7 +25,7 @@ use anyhow::{anyhow, bail, ensure, Context, Result};
 use crossway_core::config::{EncoderConfig, PolicyConfig, ScheduleConfig, UnetConfig};
 use crossway_core::model_file::{self, Configs, Model, TensorData, WeightFormat};
 use crossway_core::params::{for_each_model_tensor, Layer, Param};
-use crossway_core::policy::{Int8Policy, Observation, Policy};
+use crossway_core::policy::{Observation, Policy, Scratch};
 use crossway_core::rng::GaussianRng;
 use crossway_core::sampler::SamplerConfig;
 use crossway_core::schedule::SchedulerKind;
@@ -71,20 +70,9 @@ impl BuildOptions {
     }
 }
 
-/// Elements of the policy's scratch by type (the firmware's three static buffers; i8 and i32
+/// Elements of the policy's scratch by type: the firmware's three static buffers (i8 and i32
 /// are 0 for an f32 model).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct ScratchLen {
-    pub f32: usize,
-    pub i8: usize,
-    pub i32: usize,
-}
-
-impl ScratchLen {
-    pub fn bytes(&self) -> usize {
-        4 * self.f32 + self.i8 + 4 * self.i32
-    }
-}
+pub use crossway_core::policy::ScratchLen;
 
 /// Static facts about the model, computed on the host with the core.
 #[derive(Clone, Debug)]
@@ -97,7 +85,7 @@ pub struct ModelFacts {
     pub low_dim_len: usize,
     pub action_len: usize,
     pub cond_len: usize,
-    /// `Policy::scratch_len()` (f32 only) or `Int8Policy::scratch_len()`.
+    /// `Policy::scratch_len()`.
     pub scratch: ScratchLen,
     /// MACs of one `Policy::encode` (all frames).
     pub encoder_macs: u64,
@@ -154,38 +142,13 @@ fn workspace_root() -> PathBuf {
 /// Reads facts from a parsed model.
 pub fn model_facts(model: &Model<'_>) -> Result<ModelFacts> {
     let h = model.header();
-    let (precision, n_obs, frame_len, cond_len, scratch) = match h.unet_weights {
-        WeightFormat::F32 => {
-            let p = Policy::new(model).map_err(|e| anyhow!("{e}"))?;
-            let scratch = ScratchLen {
-                f32: p.scratch_len(),
-                ..ScratchLen::default()
-            };
-            (
-                Precision::F32,
-                p.n_obs(),
-                p.frame_len(),
-                p.cond_len(),
-                scratch,
-            )
-        }
-        WeightFormat::Int8 => {
-            let p = Int8Policy::new(model).map_err(|e| anyhow!("{e}"))?;
-            let s = p.scratch_len();
-            let scratch = ScratchLen {
-                f32: s.f32,
-                i8: s.i8,
-                i32: s.i32,
-            };
-            (
-                Precision::Int8,
-                p.n_obs(),
-                p.frame_len(),
-                p.cond_len(),
-                scratch,
-            )
-        }
+    let p = Policy::new(model).map_err(|e| anyhow!("{e}"))?;
+    let precision = match p.unet().format() {
+        WeightFormat::F32 => Precision::F32,
+        WeightFormat::Int8 => Precision::Int8,
     };
+    let (n_obs, frame_len, cond_len, scratch) =
+        (p.n_obs(), p.frame_len(), p.cond_len(), p.scratch_len());
     let enc = h.encoder.as_ref().expect("the policy checked the encoder");
     let frame_macs = enc.image.as_ref().map_or(0, |i| i.macs());
     let description = match &enc.image {
@@ -538,7 +501,7 @@ pub fn elf_sizes(path: &Path) -> Result<Sizes> {
 /// One input's measurements, in SysTick ticks.
 #[derive(Clone, Debug, Default)]
 pub struct InputTicks {
-    /// One encoder call (`Policy::encode` / `Int8Policy::encode`) timed on its own; a firmware
+    /// One encoder call (`Policy::encode`) timed on its own; a firmware
     /// without it (none now) has the encoder derived from `step0`.
     pub encode: Option<u64>,
     pub act: u64,
@@ -729,8 +692,8 @@ pub fn run_qemu(elf: &Path, machine: Machine, timeout: Duration) -> Result<Strin
     }
 }
 
-/// Runs the same inputs through the host core: `Policy` for an f32 model, `Int8Policy` for an
-/// int8 one (the same code and integer arithmetic as the firmware).
+/// Runs the same inputs through the host core's `Policy` (the same code and integer arithmetic
+/// as the firmware).
 pub fn host_outputs(fw: &Firmware) -> Result<Vec<Vec<f32>>> {
     host_policy_outputs(&fw.options.model, fw)
 }
@@ -750,57 +713,35 @@ fn host_policy_outputs(path: &Path, fw: &Firmware) -> Result<Vec<Vec<f32>>> {
         }
     }
     let n = fw.facts.action_len;
-    match model.header().unet_weights {
-        WeightFormat::F32 => {
-            let policy = Policy::new(&model).map_err(|e| anyhow!("{e}"))?;
-            let mut scratch = vec![0.0; policy.scratch_len()];
-            fw.test_inputs
-                .iter()
-                .map(|inp| {
-                    let mut actions = vec![0.0; n];
-                    policy
-                        .act(
-                            &obs(inp),
-                            sampler,
-                            &mut GaussianRng::new(inp.seed),
-                            &mut (),
-                            &mut actions,
-                            &mut scratch,
-                        )
-                        .map_err(|e| anyhow!("host policy: {e}"))?;
-                    Ok(actions)
-                })
-                .collect()
-        }
-        WeightFormat::Int8 => {
-            let policy = Int8Policy::new(&model).map_err(|e| anyhow!("{e}"))?;
-            let need = policy.scratch_len();
-            let (mut f, mut q, mut acc) = (
-                vec![0f32; need.f32],
-                vec![0i8; need.i8],
-                vec![0i32; need.i32],
-            );
-            fw.test_inputs
-                .iter()
-                .map(|inp| {
-                    let mut actions = vec![0.0; n];
-                    policy
-                        .act(
-                            &obs(inp),
-                            sampler,
-                            &mut GaussianRng::new(inp.seed),
-                            &mut (),
-                            &mut actions,
-                            &mut f,
-                            &mut q,
-                            &mut acc,
-                        )
-                        .map_err(|e| anyhow!("host int8 policy: {e}"))?;
-                    Ok(actions)
-                })
-                .collect()
-        }
-    }
+    let policy = Policy::new(&model).map_err(|e| anyhow!("{e}"))?;
+    let need = policy.scratch_len();
+    let (mut f, mut q, mut acc) = (
+        vec![0f32; need.f32],
+        vec![0i8; need.i8],
+        vec![0i32; need.i32],
+    );
+    fw.test_inputs
+        .iter()
+        .map(|inp| {
+            let mut actions = vec![0.0; n];
+            let scratch = Scratch {
+                f32: &mut f,
+                i8: &mut q,
+                i32: &mut acc,
+            };
+            policy
+                .act(
+                    &obs(inp),
+                    sampler,
+                    &mut GaussianRng::new(inp.seed),
+                    &mut (),
+                    &mut actions,
+                    scratch,
+                )
+                .map_err(|e| anyhow!("host policy: {e}"))?;
+            Ok(actions)
+        })
+        .collect()
 }
 
 /// The int8 policy's error against the f32 policy on the same inputs and noise, in normalized
@@ -1053,10 +994,6 @@ impl Report {
             SchedulerKind::Ddim => "DDIM",
             SchedulerKind::Ddpm => "DDPM",
         };
-        let policy = match p {
-            Precision::F32 => "Policy",
-            Precision::Int8 => "Int8Policy",
-        };
         let _ = writeln!(
             t,
             "model    {} ({} bytes, {}): {}",
@@ -1101,7 +1038,7 @@ impl Report {
                 f.n_obs
             )
         } else {
-            format!("encoder ({policy}::encode, {} frames)", f.n_obs)
+            format!("encoder (Policy::encode, {} frames)", f.n_obs)
         };
         let rows = [
             (encoder, self.encoder_instructions(), f.encoder_macs),
@@ -1114,7 +1051,7 @@ impl Report {
                 f.unet_macs,
             ),
             (
-                format!("action chunk ({policy}::act, {kind}-{})", o.steps),
+                format!("action chunk (Policy::act, {kind}-{})", o.steps),
                 self.chunk_instructions(),
                 self.chunk_macs(),
             ),
@@ -1168,7 +1105,7 @@ impl Report {
         );
         let _ = writeln!(
             t,
-            "| RAM: of which scratch ({policy}::scratch_len), all | {} |",
+            "| RAM: of which scratch (Policy::scratch_len), all | {} |",
             s.scratch
         );
         for (ty, n, bytes) in [
@@ -1191,7 +1128,7 @@ impl Report {
         };
         let _ = writeln!(
             t,
-            "parity   firmware {} vs host {} core ({policy}), {} inputs, {n} values: max |diff| {:e}{} ({bound}): {}",
+            "parity   firmware {} vs host {} core (Policy), {} inputs, {n} values: max |diff| {:e}{} ({bound}): {}",
             p.name(),
             p.name(),
             self.output.outputs.len(),

@@ -21,7 +21,7 @@ use crossway_firmware_sim::{build, run, BuildOptions, Machine, Part, Precision};
 )]
 struct Args {
     /// Model file (crossway export); must have an observation encoder. An int8 model
-    /// (`export --quantize int8`) runs Int8Policy and must match the host bit for bit.
+    /// (`export --quantize int8`) must match the host bit for bit.
     #[arg(long)]
     model: PathBuf,
     /// With an int8 --model: the f32 model it was quantized from, run on the host for the

@@ -20,7 +20,9 @@ use crossway_core::rng::GaussianRng;
 use crossway_core::sampler::{sample, sampler_scratch_len, Denoiser, SamplerConfig};
 use crossway_core::schedule::{Schedule, SchedulerKind};
 use crossway_core::unet::{forward, F32Kernels, Site, SiteObserver};
-use crossway_core::unet_int8::int8_blob_len;
+use crossway_core::unet_int8::{
+    int8_blob_len, ConvBlockOut, DequantizedOut, FilmOut, ResampleOut, StepLinearOut,
+};
 use crossway_core::Error;
 use serde::{Deserialize, Serialize};
 
@@ -153,24 +155,50 @@ impl SiteObserver for &mut Calibration {
     }
 }
 
+/// The bytes of a blob being written, record by record through the core's record writers
+/// (`crossway_core::unet_int8::ConvBlockOut` and the like, which define the layout); the first
+/// writer error is kept, since the core's observers cannot return one.
+#[derive(Default)]
+struct BlobWriter {
+    out: Vec<u8>,
+    err: Option<Error>,
+}
+
+impl BlobWriter {
+    fn q(&mut self, q: QParams) {
+        self.out.extend_from_slice(&q.to_le_bytes());
+    }
+
+    /// One record, written by `write` into the blob.
+    fn record(&mut self, write: impl FnOnce(&mut dyn FnMut(&[u8])) -> Result<(), Error>) {
+        let out = &mut self.out;
+        if let Err(e) = write(&mut |b: &[u8]| out.extend_from_slice(b)) {
+            self.err.get_or_insert(e);
+        }
+    }
+
+    /// The blob, checked against the layout's length.
+    fn finish(self, what: &str, want: usize) -> Result<Vec<u8>> {
+        if let Some(e) = self.err {
+            anyhow::bail!("writing the int8 {what}: {e}");
+        }
+        ensure!(
+            self.out.len() == want,
+            "int8 {what} of {} bytes, the layout needs {want}",
+            self.out.len()
+        );
+        Ok(self.out)
+    }
+}
+
 /// Writes the int8 blob while an f32 forward pass walks the layers.
 struct Emitter<'c> {
     cal: &'c Calibration,
     ids: Calibration,
     pre: u32,
-    out: Vec<u8>,
+    blob: BlobWriter,
 }
 
-fn put_f32s(out: &mut Vec<u8>, v: impl IntoIterator<Item = f32>) {
-    for x in v {
-        out.extend_from_slice(&x.to_le_bytes());
-    }
-}
-fn put_i32s(out: &mut Vec<u8>, v: impl IntoIterator<Item = i32>) {
-    for x in v {
-        out.extend_from_slice(&x.to_le_bytes());
-    }
-}
 /// `q` reordered into a kernel's layout by one of the core's layout functions.
 fn reordered(q: &[u8], layout: impl Fn(&[u8], &mut [u8])) -> Vec<u8> {
     let mut out = vec![0u8; q.len()];
@@ -178,9 +206,9 @@ fn reordered(q: &[u8], layout: impl Fn(&[u8], &mut [u8])) -> Vec<u8> {
     out
 }
 
-fn put_q(out: &mut Vec<u8>, q: QParams) {
-    out.extend_from_slice(&q.scale.to_le_bytes());
-    out.extend_from_slice(&q.zero_point.to_le_bytes());
+/// Stored int8 codes as the core's record writers take them.
+fn codes(q: &[u8]) -> Vec<i8> {
+    q.iter().map(|&v| v as i8).collect()
 }
 
 /// Per-output-channel symmetric int8 weights. `index(o, j)` gives the position of the `j`-th
@@ -208,29 +236,40 @@ fn quantize_weights(
     (q, scales)
 }
 
-impl Emitter<'_> {
-    /// A layer whose accumulators are dequantized (`s_x s_w`) rather than requantized; a
-    /// convolution's (`conv`) weights are stored tap-major, as the int8 kernel reads them.
-    fn dequantized(
-        &mut self,
-        w: F32Slice<'_>,
-        b: F32Slice<'_>,
-        x: QParams,
-        rows: usize,
-        conv: Option<Conv1dSpec>,
-    ) {
-        let per = w.len() / rows;
-        let (mut q, sw) = quantize_weights(w, rows, per, |o, j| o * per + j);
-        if let Some(spec) = conv {
-            q = reordered(&q, |s, d| conv1d_weights_tap_major(spec, s, d));
-        }
-        self.out.extend_from_slice(&q);
-        put_i32s(
-            &mut self.out,
-            (0..rows).map(|o| bias_i32(b.get(o), x.scale * sw[o])),
-        );
-        put_f32s(&mut self.out, sw.iter().map(|s| x.scale * s));
+/// A layer whose accumulators are dequantized (`s_x s_w`) rather than requantized: its int8
+/// weights, i32 biases and dequantization scales.
+struct Dequant {
+    w: Vec<i8>,
+    bias: Vec<i32>,
+    scale: Vec<f32>,
+}
+
+/// [`Dequant`] of `w` (`rows` output channels) and `b` on input `x`; a convolution's (`conv`)
+/// weights are stored tap-major, as the int8 kernel reads them.
+fn dequantized(
+    w: F32Slice<'_>,
+    b: impl Fn(usize) -> f32,
+    x: QParams,
+    rows: usize,
+    conv: Option<Conv1dSpec>,
+) -> Dequant {
+    let per = w.len() / rows;
+    let (mut q, sw) = quantize_weights(w, rows, per, |o, j| o * per + j);
+    if let Some(spec) = conv {
+        q = reordered(&q, |s, d| conv1d_weights_tap_major(spec, s, d));
     }
+    Dequant {
+        w: codes(&q),
+        bias: (0..rows).map(|o| bias_i32(b(o), x.scale * sw[o])).collect(),
+        scale: sw.iter().map(|s| x.scale * s).collect(),
+    }
+}
+
+/// Q31 multipliers and shifts from accumulators (`s_x s_w` per channel) to `out`.
+fn requantization(x: QParams, sw: &[f32], out: QParams) -> (Vec<i32>, Vec<i32>) {
+    sw.iter()
+        .map(|s| quantize_multiplier(x.scale as f64 * *s as f64 / out.scale as f64))
+        .unzip()
 }
 
 fn bias_i32(b: f32, scale: f32) -> i32 {
@@ -245,13 +284,16 @@ impl SiteObserver for Emitter<'_> {
         let cal = self.cal;
         match site {
             Site::StepLinear { w, b } => {
-                put_f32s(&mut self.out, w.iter().chain(b.iter()));
+                let (wv, bv): (Vec<f32>, Vec<f32>) = (w.iter().collect(), b.iter().collect());
+                let r = StepLinearOut { w: &wv, b: &bv };
+                self.blob
+                    .record(|o| r.write(bv.len(), wv.len() / bv.len().max(1), o));
                 0
             }
             Site::Sample { out } => {
                 self.ids.next = 0;
                 let id = self.ids.id(out);
-                put_q(&mut self.out, cal.q(id));
+                self.blob.q(cal.q(id));
                 id
             }
             Site::ConvPre { out } => {
@@ -269,12 +311,21 @@ impl SiteObserver for Emitter<'_> {
             } => {
                 let id = self.ids.id(out);
                 let (pre, yq) = (cal.q(self.pre), cal.q(id));
-                put_q(&mut self.out, pre);
-                put_q(&mut self.out, yq);
-                self.dequantized(w, b, cal.q(input), spec.c_out, Some(spec));
-                put_f32s(&mut self.out, gamma.iter().chain(beta.iter()));
+                let d = dequantized(w, |o| b.get(o), cal.q(input), spec.c_out, Some(spec));
+                let (g, bt): (Vec<f32>, Vec<f32>) = (gamma.iter().collect(), beta.iter().collect());
                 let table = lookup_table(pre, yq, mish);
-                self.out.extend(table.iter().map(|&v| v as u8));
+                let r = ConvBlockOut {
+                    pre,
+                    out: yq,
+                    w: &d.w,
+                    bias: &d.bias,
+                    scale: &d.scale,
+                    gamma: &g,
+                    beta: &bt,
+                    table: &table,
+                };
+                self.blob
+                    .record(|o| r.write(spec.c_out, spec.c_in, spec.kernel, o));
                 id
             }
             Site::Film {
@@ -286,16 +337,31 @@ impl SiteObserver for Emitter<'_> {
             } => {
                 let cid = self.ids.id(cond);
                 let id = self.ids.id(out);
-                put_q(&mut self.out, cal.q(cid));
-                put_q(&mut self.out, cal.q(id));
-                self.dequantized(w, b, cal.q(cid), b.len(), None);
+                let cq = cal.q(cid);
+                let rows = b.len();
+                let d = dequantized(w, |o| b.get(o), cq, rows, None);
+                let r = FilmOut {
+                    cond: cq,
+                    out: cal.q(id),
+                    w: &d.w,
+                    bias: &d.bias,
+                    scale: &d.scale,
+                };
+                self.blob.record(|o| r.write(rows, w.len() / rows, o));
                 id
             }
             Site::Residual { x, conv, out, .. } => {
                 let id = self.ids.id(out);
-                put_q(&mut self.out, cal.q(id));
+                self.blob.q(cal.q(id));
                 if let Some((w, b)) = conv {
-                    self.dequantized(w, b, cal.q(x), b.len(), None);
+                    let rows = b.len();
+                    let d = dequantized(w, |o| b.get(o), cal.q(x), rows, None);
+                    let r = DequantizedOut {
+                        w: &d.w,
+                        bias: &d.bias,
+                        scale: &d.scale,
+                    };
+                    self.blob.record(|o| r.write(rows, w.len() / rows, o));
                 }
                 id
             }
@@ -309,7 +375,6 @@ impl SiteObserver for Emitter<'_> {
             } => {
                 let id = self.ids.id(out);
                 let (xq, yq) = (cal.q(input), cal.q(id));
-                put_q(&mut self.out, yq);
                 let (c, k) = (spec.c_out, spec.kernel);
                 // Conv weights are (out, in, k); transposed ones (in, out, k).
                 let (q, sw) = if transposed {
@@ -327,26 +392,35 @@ impl SiteObserver for Emitter<'_> {
                         sw,
                     )
                 };
-                self.out.extend_from_slice(&q);
-                put_i32s(
-                    &mut self.out,
-                    (0..c).map(|o| bias_i32(b.get(o), xq.scale * sw[o])),
-                );
-                let m: Vec<(i32, i32)> = sw
-                    .iter()
-                    .map(|s| quantize_multiplier(xq.scale as f64 * *s as f64 / yq.scale as f64))
+                let bias: Vec<i32> = (0..c)
+                    .map(|o| bias_i32(b.get(o), xq.scale * sw[o]))
                     .collect();
-                put_i32s(&mut self.out, m.iter().map(|p| p.0));
-                put_i32s(&mut self.out, m.iter().map(|p| p.1));
+                let (mult, shift) = requantization(xq, &sw, yq);
+                let w = codes(&q);
+                let r = ResampleOut {
+                    out: yq,
+                    w: &w,
+                    bias: &bias,
+                    mult: &mult,
+                    shift: &shift,
+                };
+                self.blob.record(|o| r.write(c, k, o));
                 id
             }
             Site::Concat { out, .. } => {
                 let id = self.ids.id(out);
-                put_q(&mut self.out, cal.q(id));
+                self.blob.q(cal.q(id));
                 id
             }
             Site::Output { input, w, b } => {
-                self.dequantized(w, b, cal.q(input), b.len(), None);
+                let rows = b.len();
+                let d = dequantized(w, |o| b.get(o), cal.q(input), rows, None);
+                let r = DequantizedOut {
+                    w: &d.w,
+                    bias: &d.bias,
+                    scale: &d.scale,
+                };
+                self.blob.record(|o| r.write(rows, w.len() / rows, o));
                 0
             }
         }
@@ -361,7 +435,7 @@ pub fn int8_blob(cfg: &UnetConfig, params: F32Slice<'_>, cal: &Calibration) -> R
             cal,
             ids: Calibration::default(),
             pre: 0,
-            out: Vec::with_capacity(int8_blob_len(cfg)),
+            blob: BlobWriter::default(),
         },
     );
     // One pass over any input visits every layer once, in order.
@@ -372,14 +446,9 @@ pub fn int8_blob(cfg: &UnetConfig, params: F32Slice<'_>, cal: &Calibration) -> R
     let cond = vec![0.0; cfg.global_cond_dim as usize];
     forward(cfg, &mut k, &vec![0.0; n], 0.0, &cond, &mut eps, act, c)
         .map_err(|e| anyhow::anyhow!("quantizing the U-Net: {e:?}"))?;
-    let blob = k.into_observer().out;
-    ensure!(
-        blob.len() == int8_blob_len(cfg),
-        "int8 blob of {} bytes, the layout needs {}",
-        blob.len(),
-        int8_blob_len(cfg)
-    );
-    Ok(blob)
+    k.into_observer()
+        .blob
+        .finish("U-Net blob", int8_blob_len(cfg))
 }
 
 /// DDIM with `steps` steps, the default calibration trajectory.
@@ -461,7 +530,7 @@ pub fn window_conds(
     policy: &crossway_core::policy::Policy<'_>,
     windows: &[Window],
 ) -> Result<Vec<Vec<f32>>> {
-    let mut scratch = vec![0.0; policy.scratch_len()];
+    let mut scratch = crate::eval::ScratchBuf::new(policy.scratch_len());
     windows
         .iter()
         .enumerate()
@@ -474,7 +543,7 @@ pub fn window_conds(
                         low_dim: &w.low_dim,
                     },
                     &mut c,
-                    &mut scratch,
+                    scratch.get(),
                 )
                 .map_err(|e| anyhow::anyhow!("encoding calibration window {i}: {e}"))?;
             Ok(c)
@@ -499,7 +568,10 @@ pub fn quantize_policy(f32_model: &[u8], windows: &[Window]) -> Result<Vec<u8>> 
         .map_err(|e| anyhow::anyhow!("the f32 model has no policy: {e}"))?;
     let conds = window_conds(&policy, windows)?;
     let unet_blob = unet_blob_for(&model, &conds)?;
-    let enc = policy.encoder();
+    let enc = model
+        .encoder()
+        .map_err(|e| anyhow::anyhow!("the f32 model's encoder: {e}"))?
+        .ok_or_else(|| anyhow::anyhow!("the f32 model has no encoder"))?;
     let Some(img) = enc.config().image.clone() else {
         return write_quantized(&model, &unet_blob, None);
     };
@@ -603,6 +675,7 @@ fn write_quantized(
 
 use crossway_core::config::ImageEncoderConfig;
 use crossway_core::encoder::{encode_image, EncoderObserver, EncoderSite, F32EncoderKernels};
+use crossway_core::encoder_int8::{ConvNormOut, KeypointHeadOut};
 
 impl EncoderObserver for Calibration {
     type Q = u32;
@@ -650,7 +723,7 @@ pub fn calibrate_encoder(
 struct EncoderEmitter<'c> {
     cal: &'c Calibration,
     ids: Calibration,
-    out: Vec<u8>,
+    blob: BlobWriter,
 }
 
 impl EncoderObserver for EncoderEmitter<'_> {
@@ -661,7 +734,7 @@ impl EncoderObserver for EncoderEmitter<'_> {
             EncoderSite::Crop { out } => {
                 self.ids.next = 0;
                 let id = self.ids.id(out);
-                put_q(&mut self.out, cal.q(id));
+                self.blob.q(cal.q(id));
                 id
             }
             EncoderSite::ConvNorm {
@@ -674,26 +747,32 @@ impl EncoderObserver for EncoderEmitter<'_> {
                 out,
             } => {
                 let id = self.ids.id(out);
-                put_q(&mut self.out, cal.q(id));
                 let xq = cal.q(input);
                 let per = geom.c_in * geom.kernel * geom.kernel;
                 let (q, sw) = quantize_weights(w, geom.c_out, per, |o, j| o * per + j);
                 // The int8 kernel reads trunk weights tap-major.
-                let q = reordered(&q, |s, d| conv2d_weights_tap_major(geom, s, d));
-                self.out.extend_from_slice(&q);
-                let bias = |o: usize| b.map_or(0.0, |b| b.get(o));
-                put_i32s(
-                    &mut self.out,
-                    (0..geom.c_out).map(|o| bias_i32(bias(o), xq.scale * sw[o])),
-                );
-                put_f32s(&mut self.out, sw.iter().map(|s| xq.scale * s));
-                put_f32s(&mut self.out, gamma.iter().chain(beta.iter()));
+                let w = codes(&reordered(&q, |s, d| conv2d_weights_tap_major(geom, s, d)));
+                let bias: Vec<i32> = (0..geom.c_out)
+                    .map(|o| bias_i32(b.map_or(0.0, |b| b.get(o)), xq.scale * sw[o]))
+                    .collect();
+                let scale: Vec<f32> = sw.iter().map(|s| xq.scale * s).collect();
+                let (g, bt): (Vec<f32>, Vec<f32>) = (gamma.iter().collect(), beta.iter().collect());
+                let r = ConvNormOut {
+                    out: cal.q(id),
+                    w: &w,
+                    bias: &bias,
+                    scale: &scale,
+                    gamma: &g,
+                    beta: &bt,
+                };
+                self.blob
+                    .record(|o| r.write(geom.c_out, geom.c_in, geom.kernel, o));
                 id
             }
             EncoderSite::Pool { input } => input,
             EncoderSite::AddRelu { out, .. } => {
                 let id = self.ids.id(out);
-                put_q(&mut self.out, cal.q(id));
+                self.blob.q(cal.q(id));
                 id
             }
             EncoderSite::Head {
@@ -706,27 +785,28 @@ impl EncoderObserver for EncoderEmitter<'_> {
             } => {
                 let id = self.ids.id(maps);
                 let (xq, mq) = (cal.q(input), cal.q(id));
-                put_q(&mut self.out, mq);
                 let k = b.len();
                 let per = w.len() / k;
                 let (q, sw) = quantize_weights(w, k, per, |o, j| o * per + j);
-                self.out.extend_from_slice(&q);
-                put_i32s(
-                    &mut self.out,
-                    (0..k).map(|o| bias_i32(b.get(o), xq.scale * sw[o])),
-                );
-                let m: Vec<(i32, i32)> = sw
-                    .iter()
-                    .map(|s| quantize_multiplier(xq.scale as f64 * *s as f64 / mq.scale as f64))
+                let bias: Vec<i32> = (0..k)
+                    .map(|o| bias_i32(b.get(o), xq.scale * sw[o]))
                     .collect();
-                put_i32s(&mut self.out, m.iter().map(|p| p.0));
-                put_i32s(&mut self.out, m.iter().map(|p| p.1));
+                let (mult, shift) = requantization(xq, &sw, mq);
                 // exp((q - q_max) s) for q_max - q = d.
-                put_f32s(
-                    &mut self.out,
-                    (0..256).map(|d| (-(d as f32) * mq.scale).exp()),
-                );
-                put_f32s(&mut self.out, fc_w.iter().chain(fc_b.iter()));
+                let exp: Vec<f32> = (0..256).map(|d| (-(d as f32) * mq.scale).exp()).collect();
+                let (fw, fb): (Vec<f32>, Vec<f32>) = (fc_w.iter().collect(), fc_b.iter().collect());
+                let w = codes(&q);
+                let r = KeypointHeadOut {
+                    maps: mq,
+                    w: &w,
+                    bias: &bias,
+                    mult: &mult,
+                    shift: &shift,
+                    exp: &exp,
+                    fc_w: &fw,
+                    fc_b: &fb,
+                };
+                self.blob.record(|o| r.write(k, per, fb.len(), o));
                 id
             }
         }
@@ -746,7 +826,7 @@ pub fn encoder_blob(
         EncoderEmitter {
             cal,
             ids: Calibration::default(),
-            out: Vec::new(),
+            blob: BlobWriter::default(),
         },
     );
     let mut act = vec![0.0; img.act_scratch_len()];
@@ -756,14 +836,10 @@ pub fn encoder_blob(
         crossway_core::encoder::centre_crop_offset(img.frame_size as usize, img.crop_size as usize);
     encode_image(img, &mut k, frame, c, c, &mut out, &mut act, &mut coords)
         .map_err(|e| anyhow::anyhow!("quantizing the encoder: {e}"))?;
-    let blob = k.into_observer().out;
-    let want = crossway_core::encoder_int8::encoder_int8_blob_len(img);
-    ensure!(
-        blob.len() == want,
-        "int8 encoder blob of {} bytes, the layout needs {want}",
-        blob.len()
-    );
-    Ok(blob)
+    k.into_observer().blob.finish(
+        "encoder blob",
+        crossway_core::encoder_int8::encoder_int8_blob_len(img),
+    )
 }
 
 /// How far an int8 policy's actions are from its f32 model's on the same observations and

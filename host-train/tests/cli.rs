@@ -290,7 +290,9 @@ fn train_export_and_sample_from_observations() {
     assert!(ok, "{out}{err}");
     let (ok, out, _) = crossway(&["inspect", m8.to_str().unwrap()]);
     assert!(
-        ok && out.contains("U-Net, int8") && out.contains("Int8Policy::act"),
+        ok && out.contains("U-Net, int8")
+            && out.contains("bytes for Policy::act")
+            && !out.contains(" 0 i8"),
         "{out}"
     );
     assert!(std::fs::metadata(&m8).unwrap().len() < std::fs::metadata(&model).unwrap().len());

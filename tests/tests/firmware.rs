@@ -1,8 +1,8 @@
 //! The firmware under QEMU against the host core: a small image-encoder model is built into the
 //! Cortex-M firmware (`firmware-sim/firmware`), run on mps2-an500 (Cortex-M7) and mps2-an386
 //! (Cortex-M4) with `-icount shift=0`, and its f32 outputs compared with the host's; the same
-//! model quantized (`crossway_train::quantize::quantize_model`) runs `Int8Policy` and must match
-//! the host's `Int8Policy` bit for bit.
+//! model quantized (`crossway_train::quantize::quantize_model`) runs the core's `Policy` over its int8
+//! U-Net and must match the host's `Policy` bit for bit.
 //!
 //! Needs `qemu-system-arm` and the `thumbv7em-none-eabihf` target (`.ci/run` installs both);
 //! without them the test fails, it is not skipped.
@@ -107,7 +107,7 @@ fn quantize_with(f32_path: &Path, name: &str, n: usize, encoder: bool) -> PathBu
         let q = crossway_train::quantize::quantize_policy(&bytes, &windows).unwrap();
         return write_model(name, &q);
     }
-    let mut scratch = vec![0.0; policy.scratch_len()];
+    let mut scratch = crossway_train::eval::ScratchBuf::new(policy.scratch_len());
     let conds: Vec<Vec<f32>> = obs[4..]
         .iter()
         .map(|o| {
@@ -119,7 +119,7 @@ fn quantize_with(f32_path: &Path, name: &str, n: usize, encoder: bool) -> PathBu
                         low_dim: &o.low_dim,
                     },
                     &mut c,
-                    &mut scratch,
+                    scratch.get(),
                 )
                 .unwrap();
             c
@@ -208,7 +208,7 @@ fn firmware_matches_host_on_both_machines() {
     }
 }
 
-/// Checks an int8 run: bit-exact parity with the host's `Int8Policy`, the protocol, the memory
+/// Checks an int8 run: bit-exact parity with the host's `Policy`, the protocol, the memory
 /// figures.
 fn check_int8(report: &Report, steps: u32) {
     let name = report.machine.name();
@@ -219,7 +219,7 @@ fn check_int8(report: &Report, steps: u32) {
     assert_eq!(report.output.dsp_selftest, Some(1000), "{name}: {raw}");
     assert!(
         report.bit_identical && report.parity_ok(),
-        "{name}: int8 firmware vs host Int8Policy differ (max |diff| {})",
+        "{name}: int8 firmware vs host Policy differ (max |diff| {})",
         report.max_abs_diff
     );
     let ipt = report.instructions_per_tick();
@@ -240,7 +240,7 @@ fn check_int8(report: &Report, steps: u32) {
     let table = report.table();
     for row in [
         "precision int8",
-        "Int8Policy::act",
+        "Policy::act",
         "RAM: scratch i8",
         "RAM: scratch i32",
         "parity   firmware int8 vs host int8",
@@ -339,7 +339,7 @@ fn int8_firmware_is_bit_exact_on_both_machines() {
 }
 
 /// The small model with its encoder in int8 too (`quantize_policy`): the same firmware path
-/// (`Int8Policy`), bit-exact with the host.
+/// (the core's `Policy` over an int8 U-Net), bit-exact with the host.
 #[test]
 fn int8_encoder_firmware_is_bit_exact_on_both_machines() {
     require_qemu();

@@ -13,6 +13,7 @@ use crossway_core::unet_int8::{Int8Buffers, Int8Unet};
 use crossway_train::data::{Limits, Normalizers};
 use crossway_train::envs::pusht::PushT;
 use crossway_train::envs::render::render_observation_with_contacts;
+use crossway_train::eval::ScratchBuf;
 use crossway_train::export::export_model;
 use crossway_train::model::decoder::{DecoderConfig, Design};
 use crossway_train::model::{Crossway, ModelShape};
@@ -96,7 +97,7 @@ fn conds(policy: &Policy<'_>, seeds: std::ops::Range<u32>) -> Vec<Vec<f32>> {
             let a = env.agent().map(|v| v as f32);
             let low = [a[0], a[1], a[0], a[1]];
             let mut c = vec![0.0; policy.cond_len()];
-            let mut scratch = vec![0.0; policy.scratch_len()];
+            let mut scratch = ScratchBuf::new(policy.scratch_len());
             policy
                 .encode(
                     &Observation {
@@ -104,7 +105,7 @@ fn conds(policy: &Policy<'_>, seeds: std::ops::Range<u32>) -> Vec<Vec<f32>> {
                         low_dim: &low,
                     },
                     &mut c,
-                    &mut scratch,
+                    scratch.get(),
                 )
                 .unwrap();
             c
@@ -216,14 +217,14 @@ fn windows(seeds: std::ops::Range<u32>) -> Vec<crossway_train::quantize::Window>
 
 #[test]
 fn int8_policy_tracks_f32_from_pixels_to_actions() {
-    use crossway_core::policy::{Int8Policy, Int8PolicyEncoder};
+    use crossway_core::policy::PolicyEncoder;
     let bytes = model_bytes();
     let model = Model::parse(&bytes).unwrap();
     let policy = Policy::new(&model).unwrap();
     let q_bytes = crossway_train::quantize::quantize_policy(&bytes, &windows(0..24)).unwrap();
     let q_model = Model::parse(&q_bytes).unwrap();
-    let q = Int8Policy::new(&q_model).unwrap();
-    assert!(matches!(q.encoder(), Int8PolicyEncoder::Int8(_)));
+    let q = Policy::new(&q_model).unwrap();
+    assert!(matches!(q.encoder(), PolicyEncoder::Int8(_)));
     // The same file stamped version 3 (CRC resealed) is refused: its int8 U-Net would be read
     // in the layout before version 4.
     let mut v3 = q_bytes.clone();
@@ -244,14 +245,10 @@ fn int8_policy_tracks_f32_from_pixels_to_actions() {
         q_bytes.len(),
         bytes.len(),
         need.bytes(),
-        4 * policy.scratch_len()
+        policy.scratch_len().bytes()
     );
-    let (mut f, mut b, mut w) = (
-        vec![0f32; need.f32],
-        vec![0i8; need.i8],
-        vec![0i32; need.i32],
-    );
-    let mut fs = vec![0f32; policy.scratch_len()];
+    let mut qs = ScratchBuf::new(need);
+    let mut fs = ScratchBuf::new(policy.scratch_len());
     let held_out = windows(100000..100016);
     // The encoder alone: the U-Net condition features.
     let (mut c_worst, mut c_sum, mut c_n) = (0f32, 0f64, 0usize);
@@ -261,8 +258,8 @@ fn int8_policy_tracks_f32_from_pixels_to_actions() {
             low_dim: &wdw.low_dim,
         };
         let (mut cf, mut cq) = (vec![0.0; policy.cond_len()], vec![0.0; policy.cond_len()]);
-        policy.encode(&obs, &mut cf, &mut fs).unwrap();
-        q.encode(&obs, &mut cq, &mut f, &mut b, &mut w).unwrap();
+        policy.encode(&obs, &mut cf, fs.get()).unwrap();
+        q.encode(&obs, &mut cq, qs.get()).unwrap();
         for (x, y) in cf.iter().zip(&cq) {
             c_worst = c_worst.max((x - y).abs());
             c_sum += (x - y).abs() as f64;
@@ -295,7 +292,7 @@ fn int8_policy_tracks_f32_from_pixels_to_actions() {
                 &mut GaussianRng::new(i as u64),
                 &mut (),
                 &mut af,
-                &mut fs,
+                fs.get(),
             )
             .unwrap();
         q.act(
@@ -304,9 +301,7 @@ fn int8_policy_tracks_f32_from_pixels_to_actions() {
             &mut GaussianRng::new(i as u64),
             &mut (),
             &mut aq,
-            &mut f,
-            &mut b,
-            &mut w,
+            qs.get(),
         )
         .unwrap();
         norm.normalize(&mut af);

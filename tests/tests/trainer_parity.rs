@@ -5,7 +5,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use crossway_core::config::{EncoderConfig, ImageEncoderConfig, PolicyConfig, Trunk, UnetConfig};
 use crossway_core::model_file::Model;
 use crossway_core::observation::LowDimLayout;
-use crossway_core::policy::{Observation, Policy};
+use crossway_core::policy::{Observation, Policy, Scratch};
 use crossway_core::rng::NoiseSource;
 use crossway_core::sampler::{SamplerConfig, Step};
 use crossway_core::schedule::SchedulerKind;
@@ -133,12 +133,13 @@ fn parity(trunk: Trunk, crop: u32, frame: u32, seed: u64) -> (f32, f32, f32) {
     let host_cond = model.encode(&inputs, 1);
 
     let mut core_cond = vec![0.0; core.cond_len()];
-    let mut scratch = vec![0.0; core.scratch_len()];
+    let mut scratch = vec![0.0; core.scratch_len().f32];
     let obs = Observation {
         frames: &frames,
         low_dim: &low,
     };
-    core.encode(&obs, &mut core_cond, &mut scratch).unwrap();
+    core.encode(&obs, &mut core_cond, Scratch::f32_only(&mut scratch))
+        .unwrap();
     let cond_err = max_abs(&tensor_vec(host_cond.clone()), &core_cond);
 
     // One U-Net evaluation at t = 37 on the same (core) condition.
@@ -152,7 +153,8 @@ fn parity(trunk: Trunk, crop: u32, frame: u32, seed: u64) -> (f32, f32, f32) {
     let t = Tensor::<1>::from_data(TensorData::new(vec![37.0f32], [1]), &device);
     let host_eps = tensor_vec(model.denoise(x, t, cond_t.clone()).eps);
     let mut core_eps = vec![0.0; n];
-    core.unet()
+    file.unet()
+        .unwrap()
         .forward(&sample, 37, &core_cond, &mut core_eps, &mut scratch)
         .unwrap();
     let eps_err = max_abs(&host_eps, &core_eps);
@@ -185,7 +187,7 @@ fn parity(trunk: Trunk, crop: u32, frame: u32, seed: u64) -> (f32, f32, f32) {
         &mut Replay(sample),
         &mut |s: Step<'_>| core_steps.push(s.prev.to_vec()),
         &mut actions,
-        &mut scratch,
+        Scratch::f32_only(&mut scratch),
     )
     .unwrap();
     let traj_err = host_steps

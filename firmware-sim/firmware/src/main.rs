@@ -1,9 +1,10 @@
 //! Cortex-M firmware that runs `crossway-core`'s policy on test inputs embedded at build time
 //! and reports the outputs (f32 bit patterns) and measurements over semihosting.
 //!
-//! Two paths, chosen at build time (`PRECISION`, from the model's weight format; only that one
-//! is linked) and checked against the input blob's precision byte: `run_f32` (`Policy`) and
-//! `run_int8` (`Int8Policy`: the int8 U-Net, over static f32, i8 and i32 scratch).
+//! One path for every model: the core's `Policy`, which runs each part (encoder, U-Net) in the
+//! format the model file stores, over static f32, i8 and i32 scratch. The input blob's
+//! precision byte (the parity the host checks: f32 within a bound, int8 bit for bit) must agree
+//! with the model's U-Net weights.
 //!
 //! Built and run by the host runner (`crossway-firmware-sim`, `firmware-sim/src/`) under
 //! `qemu-system-arm -icount shift=0`, where SysTick counts instructions, not cycles.
@@ -32,7 +33,8 @@ use cortex_m::peripheral::{syst::SystClkSource, SYST};
 use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::{debug, hio};
 use crossway_core::model_file::Model;
-use crossway_core::policy::{Int8Policy, Observation, Policy};
+use crossway_core::model_file::WeightFormat;
+use crossway_core::policy::{Observation, Policy, Scratch};
 use crossway_core::profile::{Op, Profiler};
 use crossway_core::rng::{GaussianRng, NoiseSource};
 use crossway_core::sampler::{SamplerConfig, Step};
@@ -59,9 +61,8 @@ pub static CROSSWAY_MODEL: Aligned<[u8; MODEL_LEN]> =
 pub static CROSSWAY_INPUTS: Aligned<[u8; INPUTS_LEN]> =
     Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/inputs.bin")));
 
-/// Working memory, computed by the runner on the host: `Policy::scratch_len()` f32 values, or
-/// `Int8Policy::scratch_len()`'s f32, i8 and i32 elements (the i8 and i32 buffers are empty in
-/// an f32 build).
+/// Working memory, computed by the runner on the host: `Policy::scratch_len()`'s f32, i8 and
+/// i32 elements (the i8 and i32 buffers are empty for an f32 model).
 static mut SCRATCH: [f32; SCRATCH_LEN] = [0.0; SCRATCH_LEN];
 static mut SCRATCH_I8: [i8; SCRATCH_I8_LEN] = [0; SCRATCH_I8_LEN];
 static mut SCRATCH_I32: [i32; SCRATCH_I32_LEN] = [0; SCRATCH_I32_LEN];
@@ -71,9 +72,9 @@ static mut LOW_DIM: [f32; LOW_DIM_LEN] = [0.0; LOW_DIM_LEN];
 
 // ---- input blob ---------------------------------------------------------------------------
 
-/// Precision byte of the input header: which path the firmware runs.
+/// Precision byte of the input header: an f32 model (parity within a bound)...
 const PRECISION_F32: u8 = 0;
-/// The int8 path: `Int8Policy` over an int8 model file.
+/// ... or a model with an int8 U-Net (parity bit for bit).
 const PRECISION_INT8: u8 = 1;
 const INPUT_HEADER_LEN: usize = 32;
 
@@ -329,16 +330,7 @@ fn main() -> ! {
     }
     let _ = writeln!(out, "selftest dsp cases={DSP_CASES}");
 
-    // `PRECISION` is a build-time constant: the other path is not linked.
-    match (PRECISION, inputs.precision) {
-        (PRECISION_F32, PRECISION_F32) => run_f32(&inputs, &mut out),
-        (PRECISION_INT8, PRECISION_INT8) => run_int8(&inputs, &mut out),
-        _ => fail(
-            &mut out,
-            "inputs",
-            &"the input blob's precision differs from the firmware's build",
-        ),
-    }
+    run(&inputs, &mut out);
 
     let (low, top) = stack_bounds();
     let _ = writeln!(
@@ -460,8 +452,10 @@ fn sampler_of(inputs: &Inputs<'_>) -> SamplerConfig {
     }
 }
 
+/// Runs every input through the core's `Policy` (f32 or int8 part by part, as the model file
+/// says) and reports the outputs and timings; for an int8 U-Net, also the per-op profile.
 #[inline(never)]
-fn run_f32(inputs: &Inputs<'_>, out: &mut Out) {
+fn run(inputs: &Inputs<'_>, out: &mut Out) {
     let model = match Model::parse(&CROSSWAY_MODEL.0) {
         Ok(m) => m,
         Err(e) => fail(out, "model", &e),
@@ -470,68 +464,14 @@ fn run_f32(inputs: &Inputs<'_>, out: &mut Out) {
         Ok(p) => p,
         Err(e) => fail(out, "policy", &e),
     };
-    if policy.scratch_len() > SCRATCH_LEN || policy.cond_len() != COND_LEN {
-        fail(out, "buffers", &"generated sizes differ from the model's");
+    let int8 = policy.unet().format() == WeightFormat::Int8;
+    if inputs.precision != if int8 { PRECISION_INT8 } else { PRECISION_F32 } {
+        fail(
+            out,
+            "inputs",
+            &"the input blob's precision differs from the model's U-Net weights",
+        );
     }
-    if inputs.frames_len != policy.n_obs() * policy.frame_len() {
-        fail(out, "inputs", &"frame bytes differ from the model's");
-    }
-    // SAFETY: the only references to these statics, taken once.
-    let (scratch, actions, cond, low_dim) = unsafe {
-        (
-            &mut *addr_of_mut!(SCRATCH),
-            &mut *addr_of_mut!(ACTIONS),
-            &mut *addr_of_mut!(COND),
-            &mut *addr_of_mut!(LOW_DIM),
-        )
-    };
-    let sampler = sampler_of(inputs);
-    for i in 0..inputs.count {
-        let (seed, frames) = load_input(inputs, i, low_dim);
-        let obs = Observation {
-            frames,
-            low_dim: &low_dim[..],
-        };
-
-        // The encoder alone (act runs it again, inside the timed chunk).
-        let t0 = now();
-        let r = policy.encode(&obs, cond, scratch);
-        let t1 = now();
-        if let Err(e) = r {
-            fail(out, "encode", &e);
-        }
-
-        let mut rng = GaussianRng::new(seed);
-        let mut timer = StepTimer {
-            last: 0,
-            first: 0,
-            rest: 0,
-            rest_n: 0,
-        };
-        let t2 = now();
-        timer.last = t2;
-        let r = policy.act(&obs, sampler, &mut rng, &mut timer, actions, scratch);
-        let t3 = now();
-        if let Err(e) = r {
-            fail(out, "act", &e);
-        }
-        report(out, i, Some(t1 - t0), t3 - t2, &timer, &actions[..]);
-    }
-}
-
-/// The int8 path: `Int8Policy` over the same embedded model, inputs and noise. Everything goes
-/// through `Int8Policy`'s API (`new`, `scratch_len`, `encode`, `act`), so the encoder's format
-/// (f32 or int8, from the model file) needs no change here.
-#[inline(never)]
-fn run_int8(inputs: &Inputs<'_>, out: &mut Out) {
-    let model = match Model::parse(&CROSSWAY_MODEL.0) {
-        Ok(m) => m,
-        Err(e) => fail(out, "model", &e),
-    };
-    let policy = match Int8Policy::new(&model) {
-        Ok(p) => p,
-        Err(e) => fail(out, "policy", &e),
-    };
     let need = policy.scratch_len();
     if need.f32 > SCRATCH_LEN
         || need.i8 > SCRATCH_I8_LEN
@@ -544,7 +484,7 @@ fn run_int8(inputs: &Inputs<'_>, out: &mut Out) {
         fail(out, "inputs", &"frame bytes differ from the model's");
     }
     // SAFETY: the only references to these statics, taken once.
-    let (scratch, scratch_i8, scratch_i32, actions, cond, low_dim) = unsafe {
+    let (f32s, i8s, i32s, actions, cond, low_dim) = unsafe {
         (
             &mut *addr_of_mut!(SCRATCH),
             &mut *addr_of_mut!(SCRATCH_I8),
@@ -554,11 +494,11 @@ fn run_int8(inputs: &Inputs<'_>, out: &mut Out) {
             &mut *addr_of_mut!(LOW_DIM),
         )
     };
-    let (scratch, scratch_i8, scratch_i32) = (
-        &mut scratch[..need.f32],
-        &mut scratch_i8[..need.i8],
-        &mut scratch_i32[..need.i32],
-    );
+    let mut scratch = Scratch {
+        f32: &mut f32s[..need.f32],
+        i8: &mut i8s[..need.i8],
+        i32: &mut i32s[..need.i32],
+    };
     let sampler = sampler_of(inputs);
     for i in 0..inputs.count {
         let (seed, frames) = load_input(inputs, i, low_dim);
@@ -569,7 +509,7 @@ fn run_int8(inputs: &Inputs<'_>, out: &mut Out) {
 
         // The encoder alone (act runs it again, inside the timed chunk).
         let t0 = now();
-        let r = policy.encode(&obs, cond, scratch, scratch_i8, scratch_i32);
+        let r = policy.encode(&obs, cond, scratch.reborrow());
         let t1 = now();
         if let Err(e) = r {
             fail(out, "encode", &e);
@@ -590,9 +530,7 @@ fn run_int8(inputs: &Inputs<'_>, out: &mut Out) {
             &mut rng,
             &mut timer,
             actions,
-            scratch,
-            scratch_i8,
-            scratch_i32,
+            scratch.reborrow(),
         );
         let t3 = now();
         if let Err(e) = r {
@@ -600,9 +538,13 @@ fn run_int8(inputs: &Inputs<'_>, out: &mut Out) {
         }
         report(out, i, Some(t1 - t0), t3 - t2, &timer, &actions[..]);
     }
+    if !int8 {
+        return;
+    }
 
-    // Per-operation profile: the first input's encoder (every frame) and one U-Net forward
-    // from the noise of its seed at the middle timestep, each operation timed alone.
+    // Per-operation profile of the int8 kernels: the first input's encoder (every frame) and
+    // one U-Net forward from the noise of its seed at the middle timestep, each operation
+    // timed alone.
     let (seed, frames) = load_input(inputs, 0, low_dim);
     let obs = Observation {
         frames,
@@ -612,7 +554,7 @@ fn run_int8(inputs: &Inputs<'_>, out: &mut Out) {
     GaussianRng::new(seed).fill_gaussian(&mut sample);
     let (mut enc, mut unet) = (OpCounter::new(), OpCounter::new());
     let t0 = now();
-    let r = policy.encode_profiled(&obs, cond, scratch, scratch_i8, scratch_i32, &mut enc);
+    let r = policy.encode_profiled(&obs, cond, scratch.reborrow(), &mut enc);
     let t1 = now();
     if let Err(e) = r {
         fail(out, "profile", &e);
@@ -625,9 +567,7 @@ fn run_int8(inputs: &Inputs<'_>, out: &mut Out) {
         actions,
         &mut OpCounter::new(),
         &mut unet,
-        scratch,
-        scratch_i8,
-        scratch_i32,
+        scratch.reborrow(),
     );
     let t3 = now();
     if let Err(e) = r {

@@ -122,13 +122,13 @@ fn bench_model(label: &str, model: &Model<'_>, seconds: f64, steps: u32) -> Resu
             .collect();
         let low = vec![0.0f32; policy.n_obs() * policy.encoder().config().low_dim as usize];
         let mut cond = vec![0.0; policy.cond_len()];
-        let mut scratch = vec![0.0; policy.scratch_len()];
+        let mut scratch = crate::eval::ScratchBuf::new(policy.scratch_len());
         let obs = crossway_core::policy::Observation {
             frames: &frames,
             low_dim: &low,
         };
         let (e, runs) = measure(budget, || {
-            Ok(policy.encode(&obs, &mut cond, &mut scratch)?)
+            Ok(policy.encode(&obs, &mut cond, scratch.get())?)
         })?;
         let per_frame = e.as_secs_f64() / policy.n_obs() as f64;
         println!(

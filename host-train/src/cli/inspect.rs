@@ -4,7 +4,7 @@ use std::path::Path;
 use anyhow::Result;
 use crossway_core::model_file::WeightFormat;
 use crossway_core::params::{for_each_encoder_tensor, unet_param_count};
-use crossway_core::policy::{Int8Policy, Policy};
+use crossway_core::policy::{Policy, PolicyUnet};
 use crossway_core::sampler::sampler_scratch_len;
 
 use crate::model_io::{parse_model, read_model};
@@ -65,37 +65,28 @@ pub fn run(path: &Path) -> Result<()> {
             "low-dim      {}",
             crate::envs::demos::describe_layout(&h.low_dim_layout)
         )?;
-        if h.unet_weights == WeightFormat::Int8 {
-            let p = Int8Policy::new(&model)?;
-            let need = p.scratch_len();
-            writeln!(
-                out,
-                "scratch      {} bytes for Int8Policy::act ({} f32, {} i8, {} i32)",
-                need.bytes(),
-                need.f32,
-                need.i8,
-                need.i32
-            )?;
-        } else {
-            let policy = Policy::new(&model)?;
-            writeln!(
-            out,
-            "scratch      {} bytes for Policy::act (condition {}, sampler {}, max(encoder {}, U-Net {}))",
-            4 * policy.scratch_len(),
-            4 * policy.cond_len(),
-            4 * sampler_scratch_len(u.action_len()),
-            4 * enc.scratch_len(),
-            4 * u.scratch_len()
-        )?;
-        }
-    } else {
-        let scratch = u.scratch_len() + sampler_scratch_len(u.action_len());
+        let p = Policy::new(&model)?;
+        let need = p.scratch_len();
         writeln!(
             out,
-            "scratch      {} bytes ({} for the U-Net, {} for the sampler)",
-            4 * scratch,
-            4 * u.scratch_len(),
-            4 * sampler_scratch_len(u.action_len())
+            "scratch      {} bytes for Policy::act: {} f32 (condition {}, sampler {}, then the larger of the encoder and the U-Net), {} i8, {} i32",
+            need.bytes(),
+            need.f32,
+            p.cond_len(),
+            sampler_scratch_len(u.action_len()),
+            need.i8,
+            need.i32
+        )?;
+    } else {
+        let need = PolicyUnet::new(&model)?.sample_scratch_len();
+        writeln!(
+            out,
+            "scratch      {} bytes for PolicyUnet::sample (no encoder: a given condition): {} f32 (sampler {}, then the U-Net), {} i8, {} i32",
+            need.bytes(),
+            need.f32,
+            sampler_scratch_len(u.action_len()),
+            need.i8,
+            need.i32
         )?;
     }
     writeln!(out, "MACs/step    {} per U-Net evaluation", u.macs())?;

@@ -3,15 +3,15 @@ use std::path::Path;
 
 use anyhow::{bail, Context, Result};
 use crossway_core::model_file::Model;
-use crossway_core::model_file::WeightFormat;
-use crossway_core::policy::{Int8Policy, Observation, Policy};
+use crossway_core::policy::{Observation, Policy, PolicyUnet};
 use crossway_core::rng::GaussianRng;
-use crossway_core::sampler::{sample, sampler_scratch_len, Observer, SamplerConfig, Step};
+use crossway_core::sampler::{Observer, SamplerConfig, Step};
 use crossway_core::schedule::SchedulerKind;
 use serde::{Deserialize, Serialize};
 
 use super::SchedulerArg;
 use crate::data::ReplayBuffer;
+use crate::eval::ScratchBuf;
 use crate::model_io::{parse_model, read_model, write_atomic};
 
 #[derive(Deserialize)]
@@ -180,31 +180,10 @@ pub fn run(
                     model_path.display()
                 )
             };
-            if model.header().unet_weights == WeightFormat::Int8 {
-                let policy = Int8Policy::new(&model).with_context(no_encoder)?;
-                let (frames, low) = observation(&input, policy.n_obs(), policy.encoder().config())?;
-                return sample_policy(
-                    &model,
-                    AnyPolicy::Int8(&policy),
-                    &frames,
-                    &low,
-                    steps,
-                    scheduler,
-                    seed,
-                    trace_path,
-                );
-            }
             let policy = Policy::new(&model).with_context(no_encoder)?;
             let (frames, low) = observation(&input, policy.n_obs(), policy.encoder().config())?;
             return sample_policy(
-                &model,
-                AnyPolicy::F32(&policy),
-                &frames,
-                &low,
-                steps,
-                scheduler,
-                seed,
-                trace_path,
+                &model, &policy, &frames, &low, steps, scheduler, seed, trace_path,
             );
         }
     };
@@ -228,13 +207,11 @@ pub fn run(
     if let Some(i) = cond.cond.iter().position(|v| !v.is_finite()) {
         bail!("{}: \"cond\"[{i}] is not finite", cond_path.display());
     }
-    let unet = model.unet()?;
+    let unet = PolicyUnet::new(&model)?;
     let schedule = model.schedule()?;
     let (kind, name) = kind_of(scheduler);
-    let n = u.action_len();
-    let mut actions = vec![0.0; n];
-    let mut scratch = vec![0.0; sampler_scratch_len(n)];
-    let mut net = vec![0.0; unet.scratch_len()];
+    let mut actions = vec![0.0; u.action_len()];
+    let mut scratch = ScratchBuf::new(unet.sample_scratch_len());
     let mut trace = Trace {
         scheduler: name,
         steps: Vec::new(),
@@ -242,16 +219,14 @@ pub fn run(
     let cfg = SamplerConfig { kind, steps };
     let mut rng = GaussianRng::new(seed);
     let mut recorder = Recorder(trace_path.is_some().then_some(&mut trace));
-    sample(
-        &unet,
+    unet.sample(
         &schedule,
         cfg,
         &cond.cond,
         &mut rng,
         &mut recorder,
         &mut actions,
-        &mut scratch,
-        &mut net[..],
+        scratch.get(),
     )?;
     let mut unnorm = actions.clone();
     model.action_normalizer().unnormalize(&mut unnorm);
@@ -283,16 +258,10 @@ impl Observer for Recorder<'_> {
     }
 }
 
-/// The policy of an f32 or an int8 model.
-enum AnyPolicy<'p, 'a> {
-    F32(&'p Policy<'a>),
-    Int8(&'p Int8Policy<'a>),
-}
-
 #[allow(clippy::too_many_arguments)]
 fn sample_policy(
     model: &Model<'_>,
-    policy: AnyPolicy<'_, '_>,
+    policy: &Policy<'_>,
     frames: &[u8],
     low: &[f32],
     steps: u32,
@@ -317,37 +286,15 @@ fn sample_policy(
     };
     let sampler = SamplerConfig { kind, steps };
     let mut rng = GaussianRng::new(seed);
-    match policy {
-        AnyPolicy::F32(p) => {
-            let mut scratch = vec![0.0; p.scratch_len()];
-            p.act(
-                &obs,
-                sampler,
-                &mut rng,
-                &mut recorder,
-                &mut unnorm,
-                &mut scratch,
-            )?
-        }
-        AnyPolicy::Int8(p) => {
-            let need = p.scratch_len();
-            let (mut f, mut b, mut w) = (
-                vec![0.0; need.f32],
-                vec![0i8; need.i8],
-                vec![0i32; need.i32],
-            );
-            p.act(
-                &obs,
-                sampler,
-                &mut rng,
-                &mut recorder,
-                &mut unnorm,
-                &mut f,
-                &mut b,
-                &mut w,
-            )?
-        }
-    }
+    let mut scratch = ScratchBuf::new(policy.scratch_len());
+    policy.act(
+        &obs,
+        sampler,
+        &mut rng,
+        &mut recorder,
+        &mut unnorm,
+        scratch.get(),
+    )?;
     let mut actions = unnorm.clone();
     let norm = model.action_normalizer();
     norm.normalize(&mut actions);

@@ -11,9 +11,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, Context, Result};
 use crossway_core::model_file::Model;
-use crossway_core::model_file::WeightFormat;
 use crossway_core::observation::{BlockPose, LowDimLayout};
-use crossway_core::policy::{Int8Policy, Observation, Policy};
+use crossway_core::policy::{Observation, Policy, Scratch, ScratchLen};
 use crossway_core::rng::GaussianRng;
 use crossway_core::sampler::SamplerConfig;
 use serde::{Deserialize, Serialize};
@@ -115,62 +114,58 @@ impl Controller for RandomController {
     }
 }
 
-/// The core's policy of a model file, f32 or int8, with its scratch: what a controller runs.
+/// Owned scratch for the core's [`Policy`], sized by its [`ScratchLen`].
+#[derive(Clone, Debug, Default)]
+pub struct ScratchBuf {
+    f32: Vec<f32>,
+    i8: Vec<i8>,
+    i32: Vec<i32>,
+}
+
+impl ScratchBuf {
+    /// Zeroed buffers of `len`.
+    pub fn new(len: ScratchLen) -> Self {
+        ScratchBuf {
+            f32: vec![0.0; len.f32],
+            i8: vec![0; len.i8],
+            i32: vec![0; len.i32],
+        }
+    }
+
+    /// The buffers as the core takes them.
+    pub fn get(&mut self) -> Scratch<'_> {
+        Scratch {
+            f32: &mut self.f32,
+            i8: &mut self.i8,
+            i32: &mut self.i32,
+        }
+    }
+}
+
+/// The core's policy of a model file (f32 or int8, as its header says) with its scratch: what
+/// a controller runs.
 pub struct CorePolicy<'a> {
-    kind: PolicyKind<'a>,
-    scratch: Vec<f32>,
+    policy: Box<Policy<'a>>,
+    scratch: ScratchBuf,
     actions: Vec<f32>,
 }
 
-enum PolicyKind<'a> {
-    F32(Box<Policy<'a>>),
-    Int8 {
-        policy: Box<Int8Policy<'a>>,
-        i8s: Vec<i8>,
-        i32s: Vec<i32>,
-    },
-}
-
 impl<'a> CorePolicy<'a> {
-    /// `Policy` for an f32 model file, `Int8Policy` for an int8 one (the header says which).
     pub fn new(model: &Model<'a>) -> Result<Self> {
-        let err = |e: crossway_core::Error| anyhow!("the model has no policy: {e}");
-        let (kind, scratch) = match model.header().unet_weights {
-            WeightFormat::F32 => {
-                let p = Policy::new(model).map_err(err)?;
-                let n = p.scratch_len();
-                (PolicyKind::F32(Box::new(p)), n)
-            }
-            WeightFormat::Int8 => {
-                let p = Int8Policy::new(model).map_err(err)?;
-                let need = p.scratch_len();
-                let kind = PolicyKind::Int8 {
-                    policy: Box::new(p),
-                    i8s: vec![0; need.i8],
-                    i32s: vec![0; need.i32],
-                };
-                (kind, need.f32)
-            }
-        };
+        let policy = Policy::new(model).map_err(|e| anyhow!("the model has no policy: {e}"))?;
         Ok(CorePolicy {
-            kind,
-            scratch: vec![0.0; scratch],
+            scratch: ScratchBuf::new(policy.scratch_len()),
             actions: vec![0.0; model.header().unet.action_len()],
+            policy: Box::new(policy),
         })
     }
 
     pub fn encoder_config(&self) -> &crossway_core::config::EncoderConfig {
-        match &self.kind {
-            PolicyKind::F32(p) => p.encoder().config(),
-            PolicyKind::Int8 { policy, .. } => policy.encoder_config(),
-        }
+        self.policy.encoder().config()
     }
 
     pub fn frame_len(&self) -> usize {
-        match &self.kind {
-            PolicyKind::F32(p) => p.frame_len(),
-            PolicyKind::Int8 { policy, .. } => policy.frame_len(),
-        }
+        self.policy.frame_len()
     }
 
     /// One action sequence `(horizon, action_dim)` row-major, in dataset units.
@@ -180,27 +175,16 @@ impl<'a> CorePolicy<'a> {
         sampler: SamplerConfig,
         noise: &mut GaussianRng,
     ) -> Result<&[f32]> {
-        let r = match &mut self.kind {
-            PolicyKind::F32(p) => p.act(
+        self.policy
+            .act(
                 obs,
                 sampler,
                 noise,
                 &mut (),
                 &mut self.actions,
-                &mut self.scratch,
-            ),
-            PolicyKind::Int8 { policy, i8s, i32s } => policy.act(
-                obs,
-                sampler,
-                noise,
-                &mut (),
-                &mut self.actions,
-                &mut self.scratch,
-                i8s,
-                i32s,
-            ),
-        };
-        r.map_err(|e| anyhow!("policy: {e}"))?;
+                self.scratch.get(),
+            )
+            .map_err(|e| anyhow!("policy: {e}"))?;
         Ok(&self.actions)
     }
 }
