@@ -1,6 +1,8 @@
 //! The configuration layer refuses every value that would panic, train on nonsense or be
 //! changed silently, naming the key, before any work starts; what it accepts trains.
 
+mod common;
+
 use crossway_train::train::Config;
 
 fn load(overrides: &[&str]) -> anyhow::Result<Config> {
@@ -195,19 +197,10 @@ proptest::proptest! {
             format!("data.path={:?}", data.display().to_string()),
             "data.val_ratio=0.25".into(),
             format!("decoder.design={:?}", ["baseline", "a"][design]),
-            "model.down_dims=[16, 32]".into(),
-            "model.step_embed_dim=16".into(),
-            "model.trunk_widths=[16, 16]".into(),
-            "model.trunk_strides=[2, 2]".into(),
-            "model.crop_size=28".into(),
-            "model.keypoints=8".into(),
-            "model.feature_dim=16".into(),
-            "decoder.channels=[16, 8]".into(),
-            "decoder.image_size=16".into(),
-            "decoder.pos_emb=8".into(),
             "train.batch_size=4".into(),
             "train.val_batches=1".into(),
         ];
+        o.extend(common::tiny_image_model());
         let picks: Vec<_> = picks
             .into_iter()
             .filter(|&(k, _)| {

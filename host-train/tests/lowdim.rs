@@ -1,6 +1,8 @@
 //! Low-dim Push-T policies: the keypoint layout fitted from a dataset, recorded in the model,
 //! and used by closed-loop evaluation; datasets of either keypoint convention.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
 use crossway_core::model_file::Model;
@@ -177,8 +179,8 @@ fn a_lowdim_policy_records_its_layout_and_evaluates_with_it() {
     let overrides: Vec<String> = vec![
         "preset=\"lowdim\"".into(),
         format!("data.path={:?}", path.display().to_string()),
-        "model.down_dims=[16, 32]".into(),
-        "model.step_embed_dim=16".into(),
+        common::TINY_UNET[0].into(),
+        common::TINY_UNET[1].into(),
         "train.batch_size=8".into(),
         "train.steps=4".into(),
         "train.warmup_steps=1".into(),

@@ -2,6 +2,8 @@
 //! losses fall, the reconstruction improves, gradients from the reconstruction reach the
 //! U-Net, a killed run resumes to the same result, and bad data is refused by name.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
 use burn::optim::GradientsParams;
@@ -74,27 +76,19 @@ fn tmp(name: &str) -> PathBuf {
 }
 
 fn small_config(data: &Path, steps: usize, extra: &[&str]) -> Config {
-    let mut o: Vec<String> = [
+    let mut o: Vec<String> = vec![
         format!("data.path={:?}", data.display().to_string()),
         "data.val_ratio=0.2".into(),
-        "model.down_dims=[16, 32]".into(),
-        "model.step_embed_dim=16".into(),
-        "model.trunk_widths=[16, 16]".into(),
-        "model.trunk_strides=[2, 2]".into(),
-        "model.crop_size=28".into(),
-        "model.keypoints=8".into(),
-        "model.feature_dim=16".into(),
-        "decoder.channels=[16, 8]".into(),
-        "decoder.image_size=16".into(),
-        "decoder.pos_emb=8".into(),
+    ];
+    o.extend(common::tiny_image_model());
+    o.extend::<[String; 6]>([
         "train.batch_size=16".into(),
         "train.lr=1e-3".into(),
         "train.warmup_steps=5".into(),
         format!("train.steps={steps}"),
         "train.checkpoint_every=10".into(),
         "train.val_batches=1".into(),
-    ]
-    .into();
+    ]);
     o.extend(extra.iter().map(|s| s.to_string()));
     Config::load(None, &o).unwrap()
 }
