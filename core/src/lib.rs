@@ -4,7 +4,8 @@
 //! - [`unet`]: the conditional 1-D U-Net of the reference, as one graph over a kernel set;
 //!   [`unet_int8`] runs it in int8.
 //! - [`encoder`]: the observation encoder (plain conv trunk or ResNet-18, spatial softmax).
-//! - [`policy`]: observation to actions, the whole loop a controller runs.
+//! - [`policy`]: observation to actions, the whole loop a controller runs, for f32 and int8
+//!   model files alike.
 //! - [`nn`]: stateless f32 kernels (conv, transposed conv, GroupNorm + Mish, linear).
 //! - [`schedule`], [`sampler`]: `squaredcos_cap_v2`, DDPM and DDIM with diffusers semantics.
 //! - [`model_file`]: the model file, parsed and read in place (weights stay in flash).
@@ -18,8 +19,9 @@
 //! use crossway_core::config::{PolicyConfig, ScheduleConfig, UnetConfig};
 //! use crossway_core::model_file::{self, Model, TensorData};
 //! use crossway_core::params::for_each_tensor;
+//! use crossway_core::policy::{PolicyUnet, Scratch};
 //! use crossway_core::rng::GaussianRng;
-//! use crossway_core::sampler::{sample, sampler_scratch_len, SamplerConfig};
+//! use crossway_core::sampler::SamplerConfig;
 //! use crossway_core::schedule::SchedulerKind;
 //!
 //! let cfg = UnetConfig {
@@ -45,15 +47,17 @@
 //! let mut file = vec![0u8; model_file::encoded_len(&cfg, &sched, &policy, &tensors).unwrap()];
 //! model_file::write(&cfg, &sched, &policy, &tensors, &mut file).unwrap();
 //!
-//! // On the device: parse in place, then sample with caller-provided scratch.
+//! // On the device: parse in place, then sample with caller-provided scratch (the U-Net is
+//! // f32 or int8, as the file says; an int8 one asks for i8 and i32 elements too).
 //! let model = Model::parse(&file).unwrap();
-//! let unet = model.unet().unwrap();
-//! let mut net_scratch = vec![0.0; unet.scratch_len()];
-//! let mut scratch = vec![0.0; sampler_scratch_len(16)];
+//! let unet = PolicyUnet::new(&model).unwrap();
+//! let need = unet.sample_scratch_len();
+//! let (mut f, mut q, mut w) = (vec![0.0; need.f32], vec![0i8; need.i8], vec![0i32; need.i32]);
 //! let mut actions = [0.0f32; 16];
 //! let cfg = SamplerConfig { kind: SchedulerKind::Ddim, steps: 10 };
-//! sample(&unet, &model.schedule().unwrap(), cfg, &[0.1, 0.2, 0.3, 0.4], &mut GaussianRng::new(7),
-//!        &mut (), &mut actions, &mut scratch, &mut net_scratch[..]).unwrap();
+//! let scratch = Scratch { f32: &mut f, i8: &mut q, i32: &mut w };
+//! unet.sample(&model.schedule().unwrap(), cfg, &[0.1, 0.2, 0.3, 0.4], &mut GaussianRng::new(7),
+//!             &mut (), &mut actions, scratch).unwrap();
 //! assert!(actions.iter().all(|a| a.is_finite()));
 //! ```
 #![no_std]
