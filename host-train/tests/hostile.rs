@@ -143,6 +143,24 @@ fn hostile_inputs_are_refused_by_name_and_touch_nothing() {
         words: vec!["trained 2 steps"],
         unchanged: vec![data.clone()],
     });
+    // A run stopped early with --until continues to its end with --resume.
+    let parts = dir.join("run-in-parts");
+    let mut first_part = train(&[], &parts);
+    first_part.extend(s(&["--until", "1"]));
+    check(&Case {
+        what: "a run stops where --until says",
+        args: first_part,
+        status: 0,
+        words: vec!["trained 1 steps", "stopped at step 1 of 2", "--resume"],
+        unchanged: vec![data.clone()],
+    });
+    check(&Case {
+        what: "the stopped run resumes to its end",
+        args: s(&["train", "--resume", "--out", &parts.display().to_string()]),
+        status: 0,
+        words: vec!["trained 2 steps"],
+        unchanged: vec![data.clone()],
+    });
     let model = dir.join("model.crwy");
     std::fs::write(&model, b"the user's own model").unwrap();
     let user_dir = dir.join("notes");
@@ -174,7 +192,38 @@ fn hostile_inputs_are_refused_by_name_and_touch_nothing() {
     std::fs::write(&chunk, &bytes[..bytes.len() / 2]).unwrap();
     let set_truncated = format!("data.path={:?}", truncated.display().to_string());
 
+    let until = |step: &str, resume: bool, out: &Path| -> Vec<String> {
+        let mut a = if resume {
+            s(&["train", "--resume", "--out", &out.display().to_string()])
+        } else {
+            train(&[], out)
+        };
+        a.extend(s(&["--until", step]));
+        a
+    };
     let cases = vec![
+        // --until: within the run's steps, after those done, checked before any work.
+        Case {
+            what: "--until beyond the configured steps",
+            args: until("5", false, &dir.join("r-until")),
+            status: FAILURE,
+            words: vec!["--until 5", "at most the 2"],
+            unchanged: vec![dir.join("r-until")],
+        },
+        Case {
+            what: "--until at a step the run has done",
+            args: until("2", true, &run),
+            status: FAILURE,
+            words: vec!["--until 2", "after the 2 steps"],
+            unchanged: vec![run.clone()],
+        },
+        Case {
+            what: "--until 0",
+            args: until("0", false, &dir.join("r-until0")),
+            status: USAGE,
+            words: vec!["--until", "0 is outside 1..="],
+            unchanged: vec![dir.join("r-until0")],
+        },
         // Configuration values: refused by key before any work starts.
         Case {
             what: "n_obs_steps = 0",

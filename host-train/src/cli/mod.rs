@@ -160,6 +160,11 @@ enum Command {
         /// Continue the run in --out from its latest checkpoint.
         #[arg(long)]
         resume: bool,
+        /// Stop after this step, checkpointed, to continue later with --resume: the learning
+        /// rate and EMA follow the configured run's full schedule (a long run in parts, or a
+        /// point of its learning curve).
+        #[arg(long, value_name = "STEP", value_parser = in_range::<1, 100_000_000>)]
+        until: Option<usize>,
         /// A `key=value` override, repeated for several: `--set train.steps=200 --set
         /// data.path=\"x.zarr\"` (values are TOML; a bare word is a string).
         #[arg(long = "set", value_name = "KEY=VALUE")]
@@ -407,6 +412,7 @@ fn run(cli: Cli) -> Result<()> {
             config,
             out,
             resume,
+            until,
             overrides,
         } => {
             // A resumed run continues from its own stored configuration unless one is given.
@@ -422,11 +428,21 @@ fn run(cli: Cli) -> Result<()> {
                     out: out.clone(),
                     resume,
                     progress: true,
-                    stop_after: None,
+                    stop_after: until,
                 },
             )?;
+            let rest = if s.steps < s.total {
+                format!(
+                    "; stopped at step {} of {} as asked (continue with --resume --out {})",
+                    s.steps,
+                    s.total,
+                    out.display()
+                )
+            } else {
+                String::new()
+            };
             emit(&format!(
-                "trained {} steps: loss {:.4} -> {:.4} (diffusion {:.4} -> {:.4}); run in {}\n",
+                "trained {} steps: loss {:.4} -> {:.4} (diffusion {:.4} -> {:.4}); run in {}{rest}\n",
                 s.steps,
                 s.first.loss,
                 s.last.loss,

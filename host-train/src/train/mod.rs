@@ -413,7 +413,9 @@ pub struct TrainOptions {
     pub resume: bool,
     /// Show a progress bar.
     pub progress: bool,
-    /// Stop (after checkpointing) once this many steps are done, as if killed there.
+    /// Stop (after checkpointing) once this many steps are done, as if killed there: the
+    /// schedule stays the configured run's, and `resume` continues it. Above the steps done
+    /// and at most the configured total, or the run is refused before it starts.
     pub stop_after: Option<usize>,
 }
 
@@ -433,6 +435,8 @@ impl TrainOptions {
 #[derive(Debug, Clone)]
 pub struct TrainSummary {
     pub steps: usize,
+    /// The steps the run is configured for (more than `steps` after a stop).
+    pub total: usize,
     pub first: Metric,
     pub last: Metric,
     pub val: Vec<Metric>,
@@ -502,12 +506,21 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
     } else {
         tc.epochs * per_epoch
     };
-    if let (true, Some(dir)) = (opts.resume, &existing) {
-        let done = checkpoint::steps_done(dir)?;
+    let done = match (opts.resume, &existing) {
+        (true, Some(dir)) => checkpoint::steps_done(dir)?,
+        _ => 0,
+    };
+    anyhow::ensure!(
+        total >= done,
+        "{}: the run has done {done} steps; this configuration asks for {total} in all \
+         (train.steps, or train.epochs x {per_epoch} steps an epoch): resuming cannot go back",
+        run.0.display()
+    );
+    if let Some(until) = opts.stop_after {
         anyhow::ensure!(
-            total >= done,
-            "{}: the run has done {done} steps; this configuration asks for {total} in all \
-             (train.steps, or train.epochs x {per_epoch} steps an epoch): resuming cannot go back",
+            until > done && until <= total,
+            "--until {until}: it must lie after the {done} steps the run in {} has done and at \
+             most the {total} it is configured for",
             run.0.display()
         );
     }
@@ -690,6 +703,7 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
     bar.finish_and_clear();
     Ok(TrainSummary {
         steps: state.step,
+        total,
         first: first.unwrap_or_else(|| last.clone()),
         last,
         val: vals,
