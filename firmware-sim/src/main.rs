@@ -132,11 +132,25 @@ fn real_main(args: Args) -> Result<bool> {
     Ok(report.parity_ok())
 }
 
-/// Writes `path` through a temporary file beside it, so an interrupted run leaves no half report.
+/// Writes `path` through a temporary file beside it (`tempfile`: a unique name, removed on
+/// failure), synced and renamed over it, so an interrupted run leaves no half report and no
+/// other file is touched.
 fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".partial");
-    let tmp = PathBuf::from(tmp);
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
+    use std::io::Write as _;
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(std::path::Path::new("."));
+    let write = || -> std::io::Result<()> {
+        let mut b = tempfile::Builder::new();
+        // The mode `File::create` gives (tempfile's default is owner-only).
+        #[cfg(unix)]
+        b.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666));
+        let mut tmp = b.tempfile_in(dir)?;
+        tmp.write_all(bytes)?;
+        tmp.as_file().sync_all()?;
+        tmp.persist(path).map_err(|e| e.error)?;
+        Ok(())
+    };
+    write().with_context(|| format!("writing {}", path.display()))
 }

@@ -91,8 +91,6 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 /// which is synced and renamed over `path`. On failure the temporary file is removed and
 /// `path` is left as it was; a reader never sees a half-written file.
 pub fn write_atomic_with(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
-    static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-    let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let dir = path
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
@@ -103,20 +101,20 @@ pub fn write_atomic_with(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -
     let ext = path
         .extension()
         .map_or(String::new(), |e| format!(".{}", e.to_string_lossy()));
-    let tmp = dir.join(format!(
-        ".{}.tmp{}-{call}{ext}",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
+    // tempfile picks a name no other file has and removes the file if this fails.
     let result = (|| -> Result<()> {
-        write(&tmp)?;
-        fs::File::open(&tmp)?.sync_all()?;
-        fs::rename(&tmp, path)?;
+        let prefix = format!(".{}.", name.to_string_lossy());
+        let mut b = tempfile::Builder::new();
+        b.prefix(&prefix).suffix(&ext);
+        // The mode `File::create` gives (tempfile's default is owner-only).
+        #[cfg(unix)]
+        b.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666));
+        let tmp = b.tempfile_in(dir)?;
+        write(tmp.path())?;
+        fs::File::open(tmp.path())?.sync_all()?;
+        tmp.persist(path).map_err(|e| e.error)?;
         Ok(())
     })();
-    if result.is_err() {
-        let _ = fs::remove_file(&tmp);
-    }
     result.with_context(|| format!("writing {}", path.display()))
 }
 
@@ -167,4 +165,47 @@ pub fn random_tensors(cfg: &UnetConfig, seed: u64) -> Vec<NamedTensor> {
         Ok::<(), ()>(())
     });
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn atomic_writes_replace_whole_files_and_leave_nothing_else() {
+        let dir = std::env::temp_dir().join(format!("crossway-atomic-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("report.json");
+        // A file of the user's with the name a fixed temporary suffix would have taken.
+        fs::write(dir.join("report.json.partial"), b"mine").unwrap();
+        write_atomic(&path, b"first").unwrap();
+        write_atomic(&path, b"second").unwrap();
+        assert_eq!(fs::read(&path).unwrap(), b"second");
+        // A failing writer leaves the old file and no temporary one.
+        let err = write_atomic_with(&path, |tmp| {
+            fs::write(tmp, b"half")?;
+            anyhow::bail!("the writer failed")
+        })
+        .unwrap_err();
+        assert!(format!("{err:#}").contains("the writer failed"), "{err:#}");
+        assert_eq!(fs::read(&path).unwrap(), b"second");
+        let mut names: Vec<String> = fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        assert_eq!(names, ["report.json", "report.json.partial"]);
+        assert_eq!(fs::read(dir.join("report.json.partial")).unwrap(), b"mine");
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            // The mode `File::create` gives under this process's umask.
+            let plain = dir.join("plain");
+            fs::File::create(&plain).unwrap();
+            let mode = |p: &Path| fs::metadata(p).unwrap().permissions().mode() & 0o777;
+            assert_eq!(mode(&path), mode(&plain));
+        }
+        let _ = fs::remove_dir_all(&dir);
+    }
 }
