@@ -270,10 +270,12 @@ pub fn run(preset: Preset, model: Option<&Path>, seconds: f64, steps: u32) -> Re
     Ok(())
 }
 
-/// Seconds per optimizer step (forward, backward, AdamW) of a training preset on `backend`,
-/// on synthetic batches of the preset's shapes (96x96 frames, 2-D actions, agent_pos).
+/// Seconds per optimizer step (forward, backward, AdamW) of a training preset, with
+/// `overrides` (`key=value`, as `train --set`), on `backend`, on synthetic batches of the
+/// preset's shapes (96x96 frames, 2-D actions, agent_pos).
 pub fn train_throughput(
     preset: &str,
+    overrides: &[String],
     backend: &str,
     design: &str,
     batch: usize,
@@ -284,7 +286,9 @@ pub fn train_throughput(
 
     use crate::model::{Crossway, Inputs, ModelShape};
 
-    let mut cfg = crate::train::config::preset(preset)?;
+    let mut layers = vec![format!("preset={preset:?}")];
+    layers.extend(overrides.iter().cloned());
+    let mut cfg = crate::train::Config::load(None, &layers)?;
     cfg.train.backend = backend.into();
     if design != "preset" {
         cfg.decoder.design = serde_json::from_value(serde_json::Value::String(design.into()))
@@ -341,7 +345,11 @@ pub fn train_throughput(
         batch as f64 / dt.as_secs_f64(),
         model.core.specs.iter().map(|s| s.shape.iter().product::<usize>()).sum::<usize>()
     );
-    if let (Ok(spec), "edge") = (std::env::var(TORCH_ENV), preset) {
+    if !overrides.is_empty() {
+        println!("      with {}", overrides.join(", "));
+    }
+    // The PyTorch script builds the preset as it is: no comparison of a changed one.
+    if let (Ok(spec), "edge", true) = (std::env::var(TORCH_ENV), preset, overrides.is_empty()) {
         compare_train_with_torch(dt.as_secs_f64(), &spec, &design, batch, seconds)?;
     }
     Ok(())

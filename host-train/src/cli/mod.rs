@@ -269,6 +269,10 @@ enum Command {
         /// Decoder designs for --train: the preset's, baseline, a, b, c, d, or a comma list.
         #[arg(long, default_value = "preset")]
         design: String,
+        /// A `key=value` override of the --train preset, repeated for several (as `train
+        /// --set`: `--set decoder.image_size=16`), to time a configuration of one's own.
+        #[arg(long = "set", value_name = "KEY=VALUE", requires = "train")]
+        overrides: Vec<String>,
         /// Benchmark the Push-T simulator, renderer and expert instead.
         #[arg(long)]
         pusht: bool,
@@ -508,6 +512,7 @@ fn run(cli: Cli) -> Result<()> {
             backend,
             batch,
             design,
+            overrides,
             pusht,
         } => match train {
             _ if pusht => bench::pusht(seconds),
@@ -518,7 +523,7 @@ fn run(cli: Cli) -> Result<()> {
                 };
                 for d in design.split(',') {
                     for b in &backends {
-                        bench::train_throughput(&p, b, d.trim(), batch, seconds)?;
+                        bench::train_throughput(&p, &overrides, b, d.trim(), batch, seconds)?;
                     }
                 }
                 Ok(())

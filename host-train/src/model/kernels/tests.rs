@@ -4,7 +4,7 @@
 use burn::tensor::activation::{mish, relu};
 use burn::tensor::module;
 use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
-use burn::tensor::{Device, Distribution, Tensor};
+use burn::tensor::{Device, Tensor};
 
 use super::*;
 
@@ -24,8 +24,22 @@ fn close<const D: usize>(what: &str, a: Tensor<D>, b: Tensor<D>) {
     }
 }
 
+thread_local! {
+    /// Each test runs on a thread of its own: the same inputs on every run, whatever runs
+    /// beside it (burn's generator is global and unseeded, and an unlucky draw of a tiny
+    /// GroupNorm group, two nearly equal values, makes its gradients ill-conditioned).
+    static INPUTS: std::cell::RefCell<crate::rng::SplitRng> =
+        std::cell::RefCell::new(crate::rng::SplitRng::new(0x5eed));
+}
+
+/// Standard normal values, from the test's own seeded generator.
 fn random<const D: usize>(dims: [usize; D], device: &Device) -> Tensor<D> {
-    Tensor::random(dims, Distribution::Normal(0.0, 1.0), device)
+    let n = dims.iter().product();
+    let v: Vec<f32> = INPUTS.with(|r| {
+        let mut r = r.borrow_mut();
+        (0..n).map(|_| r.gaussian()).collect()
+    });
+    Tensor::from_data(burn::tensor::TensorData::new(v, dims), device)
 }
 
 /// Runs `ours` and `burn` on copies of the same leaf tensors, and compares the outputs and
