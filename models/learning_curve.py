@@ -32,12 +32,14 @@ baseline = [
     point("edge-baseline/eval-f32/eval.json", 16000),
 ]
 crossway_a = [point("edge-crossway-a/step-8000/eval.json", 8000)]
+crossway_a16 = [point("edge-crossway-a16/step-8000/eval.json", 8000)]
 pytorch_ref = [(2000, 0.27), (4000, 0.48), (8000, 0.73), (16000, 0.79)]
 
 fig, ax = plt.subplots(figsize=(7.6, 4.6), dpi=100)
 for pts, label, color, dx in [
     (baseline, "plain Diffusion Policy (crossway)", "tab:blue", -120),
     (crossway_a, "Crossway Design A (crossway)", "tab:red", 120),
+    (crossway_a16, "Crossway Design A, 16x16 reconstruction (crossway)", "tab:orange", 360),
 ]:
     xs = [p[0] + dx for p in pts]
     ax.errorbar(xs, [p[1] for p in pts], yerr=[p[2] for p in pts], fmt="o-",
