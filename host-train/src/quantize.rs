@@ -12,8 +12,7 @@ use anyhow::{ensure, Result};
 use crossway_core::config::UnetConfig;
 use crossway_core::model_file::Model;
 use crossway_core::nn::{
-    conv1d_weights_tap_major, conv2d_weights_tap_major, mish, transposed_weights_by_phase,
-    Conv1dSpec, F32Slice,
+    conv1d_weights_tap_major, conv2d_weights_tap_major, mish, transposed_weights_by_phase, F32Slice,
 };
 use crossway_core::quant::{lookup_table, quantize_multiplier, QParams};
 use crossway_core::rng::GaussianRng;
@@ -244,19 +243,23 @@ struct Dequant {
     scale: Vec<f32>,
 }
 
-/// [`Dequant`] of `w` (`rows` output channels) and `b` on input `x`; a convolution's (`conv`)
-/// weights are stored tap-major, as the int8 kernel reads them.
+/// The reordering of a convolution's weights into the layout its int8 kernel reads (one of
+/// the core's layout functions: tap-major).
+type Layout<'l> = &'l dyn Fn(&[u8], &mut [u8]);
+
+/// [`Dequant`] of `w` (`rows` output channels) and bias `b(o)` on input `x`, the weights
+/// reordered by `layout` when it is given (a convolution's).
 fn dequantized(
     w: F32Slice<'_>,
     b: impl Fn(usize) -> f32,
     x: QParams,
     rows: usize,
-    conv: Option<Conv1dSpec>,
+    layout: Option<Layout<'_>>,
 ) -> Dequant {
     let per = w.len() / rows;
     let (mut q, sw) = quantize_weights(w, rows, per, |o, j| o * per + j);
-    if let Some(spec) = conv {
-        q = reordered(&q, |s, d| conv1d_weights_tap_major(spec, s, d));
+    if let Some(layout) = layout {
+        q = reordered(&q, layout);
     }
     Dequant {
         w: codes(&q),
@@ -311,7 +314,8 @@ impl SiteObserver for Emitter<'_> {
             } => {
                 let id = self.ids.id(out);
                 let (pre, yq) = (cal.q(self.pre), cal.q(id));
-                let d = dequantized(w, |o| b.get(o), cal.q(input), spec.c_out, Some(spec));
+                let tap_major = |s: &[u8], d: &mut [u8]| conv1d_weights_tap_major(spec, s, d);
+                let d = dequantized(w, |o| b.get(o), cal.q(input), spec.c_out, Some(&tap_major));
                 let (g, bt): (Vec<f32>, Vec<f32>) = (gamma.iter().collect(), beta.iter().collect());
                 let table = lookup_table(pre, yq, mish);
                 let r = ConvBlockOut {
@@ -354,14 +358,7 @@ impl SiteObserver for Emitter<'_> {
                 let id = self.ids.id(out);
                 self.blob.q(cal.q(id));
                 if let Some((w, b)) = conv {
-                    let rows = b.len();
-                    let d = dequantized(w, |o| b.get(o), cal.q(x), rows, None);
-                    let r = DequantizedOut {
-                        w: &d.w,
-                        bias: &d.bias,
-                        scale: &d.scale,
-                    };
-                    self.blob.record(|o| r.write(rows, w.len() / rows, o));
+                    self.pointwise(w, b, cal.q(x));
                 }
                 id
             }
@@ -413,17 +410,25 @@ impl SiteObserver for Emitter<'_> {
                 id
             }
             Site::Output { input, w, b } => {
-                let rows = b.len();
-                let d = dequantized(w, |o| b.get(o), cal.q(input), rows, None);
-                let r = DequantizedOut {
-                    w: &d.w,
-                    bias: &d.bias,
-                    scale: &d.scale,
-                };
-                self.blob.record(|o| r.write(rows, w.len() / rows, o));
+                self.pointwise(w, b, cal.q(input));
                 0
             }
         }
+    }
+}
+
+impl Emitter<'_> {
+    /// A 1x1 convolution on input `x` whose accumulators are dequantized (a residual
+    /// projection, the output conv), as its [`DequantizedOut`] record.
+    fn pointwise(&mut self, w: F32Slice<'_>, b: F32Slice<'_>, x: QParams) {
+        let rows = b.len();
+        let d = dequantized(w, |o| b.get(o), x, rows, None);
+        let r = DequantizedOut {
+            w: &d.w,
+            bias: &d.bias,
+            scale: &d.scale,
+        };
+        self.blob.record(|o| r.write(rows, w.len() / rows, o));
     }
 }
 
@@ -747,21 +752,16 @@ impl EncoderObserver for EncoderEmitter<'_> {
                 out,
             } => {
                 let id = self.ids.id(out);
-                let xq = cal.q(input);
-                let per = geom.c_in * geom.kernel * geom.kernel;
-                let (q, sw) = quantize_weights(w, geom.c_out, per, |o, j| o * per + j);
                 // The int8 kernel reads trunk weights tap-major.
-                let w = codes(&reordered(&q, |s, d| conv2d_weights_tap_major(geom, s, d)));
-                let bias: Vec<i32> = (0..geom.c_out)
-                    .map(|o| bias_i32(b.map_or(0.0, |b| b.get(o)), xq.scale * sw[o]))
-                    .collect();
-                let scale: Vec<f32> = sw.iter().map(|s| xq.scale * s).collect();
+                let tap_major = |s: &[u8], d: &mut [u8]| conv2d_weights_tap_major(geom, s, d);
+                let bias = |o: usize| b.map_or(0.0, |b| b.get(o));
+                let d = dequantized(w, bias, cal.q(input), geom.c_out, Some(&tap_major));
                 let (g, bt): (Vec<f32>, Vec<f32>) = (gamma.iter().collect(), beta.iter().collect());
                 let r = ConvNormOut {
                     out: cal.q(id),
-                    w: &w,
-                    bias: &bias,
-                    scale: &scale,
+                    w: &d.w,
+                    bias: &d.bias,
+                    scale: &d.scale,
                     gamma: &g,
                     beta: &bt,
                 };
