@@ -32,7 +32,10 @@ baseline = [
     point("edge-baseline/eval-f32/eval.json", 16000),
 ]
 crossway_a = [point("edge-crossway-a/step-8000/eval.json", 8000)]
-crossway_a16 = [point("edge-crossway-a16/step-8000/eval.json", 8000)]
+crossway_a16 = [
+    point("edge-crossway-a16/step-8000/eval.json", 8000),
+    point("edge-crossway-a16/eval-f32/eval.json", 16000),
+]
 pytorch_ref = [(2000, 0.27), (4000, 0.48), (8000, 0.73), (16000, 0.79)]
 
 fig, ax = plt.subplots(figsize=(7.6, 4.6), dpi=100)
