@@ -12,8 +12,8 @@ default-initialised weights:
 * U-Net: generate.py's ConditionalUnet1D (diffusion_policy's) with down_dims 32/64/128,
   kernel 5, 8 groups, step embed 64, FiLM scale, horizon 16, action_dim 2;
 * `--design a` (the edge preset's default, what `crossway bench --train edge` trains): the
-  Design A state decoder on the mid-block output, reconstructing each frame at 32x32 and its
-  agent_pos; loss = MSE(eps) + 0.1 MSE(image) + 0.1 MSE(agent_pos).
+  Design A state decoder on the mid-block output, reconstructing each frame at
+  --image-size (16, the default; 32 before) and its agent_pos; loss = MSE(eps) + 0.1 MSE(image) + 0.1 MSE(agent_pos).
   `--design baseline`: no decoder, loss = MSE(eps).
 
 One step is zero_grad, forward, loss, backward, clip_grad_norm_(10) and AdamW (lr 1e-4,
@@ -24,7 +24,7 @@ step and samples/s. Optional: nothing in the build or the tests needs Python.
 
     python3 -m venv .venv && .venv/bin/pip install -r requirements.txt   # plain PyPI
     .venv/bin/python bench_train_torch.py [--design a] [--batch 64] [--seconds 10] \
-        [--threads N] [--json]
+        [--image-size 16] [--threads N] [--json]
 
 `crossway bench --train edge` runs it itself when CROSSWAY_BENCH_TORCH names that Python:
 
@@ -54,7 +54,7 @@ TRUNK_GROUP_CHANNELS = 16  # core/src/config.rs: GroupNorm(C / 16, C) in the tru
 UNET = dict(action_dim=ACTION_DIM, horizon=HORIZON, down_dims=[32, 64, 128], kernel_size=5,
             n_groups=8, step_embed_dim=64, film_scale=True,
             global_cond_dim=N_OBS * (LOW_DIM + TRUNK["feature_dim"]))
-DECODER = dict(stages=2, channels=[32, 16], image_size=32, kernel=5, pos_emb=16, groups=8,
+DECODER = dict(stages=2, channels=[32, 16], image_size=16, kernel=5, pos_emb=16, groups=8,
                alpha=0.1)
 TRAIN = dict(lr=1e-4, betas=(0.95, 0.999), eps=1e-8, weight_decay=1e-6, grad_clip=10.0)
 
@@ -181,6 +181,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--design", choices=["baseline", "a"], default="a")
     ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--image-size", type=int, default=DECODER["image_size"],
+                    help="side of the reconstruction (decoder.image_size)")
     ap.add_argument("--seconds", type=float, default=10.0, help="measuring time")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     ap.add_argument("--json", action="store_true", help="print one JSON object instead")
@@ -188,6 +190,7 @@ def main():
     if args.threads:
         torch.set_num_threads(args.threads)
 
+    DECODER["image_size"] = args.image_size
     torch.manual_seed(0)
     model = Crossway(args.design)
     core = count(model.encoder) + count(model.unet)

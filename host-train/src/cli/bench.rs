@@ -348,9 +348,13 @@ pub fn train_throughput(
     if !overrides.is_empty() {
         println!("      with {}", overrides.join(", "));
     }
-    // The PyTorch script builds the preset as it is: no comparison of a changed one.
-    if let (Ok(spec), "edge", true) = (std::env::var(TORCH_ENV), preset, overrides.is_empty()) {
-        compare_train_with_torch(dt.as_secs_f64(), &spec, &design, batch, seconds)?;
+    // The PyTorch script builds the preset with a decoder of the given side, nothing else
+    // changed: no comparison of another configuration.
+    let torch_comparable = overrides
+        .iter()
+        .all(|o| o.split_once('=').map(|(k, _)| k.trim()) == Some("decoder.image_size"));
+    if let (Ok(spec), "edge", true) = (std::env::var(TORCH_ENV), preset, torch_comparable) {
+        compare_train_with_torch(dt.as_secs_f64(), &spec, &design, batch, r, seconds)?;
     }
     Ok(())
 }
@@ -362,6 +366,7 @@ fn compare_train_with_torch(
     python: &str,
     design: &str,
     batch: usize,
+    image_size: usize,
     seconds: f64,
 ) -> Result<()> {
     use anyhow::Context;
@@ -371,6 +376,8 @@ fn compare_train_with_torch(
         design,
         "--batch",
         &batch.to_string(),
+        "--image-size",
+        &image_size.to_string(),
         "--seconds",
         &seconds.to_string(),
     ];

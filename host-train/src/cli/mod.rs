@@ -270,7 +270,8 @@ enum Command {
         #[arg(long, default_value = "preset")]
         design: String,
         /// A `key=value` override of the --train preset, repeated for several (as `train
-        /// --set`: `--set decoder.image_size=16`), to time a configuration of one's own.
+        /// --set`: `--set decoder.image_size=32`), to time a configuration of one's own
+        /// (PyTorch, with CROSSWAY_BENCH_TORCH, is timed beside `decoder.image_size` alone).
         #[arg(long = "set", value_name = "KEY=VALUE", requires = "train")]
         overrides: Vec<String>,
         /// Benchmark the Push-T simulator, renderer and expert instead.

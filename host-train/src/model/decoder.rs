@@ -52,13 +52,16 @@ pub struct DecoderConfig {
     pub alpha: f32,
 }
 
+/// The `edge` preset's decoder. Its 16x16 reconstruction costs 1.35x the baseline's training
+/// step where 32x32 costs 2.2x, and scores as well (docs/training-speed.md, "Why Design A
+/// stays at 2x the baseline").
 impl Default for DecoderConfig {
     fn default() -> Self {
         DecoderConfig {
             design: Design::A,
             stages: 2,
             channels: vec![32, 16],
-            image_size: 32,
+            image_size: 16,
             kernel_size: 5,
             pos_emb: 16,
             groups: 8,

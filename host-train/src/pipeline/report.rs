@@ -169,6 +169,7 @@ fn summary(t: &mut String, r: &QuickstartResults) -> Result<()> {
 /// What the run did, in a few lines.
 fn settings(t: &mut String, o: &QuickstartOptions) -> Result<()> {
     let dir = &o.out;
+    let cfg = o.train_config()?;
     writeln!(t, "## Quick settings\n")?;
     writeln!(
         t,
@@ -179,14 +180,16 @@ fn settings(t: &mut String, o: &QuickstartOptions) -> Result<()> {
     writeln!(
         t,
         "- training: `edge` preset (plain conv trunk 16/32/32/64, U-Net 32/64/128, k 5), \
-         Crossway Design A decoder (alpha 0.1, 32x32 reconstruction), {} steps of batch {}, \
+         Crossway Design A decoder (alpha {}, {s}x{s} reconstruction), {} steps of batch {}, \
          AdamW lr {:e} with {} warmup steps and cosine decay, EMA weights exported \
          (`{}/run/config.toml` has every value)",
+        cfg.decoder.alpha,
         o.train_steps,
         o.batch_size,
         o.lr,
-        o.train_config()?.train.warmup_steps,
-        dir.display()
+        cfg.train.warmup_steps,
+        dir.display(),
+        s = cfg.decoder.image_size,
     )?;
     writeln!(
         t,
