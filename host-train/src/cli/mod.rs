@@ -50,10 +50,12 @@ enum Command {
         #[arg(long, default_value = "target/quickstart")]
         out: PathBuf,
         /// Expert demonstrations to record (1 to 100000).
-        #[arg(long, default_value_t = 100, value_parser = in_range::<1, 100_000>)]
+        #[arg(long, default_value_t = crate::pipeline::quickstart::DEFAULT_DEMOS,
+              value_parser = in_range::<1, 100_000>)]
         demos: usize,
         /// Training steps (batch --batch; 1 to 10^8).
-        #[arg(long, default_value_t = 2000, value_parser = in_range::<1, 100_000_000>)]
+        #[arg(long, default_value_t = crate::pipeline::quickstart::DEFAULT_TRAIN_STEPS,
+              value_parser = in_range::<1, 100_000_000>)]
         steps: usize,
         /// Training batch size (1 to 4096).
         #[arg(long, default_value_t = 64, value_parser = in_range::<1, 4096>)]

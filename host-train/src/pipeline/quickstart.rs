@@ -15,6 +15,12 @@ use super::stages::{
 use crate::model_io::write_atomic;
 use crate::quantize::ActionError;
 
+/// Expert demonstrations the quickstart records by default.
+pub const DEFAULT_DEMOS: usize = 200;
+/// Training steps by default: with the 16x16 decoder (about 0.32 s a step on the 2-core host)
+/// the whole quickstart takes about 22 minutes, inside its 30.
+pub const DEFAULT_TRAIN_STEPS: usize = 3000;
+
 /// The quick settings (the defaults are what `crossway quickstart` runs).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct QuickstartOptions {
@@ -41,8 +47,8 @@ impl QuickstartOptions {
     pub fn new(out: impl Into<PathBuf>) -> Self {
         QuickstartOptions {
             out: out.into(),
-            demos: 100,
-            train_steps: 2000,
+            demos: DEFAULT_DEMOS,
+            train_steps: DEFAULT_TRAIN_STEPS,
             batch_size: 64,
             lr: 5e-4,
             eval_episodes: 50,
