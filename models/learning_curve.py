@@ -7,7 +7,9 @@ policies, from the committed evaluations (optional; nothing in the build or test
 Our points are `crossway eval` on seeds 100000-100049 (mean and 95% interval), f32, DDIM-10,
 196 demonstrations (470 steps an epoch at batch 64). The PyTorch reference is the same edge
 baseline and recipe trained in PyTorch on 97 demonstrations and evaluated in gym-pusht itself
-(30 episodes, no interval recorded), as the project measured it before these runs.
+(30 episodes, no interval recorded), as the project measured it before these runs. The
+4,000-step points are experiments/pusht-edge-4k (its own 4,000-step schedule): the mean over
+its three training seeds, with the standard deviation over seeds as the bar.
 """
 import json
 import os
@@ -36,6 +38,22 @@ crossway_a16 = [
     point("edge-crossway-a16/step-8000/eval.json", 8000),
     point("edge-crossway-a16/eval-f32/eval.json", 16000),
 ]
+
+
+def experiment_points(path, variant):
+    """(steps, mean over training seeds, std over seeds) of one variant of an experiment."""
+    with open(os.path.join(HERE, path)) as f:
+        results = json.load(f)
+    runs = [r for r in results["runs"] if r["variant"] == variant]
+    scores = [r["eval"]["result"]["summary"]["score"] for r in runs]
+    mean = sum(scores) / len(scores)
+    std = (sum((s - mean) ** 2 for s in scores) / (len(scores) - 1)) ** 0.5
+    return [(runs[0]["train"]["result"]["steps"], mean, std)]
+
+
+EXP_4K = "../experiments/pusht-edge-4k/results/results.json"
+baseline_4k = experiment_points(EXP_4K, "baseline")
+crossway_a16_4k = experiment_points(EXP_4K, "crossway-a16")
 pytorch_ref = [(2000, 0.27), (4000, 0.48), (8000, 0.73), (16000, 0.79)]
 
 fig, ax = plt.subplots(figsize=(7.6, 4.6), dpi=100)
@@ -47,6 +65,14 @@ for pts, label, color, dx in [
     xs = [p[0] + dx for p in pts]
     ax.errorbar(xs, [p[1] for p in pts], yerr=[p[2] for p in pts], fmt="o-",
                 color=color, capsize=4, label=label)
+for pts, label, color, dx in [
+    (baseline_4k, "plain Diffusion Policy, 4,000-step runs (mean, std over 3 seeds)",
+     "tab:blue", -120),
+    (crossway_a16_4k, "Design A 16x16, 4,000-step runs (mean, std over 3 seeds)",
+     "tab:orange", 120),
+]:
+    ax.errorbar([p[0] + dx for p in pts], [p[1] for p in pts], yerr=[p[2] for p in pts],
+                fmt="D", mfc="white", color=color, capsize=4, label=label)
 ax.plot([p[0] for p in pytorch_ref], [p[1] for p in pytorch_ref], "s--", color="gray",
         label="plain Diffusion Policy, PyTorch reference (97 demos, gym-pusht)")
 ax.axhline(0.75, color="black", lw=0.8, ls=":")
