@@ -13,6 +13,7 @@ its three training seeds, with the standard deviation over seeds as the bar.
 """
 import json
 import os
+import statistics
 
 import matplotlib
 
@@ -46,9 +47,8 @@ def experiment_points(path, variant):
         results = json.load(f)
     runs = [r for r in results["runs"] if r["variant"] == variant]
     scores = [r["eval"]["result"]["summary"]["score"] for r in runs]
-    mean = sum(scores) / len(scores)
-    std = (sum((s - mean) ** 2 for s in scores) / (len(scores) - 1)) ** 0.5
-    return [(runs[0]["train"]["result"]["steps"], mean, std)]
+    return [(runs[0]["train"]["result"]["steps"], statistics.mean(scores),
+             statistics.stdev(scores))]
 
 
 EXP_4K = "../experiments/pusht-edge-4k/results/results.json"
@@ -57,22 +57,20 @@ crossway_a16_4k = experiment_points(EXP_4K, "crossway-a16")
 pytorch_ref = [(2000, 0.27), (4000, 0.48), (8000, 0.73), (16000, 0.79)]
 
 fig, ax = plt.subplots(figsize=(7.6, 4.6), dpi=100)
-for pts, label, color, dx in [
-    (baseline, "plain Diffusion Policy (crossway)", "tab:blue", -120),
-    (crossway_a, "Crossway Design A (crossway)", "tab:red", 120),
-    (crossway_a16, "Crossway Design A, 16x16 reconstruction (crossway)", "tab:orange", 360),
-]:
-    xs = [p[0] + dx for p in pts]
-    ax.errorbar(xs, [p[1] for p in pts], yerr=[p[2] for p in pts], fmt="o-",
-                color=color, capsize=4, label=label)
-for pts, label, color, dx in [
+# Single runs as lines with the 95% interval over episodes; the experiment's means as open
+# diamonds with the std over seeds.
+for pts, label, color, dx, style in [
+    (baseline, "plain Diffusion Policy (crossway)", "tab:blue", -120, {"fmt": "o-"}),
+    (crossway_a, "Crossway Design A (crossway)", "tab:red", 120, {"fmt": "o-"}),
+    (crossway_a16, "Crossway Design A, 16x16 reconstruction (crossway)", "tab:orange", 360,
+     {"fmt": "o-"}),
     (baseline_4k, "plain Diffusion Policy, 4,000-step runs (mean, std over 3 seeds)",
-     "tab:blue", -120),
+     "tab:blue", -120, {"fmt": "D", "mfc": "white"}),
     (crossway_a16_4k, "Design A 16x16, 4,000-step runs (mean, std over 3 seeds)",
-     "tab:orange", 120),
+     "tab:orange", 120, {"fmt": "D", "mfc": "white"}),
 ]:
     ax.errorbar([p[0] + dx for p in pts], [p[1] for p in pts], yerr=[p[2] for p in pts],
-                fmt="D", mfc="white", color=color, capsize=4, label=label)
+                color=color, capsize=4, label=label, **style)
 ax.plot([p[0] for p in pytorch_ref], [p[1] for p in pytorch_ref], "s--", color="gray",
         label="plain Diffusion Policy, PyTorch reference (97 demos, gym-pusht)")
 ax.axhline(0.75, color="black", lw=0.8, ls=":")
