@@ -18,46 +18,7 @@ use crossway_train::train::{
     self, alphas_cumprod, noise_batch, read_metrics, to_device, Config, TrainOptions,
 };
 
-const FRAME: usize = 32;
-
-/// Episodes of a coloured square moving towards a goal: the action is the next position, the
-/// state the current one, the frame shows the square.
-fn write_dataset(dir: &Path, episodes: usize, len: usize, seed: u64) {
-    let mut rng = SplitRng::new(seed);
-    let (mut img, mut state, mut action, mut ends) = (vec![], vec![], vec![], vec![]);
-    for e in 0..episodes {
-        let (mut x, mut y) = (rng.below(400) as f32 + 50.0, rng.below(400) as f32 + 50.0);
-        let (gx, gy) = (256.0f32, 256.0f32);
-        for _ in 0..len {
-            let (nx, ny) = (x + (gx - x) * 0.15, y + (gy - y) * 0.15);
-            let (px, py) = (
-                (x / 512.0 * FRAME as f32) as usize,
-                (y / 512.0 * FRAME as f32) as usize,
-            );
-            for r in 0..FRAME {
-                for c in 0..FRAME {
-                    let inside = r.abs_diff(py) <= 3 && c.abs_diff(px) <= 3;
-                    let rgb = if inside {
-                        [230.0, 60.0, 40.0]
-                    } else {
-                        [240.0, 240.0, 240.0]
-                    };
-                    img.extend_from_slice(&rgb);
-                }
-            }
-            state.extend_from_slice(&[x, y, 0.0, 0.0, 0.0]);
-            action.extend_from_slice(&[nx, ny]);
-            x = nx;
-            y = ny;
-        }
-        ends.push(((e + 1) * len) as i64);
-    }
-    let w = ReplayWriter::create(dir).unwrap();
-    w.write_f32("img", &[FRAME, FRAME, 3], &img, 64).unwrap();
-    w.write_f32("state", &[5], &state, 256).unwrap();
-    w.write_f32("action", &[2], &action, 256).unwrap();
-    w.write_episode_ends(&ends).unwrap();
-}
+use common::{write_dataset, FRAME};
 
 /// A four-row buffer with the given actions and episode ends (blank frames and states).
 fn write_rows(dir: &Path, actions: &[f32], ends: &[i64]) {
@@ -219,19 +180,10 @@ fn a_killed_run_resumes_to_the_same_result() {
         },
     )
     .unwrap();
-    let a = read_metrics(&whole.join("metrics.jsonl")).unwrap();
-    let b = read_metrics(&parts.join("metrics.jsonl")).unwrap();
-    assert_eq!(a.len(), b.len());
-    for (x, y) in a.iter().zip(&b) {
-        assert_eq!((x.step, &x.kind), (y.step, &y.kind));
-        assert!(
-            (x.loss - y.loss).abs() <= 1e-5 * x.loss.abs().max(1.0),
-            "step {}: {} vs {}",
-            x.step,
-            x.loss,
-            y.loss
-        );
-    }
+    // Byte for byte (tests/reproducible.rs compares the checkpoints and exports too).
+    let a = std::fs::read(whole.join("metrics.jsonl")).unwrap();
+    let b = std::fs::read(parts.join("metrics.jsonl")).unwrap();
+    assert!(a == b, "the resumed run's metrics differ");
 }
 
 #[test]

@@ -75,6 +75,24 @@ impl Crossway {
             decoder,
             shape,
         }
+        .numbered()
+    }
+
+    /// The parameters' ids numbered 0, 1, ... in module order. burn draws a random id for each
+    /// new parameter, and checkpoints store the ids (the optimizer's state is keyed by them):
+    /// numbered, two runs of one configuration write the same checkpoint bytes
+    /// (docs/reproducibility.md).
+    fn numbered(self) -> Self {
+        use burn::module::{ModuleMapper, Param, ParamId};
+        struct Number(u64);
+        impl ModuleMapper for Number {
+            fn map_float<const D: usize>(&mut self, mut p: Param<Tensor<D>>) -> Param<Tensor<D>> {
+                p.id = ParamId::from(self.0);
+                self.0 += 1;
+                p
+            }
+        }
+        self.map(&mut Number(0))
     }
 
     /// A model initialised from `seed` alone: burn's generator is process-wide and its

@@ -17,6 +17,16 @@ use crate::model_io::write_atomic;
 
 const KEEP: usize = 2;
 
+/// The checkpoint's wall-clock seconds: apart from `state.json`, whose bytes must not depend
+/// on how long a run took (docs/reproducibility.md).
+pub const WALL: &str = "wall.json";
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct Wall {
+    /// Seconds spent training up to this checkpoint, over every invocation.
+    wall_s: f64,
+}
+
 fn step_dir(run: &RunDir, step: usize) -> PathBuf {
     run.checkpoints().join(format!("step_{step:08}"))
 }
@@ -111,6 +121,26 @@ pub fn read_ema(path: &Path, specs: &[Spec]) -> Result<Vec<Vec<f32>>> {
         .collect()
 }
 
+/// A burnpack with its tensors in name order. burn's optimizer keeps its state in a `HashMap`
+/// and writes it in that map's order, which changes from process to process; in name order,
+/// two runs of one configuration write the same bytes (docs/reproducibility.md). Scalars and
+/// metadata are already ordered maps.
+fn in_name_order(pack: Bytes) -> Result<Vec<u8>> {
+    let bad = |e: burn_pack::Error| anyhow::anyhow!("re-encoding the optimizer state: {e}");
+    let reader = burn_pack::Reader::from_bytes(pack).map_err(bad)?;
+    let (scalars, metadata) = (reader.scalars().clone(), reader.metadata().clone());
+    let mut tensors = reader.into_tensors().map_err(bad)?;
+    tensors.sort_by(|a, b| a.name.cmp(&b.name));
+    let mut writer = burn_pack::Writer::new(tensors);
+    for (k, v) in &scalars {
+        writer = writer.with_scalar(k, *v);
+    }
+    for (k, v) in &metadata {
+        writer = writer.with_metadata(k, v);
+    }
+    Ok(writer.into_bytes().map_err(bad)?.to_vec())
+}
+
 /// Saves a checkpoint of the run at `state.step` and keeps the newest few.
 pub fn save(
     run: &RunDir,
@@ -134,9 +164,16 @@ pub fn save(
     let ob = opt
         .into_bytes()
         .map_err(|e| anyhow::anyhow!("encoding the optimizer state: {e:?}"))?;
-    std::fs::write(tmp.join("optimizer.bpk"), &*ob)?;
+    std::fs::write(tmp.join("optimizer.bpk"), in_name_order(ob)?)?;
     std::fs::write(tmp.join("ema.safetensors"), ema_bytes(model, ema)?)?;
     std::fs::write(tmp.join("state.json"), serde_json::to_vec_pretty(state)?)?;
+    // The one file of a checkpoint that differs between two runs of one configuration.
+    std::fs::write(
+        tmp.join(WALL),
+        serde_json::to_vec_pretty(&Wall {
+            wall_s: state.wall_s,
+        })?,
+    )?;
     if let Ok(f) = std::fs::File::open(&tmp) {
         let _ = f.sync_all();
     }
@@ -196,8 +233,14 @@ pub fn load(dir: &Path, model: Crossway, opt: ModuleOptimizer, device: &Device) 
             Tensor::from_data(TensorData::new(v, [n]), &device.clone().inner())
         })
         .collect();
-    let state: TrainState = serde_json::from_slice(&read("state.json")?)
+    let mut state: TrainState = serde_json::from_slice(&read("state.json")?)
         .with_context(|| format!("{}: invalid state.json", dir.display()))?;
+    // Checkpoints older than `wall.json` kept the seconds in `state.json`.
+    if dir.join(WALL).is_file() {
+        let wall: Wall = serde_json::from_slice(&read(WALL)?)
+            .with_context(|| format!("{}: invalid {WALL}", dir.display()))?;
+        state.wall_s = wall.wall_s;
+    }
     Ok(Loaded {
         model,
         optimizer,

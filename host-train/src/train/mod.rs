@@ -4,6 +4,7 @@
 pub mod checkpoint;
 pub mod config;
 pub mod figures;
+pub mod provenance;
 
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
@@ -252,6 +253,29 @@ impl BatchPlan<'_> {
     }
 }
 
+/// Values per slice of [`squared_sum`]: burn-flex sums a tensor of 4 M values or more over
+/// rayon's adaptive split, whose order changes with the threads; slices below that size are
+/// summed on one thread (docs/reproducibility.md).
+const NORM_SLICE: usize = 1 << 20;
+
+/// The sum of `g`'s squares, slice by slice in order: the same bits on any thread count.
+fn squared_sum<const D: usize>(g: Tensor<D>) -> Tensor<1> {
+    let n = g.shape().num_elements();
+    if n <= NORM_SLICE {
+        return g.square().sum();
+    }
+    let flat: Tensor<1> = g.reshape([n]);
+    let slice = |a: usize| {
+        flat.clone()
+            .slice(a..(a + NORM_SLICE).min(n))
+            .square()
+            .sum()
+    };
+    (NORM_SLICE..n)
+        .step_by(NORM_SLICE)
+        .fold(slice(0), |acc, a| acc + slice(a))
+}
+
 /// Scales all gradients so that their global L2 norm is at most `max` (PyTorch's
 /// `clip_grad_norm_`; burn's own clipping is per parameter). Returns the norm before clipping.
 pub fn clip_global(model: &Crossway, grads: GradientsParams, max: f32) -> (GradientsParams, f32) {
@@ -266,7 +290,7 @@ pub fn clip_global(model: &Crossway, grads: GradientsParams, max: f32) -> (Gradi
             match self.scale {
                 None => {
                     if let Some(g) = self.grads.get::<D>(id) {
-                        let s = g.square().sum();
+                        let s = squared_sum(g);
                         self.sq = Some(match self.sq.take() {
                             Some(acc) => acc + s,
                             None => s,
@@ -363,8 +387,10 @@ pub struct TrainState {
     /// Optimizer steps done.
     pub step: usize,
     pub rng: SplitRng,
-    /// Seconds spent training so far, over every invocation (0 in runs older than this field).
-    #[serde(default)]
+    /// Seconds spent training so far, over every invocation. Written to the checkpoint's
+    /// `wall.json`, not to `state.json`, so that two runs of one configuration write the same
+    /// `state.json` bytes (docs/reproducibility.md); read from `state.json` in older runs.
+    #[serde(default, skip_serializing)]
     pub wall_s: f64,
 }
 
@@ -394,6 +420,10 @@ impl RunDir {
     }
     pub fn checkpoints(&self) -> PathBuf {
         self.0.join("checkpoints")
+    }
+    /// What the run's numbers depend on, one entry per invocation ([`provenance`]).
+    pub fn provenance(&self) -> PathBuf {
+        self.0.join("provenance.json")
     }
 }
 
@@ -554,7 +584,9 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
         checkpoint::truncate_metrics(&run.metrics(), state.step)?;
     } else {
         let _ = std::fs::remove_file(run.metrics());
+        let _ = std::fs::remove_file(run.provenance());
     }
+    provenance::record(&run.provenance(), provenance::Invocation::now(state.step))?;
 
     let acp = alphas_cumprod(100);
     let crop = encoder.image.as_ref().map_or(0, |i| i.crop_size as usize);
@@ -803,4 +835,31 @@ pub fn read_metrics(path: &Path) -> Result<Vec<Metric>> {
                 .with_context(|| format!("{}:{}: invalid metric line", path.display(), i + 1))
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn squared_sums_of_large_tensors_have_the_same_bits_on_any_thread_count() {
+        let device = Device::flex();
+        // Past burn-flex's 4 M-value threshold for its parallel, adaptively split sum.
+        let n = 5 << 20;
+        let values: Vec<f32> = (0..n)
+            .map(|i| (i as f32 * 0.618_034).sin() * 10f32.powi(i % 7 - 3))
+            .collect();
+        let t = Tensor::<1>::from_data(burn::tensor::TensorData::new(values, [n]), &device);
+        let bits = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| squared_sum(t.clone()).into_scalar::<f32>().to_bits())
+        };
+        let one = bits(1);
+        for threads in [2, 3, 4, 2] {
+            assert_eq!(bits(threads), one, "{threads} threads");
+        }
+    }
 }

@@ -268,39 +268,55 @@ fn backward_with<const A: u8>(
     let gl = g.group_len();
     let cpg = g.c / g.groups;
     let mut dx = vec![0.0f32; x.len()];
-    let zero = || (vec![0.0f32; g.c], vec![0.0f32; g.c]);
-    type Item<'a> = (usize, ((&'a mut [f32], &'a [f32]), &'a [f32]));
-    let step = |(mut dg, mut db): (Vec<f32>, Vec<f32>), (i, ((dxs, xs), ds)): Item<'_>| {
+    // Each (sample, group) writes its channels' dgamma and dbeta into a slot of its own; the
+    // slots are summed over the samples in order below, so the sums have the same bits on any
+    // number of threads (docs/reproducibility.md).
+    let mut slots = vec![0.0f32; 2 * g.n * g.c];
+    type Item<'a> = (
+        usize,
+        (((&'a mut [f32], &'a mut [f32]), &'a [f32]), &'a [f32]),
+    );
+    let body = |(i, (((dxs, slot), xs), ds)): Item<'_>| {
         let c = (i % g.groups) * cpg..(i % g.groups + 1) * cpg;
+        let (dg, db) = slot.split_at_mut(cpg);
         backward_group::<A>(
             g.len,
             [stats[2 * i], stats[2 * i + 1]],
             xs,
             ds,
-            [&gamma[c.clone()], &beta[c.clone()]],
+            [&gamma[c.clone()], &beta[c]],
             dxs,
-            [&mut dg[c.clone()], &mut db[c]],
+            [dg, db],
         );
-        (dg, db)
     };
-    let (dgamma, dbeta) = if x.len() * WORK_PER_VALUE >= PARALLEL_MIN_WORK {
+    if x.len() * WORK_PER_VALUE >= PARALLEL_MIN_WORK {
         dx.par_chunks_mut(gl)
+            .zip(slots.par_chunks_mut(2 * cpg))
             .zip(x.par_chunks(gl))
             .zip(dout.par_chunks(gl))
             .enumerate()
-            .fold(zero, step)
-            .reduce(zero, |(mut a, mut b), (c, d)| {
-                a.iter_mut().zip(&c).for_each(|(x, y)| *x += y);
-                b.iter_mut().zip(&d).for_each(|(x, y)| *x += y);
-                (a, b)
-            })
+            .for_each(body);
     } else {
         dx.chunks_mut(gl)
+            .zip(slots.chunks_mut(2 * cpg))
             .zip(x.chunks(gl))
             .zip(dout.chunks(gl))
             .enumerate()
-            .fold(zero(), step)
-    };
+            .for_each(body);
+    }
+    let (mut dgamma, mut dbeta) = (vec![0.0f32; g.c], vec![0.0f32; g.c]);
+    for (i, slot) in slots.chunks(2 * cpg).enumerate() {
+        let c0 = (i % g.groups) * cpg;
+        let (dg, db) = slot.split_at(cpg);
+        dgamma[c0..c0 + cpg]
+            .iter_mut()
+            .zip(dg)
+            .for_each(|(s, v)| *s += v);
+        dbeta[c0..c0 + cpg]
+            .iter_mut()
+            .zip(db)
+            .for_each(|(s, v)| *s += v);
+    }
     (dx, dgamma, dbeta)
 }
 

@@ -5,7 +5,7 @@
 //! dropped.
 
 use super::super::gemm::{matmul, matmul_strided, MatRef};
-use super::super::par::{each_chunk, fold};
+use super::super::par::{each_chunk, fold, PARTS};
 use super::{add_pairs, copy_short, weights_from, weights_to, ConvGeom};
 
 /// Sequences `s0..s1` of `x` joined per channel: `c_in x (s1 - s0) * padded + kw` (the tail
@@ -42,9 +42,10 @@ fn tap_view(joined: &[f32], row: usize, positions: usize, c_in: usize, kx: usize
     }
 }
 
-/// Sequences per chunk of the joined path: a few chunks per thread.
+/// Sequences per chunk of the joined path: [`PARTS`] chunks, whatever the thread count (the
+/// chunk sets gemm's shapes, and so the order of its sums).
 fn joined_chunk(g: &ConvGeom) -> usize {
-    g.n.div_ceil(4 * rayon::current_num_threads().max(1)).max(1)
+    g.n.div_ceil(PARTS).max(1)
 }
 
 /// [`forward`](super::forward) on the joined path.

@@ -5,8 +5,11 @@
 //!
 //! Three ways to lay the input out for `gemm`, chosen by geometry (docs/training-speed.md):
 //! [`row_shift`] (stride 1, 2-D), [`joined`] (stride 1, 1-D) and [`columns`] (im2col, any
-//! stride). Work is split by frames over rayon's pool, each thread with its own scratch. The
-//! input gradient of a stride-1 layer is the forward pass of the flipped kernel.
+//! stride). Work is split by frames over rayon's pool, each thread with its own scratch, in
+//! chunks fixed by the shape alone so that any thread count gives the same bits. The input
+//! gradient of a stride-1 layer is the forward pass of the flipped kernel.
+
+use super::par::PARTS;
 
 mod columns;
 mod joined;
@@ -92,11 +95,11 @@ impl ConvGeom {
         self.h + 2 * self.pad[0]
     }
     /// Frames per chunk: enough columns for an efficient product (about 512), while leaving
-    /// several chunks per thread when there are frames enough.
+    /// [`PARTS`]` / 2` chunks or more when there are frames enough. A function of the shape
+    /// alone: the chunk sets gemm's shapes, and so the order of its sums.
     fn chunk(&self) -> usize {
-        let threads = rayon::current_num_threads().max(1);
         let wanted = 512usize.div_ceil(self.positions().max(1));
-        wanted.clamp(1, (self.n / (2 * threads)).max(1))
+        wanted.clamp(1, (self.n / (PARTS / 2)).max(1))
     }
 }
 
