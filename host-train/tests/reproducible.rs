@@ -85,6 +85,11 @@ fn assert_same(a: &Path, b: &Path, what: &str) {
         })
         .collect();
     assert!(differ.is_empty(), "{what}: {differ:?} differ");
+    assert_same_export(a, b, what);
+}
+
+/// The model files `crossway export` writes from runs `a` and `b` are equal.
+fn assert_same_export(a: &Path, b: &Path, what: &str) {
     let (ea, eb) = (
         crossway_train::export::export_run(a).unwrap(),
         crossway_train::export::export_run(b).unwrap(),
@@ -92,12 +97,19 @@ fn assert_same(a: &Path, b: &Path, what: &str) {
     assert!(ea == eb, "{what}: the exported model files differ");
 }
 
-#[test]
-fn runs_give_the_same_bytes_on_any_thread_count() {
+/// A temporary directory holding `write_dataset`'s episodes from `seed`, and an 8-step
+/// [`config`] on them.
+fn fixture(seed: u64) -> (tempfile::TempDir, Config) {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data.zarr");
-    common::write_dataset(&data, 6, 24, 7);
+    common::write_dataset(&data, 6, 24, seed);
     let cfg = config(&data, 8);
+    (dir, cfg)
+}
+
+#[test]
+fn runs_give_the_same_bytes_on_any_thread_count() {
+    let (dir, cfg) = fixture(7);
     let run = |name: &str, threads: usize| {
         let out = dir.path().join(name);
         train_on(threads, &cfg, TrainOptions::new(out.clone()));
@@ -115,12 +127,9 @@ fn runs_give_the_same_bytes_on_any_thread_count() {
 
 #[test]
 fn a_stopped_run_resumes_to_the_same_bytes() {
-    let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("data.zarr");
-    common::write_dataset(&data, 6, 24, 8);
-    // Checkpoints every 4 steps, the last two kept: the whole run keeps steps 4 and 8, the
-    // resumed one steps 6 and 8 (its stop) and then 8; compare the final state.
-    let cfg = config(&data, 8);
+    // Checkpoints every 4 steps and at a stop, the last two kept: the whole run keeps steps
+    // 4 and 8, the resumed one 6 (its stop) and 8; compare the final state.
+    let (dir, cfg) = fixture(8);
     let whole = dir.path().join("whole");
     train_on(2, &cfg, TrainOptions::new(whole.clone()));
     let parts = dir.path().join("parts");
@@ -149,9 +158,5 @@ fn a_stopped_run_resumes_to_the_same_bytes() {
         assert!(w.contains_key(name), "{}: missing", name.display());
         assert!(w.get(name) == p.get(name), "{} differs", name.display());
     }
-    assert!(
-        crossway_train::export::export_run(&whole).unwrap()
-            == crossway_train::export::export_run(&parts).unwrap(),
-        "the exported model files differ"
-    );
+    assert_same_export(&whole, &parts, "resumed");
 }
