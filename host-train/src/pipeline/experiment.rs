@@ -33,6 +33,10 @@ pub struct ExperimentConfig {
     pub variant: Vec<Variant>,
     pub eval: EvalSpec,
     pub sweep: Option<SweepSpec>,
+    /// Steps at which every run is also exported and evaluated on its way to the end of its
+    /// schedule: a learning curve along one run, as the reference's intermediate checkpoints.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub curve: Vec<usize>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -49,6 +53,10 @@ pub struct Variant {
     /// Trainer overrides, as `crossway train --set`.
     #[serde(default)]
     pub set: Vec<String>,
+    /// Training seeds of this variant alone, instead of the experiment's `seeds`; such
+    /// variants train after the grid of the others, so the main comparison comes first.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seeds: Option<Vec<u64>>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -116,6 +124,12 @@ impl ExperimentConfig {
                 v.name
             );
             ensure!(
+                v.seeds.as_ref().is_none_or(|s| !s.is_empty()),
+                "{}: variant {:?}: seeds is empty",
+                path.display(),
+                v.name
+            );
+            ensure!(
                 cfg.variant[..i].iter().all(|w| w.name != v.name),
                 "{}: variant name {:?} is used twice",
                 path.display(),
@@ -135,6 +149,12 @@ impl ExperimentConfig {
             cfg.run_config(&base, v, cfg.seeds[0], Path::new("demos.zarr"))
                 .with_context(|| path.display().to_string())?;
         }
+        ensure!(
+            cfg.curve.windows(2).all(|w| w[0] < w[1]) && cfg.curve.first().is_none_or(|&s| s > 0),
+            "{}: curve = {:?}: steps must be positive and increasing",
+            path.display(),
+            cfg.curve
+        );
         if let Some(sweep) = &cfg.sweep {
             for &steps in sweep.ddim_steps.iter().chain(&sweep.ddpm_steps) {
                 parse_sampler("ddim", steps)
@@ -159,6 +179,30 @@ impl ExperimentConfig {
         crate::train::Config::load(Some(base), &sets)
             .with_context(|| format!("variant {}, seed {seed}", variant.name))
     }
+
+    /// Every run in training order: each seed of `seeds` with every variant that has no seeds
+    /// of its own, then the variants with their own seeds.
+    pub fn plan(&self) -> Vec<(&Variant, u64)> {
+        let grid = self.seeds.iter().flat_map(|&seed| {
+            self.variant
+                .iter()
+                .filter(|v| v.seeds.is_none())
+                .map(move |v| (v, seed))
+        });
+        let own = self
+            .variant
+            .iter()
+            .flat_map(|v| v.seeds.iter().flatten().map(move |&seed| (v, seed)));
+        grid.chain(own).collect()
+    }
+}
+
+/// A run's score at one step of its schedule.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct CurvePoint {
+    pub step: usize,
+    pub train: Record<TrainStats>,
+    pub eval: Record<EvalResult>,
 }
 
 /// One trained, exported and evaluated run.
@@ -168,6 +212,9 @@ pub struct RunResult {
     pub seed: u64,
     pub train: Record<TrainStats>,
     pub eval: Record<EvalResult>,
+    /// The evaluations at the experiment's `curve` steps, before the end.
+    #[serde(default)]
+    pub curve: Vec<CurvePoint>,
 }
 
 /// Everything `results.json` holds.
@@ -184,8 +231,8 @@ pub struct Results {
     pub wall_s: f64,
 }
 
-fn run_name(v: &Variant, seed: u64) -> String {
-    format!("{}-seed{seed}", v.name)
+fn run_name(variant: &str, seed: u64) -> String {
+    format!("{variant}-seed{seed}")
 }
 
 fn mean_std(xs: &[f64]) -> (f64, f64) {
@@ -219,12 +266,26 @@ pub fn run(config: &Path, out: &Path) -> Result<Results> {
         Err(_) => write_atomic(&stored, serde_json::to_string_pretty(&cfg)?.as_bytes())?,
     }
     let eval_sampler = parse_sampler(&cfg.eval.scheduler, cfg.eval.steps)?;
-    let n_runs = cfg.variant.len() * cfg.seeds.len();
+    let demos_path = out.join("demos.zarr");
+    // Resolve every run's config first: a bad override fails before hours of training.
+    let mut plan = Vec::new();
+    for (v, seed) in cfg.plan() {
+        plan.push((v, seed, cfg.run_config(&base, v, seed, &demos_path)?));
+    }
+    let points = |rc: &crate::train::Config| -> Vec<usize> {
+        let steps = rc.train.steps;
+        cfg.curve.iter().copied().filter(|&s| s < steps).collect()
+    };
     let n_sweep = cfg.sweep.as_ref().map_or(0, |s| {
         s.ddim_steps.len() + usize::from(s.ddpm_steps.is_some())
     });
-    let mut st = Stages::new(out, 1 + 3 * n_runs + n_sweep)?;
-    let demos_path = out.join("demos.zarr");
+    let n_stages = 1
+        + plan
+            .iter()
+            .map(|p| 3 * (1 + points(&p.2).len()))
+            .sum::<usize>()
+        + n_sweep;
+    let mut st = Stages::new(out, n_stages)?;
     let demos = st.run(
         "demos",
         &format!(
@@ -233,50 +294,62 @@ pub fn run(config: &Path, out: &Path) -> Result<Results> {
         ),
         || demos_stage(&demos_path, cfg.demos.episodes, cfg.demos.seed),
     )?;
-    // Resolve every run's config first: a bad override fails before hours of training.
-    let mut plan = Vec::new();
-    for &seed in &cfg.seeds {
-        for v in &cfg.variant {
-            plan.push((v, seed, cfg.run_config(&base, v, seed, &demos_path)?));
-        }
-    }
     let mut runs = Vec::new();
     for (v, seed, rc) in &plan {
-        let name = run_name(v, *seed);
+        let name = run_name(&v.name, *seed);
         let run_dir = out.join("runs").join(&name);
-        let train = st.run(
-            &format!("train-{name}"),
-            &format!("train {name} ({} steps)", rc.train.steps),
-            || train_stage(rc, &run_dir),
-        )?;
-        let model = out.join("models").join(format!("{name}.crwy"));
-        st.run(&format!("export-{name}"), &format!("export {name}"), || {
-            export_stage(&run_dir, &model, None)
-        })?;
-        let eval = st.run(
-            &format!("eval-{name}"),
-            &format!(
-                "evaluate {name} on {} seeds ({})",
-                cfg.eval.episodes,
-                sampler_name(eval_sampler)
-            ),
-            || {
-                eval_model(
-                    &model,
-                    eval_sampler,
+        // Train, export and evaluate at each curve step, then at the end: a stopped run
+        // continues bit for bit (docs/reproducibility.md), so the points cost only their
+        // evaluations.
+        let mut curve = Vec::new();
+        for step in points(rc).into_iter().map(Some).chain([None]) {
+            let (tag, what) = match step {
+                Some(s) => (
+                    format!("{name}-step{s}"),
+                    format!("{name} to step {s} of {}", rc.train.steps),
+                ),
+                None => (name.clone(), format!("{name} ({} steps)", rc.train.steps)),
+            };
+            let train = st.run(&format!("train-{tag}"), &format!("train {what}"), || {
+                train_stage(rc, &run_dir, step)
+            })?;
+            let model = out.join("models").join(format!("{tag}.crwy"));
+            st.run(&format!("export-{tag}"), &format!("export {tag}"), || {
+                export_stage(&run_dir, &model, None)
+            })?;
+            let eval_dir = match step {
+                Some(s) => out.join("eval").join(&name).join(format!("step-{s}")),
+                None => out.join("eval").join(&name),
+            };
+            let eval = st.run(
+                &format!("eval-{tag}"),
+                &format!(
+                    "evaluate {tag} on {} seeds ({})",
                     cfg.eval.episodes,
-                    cfg.eval.seed,
-                    1,
-                    &out.join("eval").join(&name),
-                )
-            },
-        )?;
-        runs.push(RunResult {
-            variant: v.name.clone(),
-            seed: *seed,
-            train,
-            eval,
-        });
+                    sampler_name(eval_sampler)
+                ),
+                || {
+                    eval_model(
+                        &model,
+                        eval_sampler,
+                        cfg.eval.episodes,
+                        cfg.eval.seed,
+                        1,
+                        &eval_dir,
+                    )
+                },
+            )?;
+            match step {
+                Some(step) => curve.push(CurvePoint { step, train, eval }),
+                None => runs.push(RunResult {
+                    variant: v.name.clone(),
+                    seed: *seed,
+                    train,
+                    eval,
+                    curve: std::mem::take(&mut curve),
+                }),
+            }
+        }
     }
     // The best variant by mean score over seeds, and its best run.
     let mut best = None;
@@ -300,7 +373,7 @@ pub fn run(config: &Path, out: &Path) -> Result<Results> {
                         .score
                         .total_cmp(&b.eval.result.summary.score)
                 })
-                .map(|r| run_name(v, r.seed));
+                .map(|r| run_name(&v.name, r.seed));
         }
     }
     let mut sweep = Vec::new();
@@ -454,15 +527,7 @@ pub fn results_markdown(r: &Results, out: &Path) -> Result<String> {
             c.eval.episodes
         )?;
         let mut pts: Vec<StepPoint> = r.sweep.iter().map(|s| StepPoint::of(&s.result)).collect();
-        if let Some(main) = r.runs.iter().find(|x| {
-            run_name(
-                &Variant {
-                    name: x.variant.clone(),
-                    set: vec![],
-                },
-                x.seed,
-            ) == *b
-        }) {
+        if let Some(main) = r.runs.iter().find(|x| run_name(&x.variant, x.seed) == *b) {
             pts.push(StepPoint::of(&main.eval.result));
         }
         pts.sort_by_key(|p| (p.ddpm, p.steps));

@@ -162,7 +162,7 @@ pub fn run(o: &QuickstartOptions) -> Result<QuickstartResults> {
             "train the edge preset with Crossway Design A ({} steps, batch {})",
             o.train_steps, o.batch_size
         ),
-        || train_stage(&cfg, &p.run()),
+        || train_stage(&cfg, &p.run(), None),
     )?);
     r.export_f32 = Some(st.run("export-f32", "export the f32 model", || {
         export_stage(&p.run(), &p.f32_model(), None)

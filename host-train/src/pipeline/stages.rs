@@ -90,9 +90,14 @@ impl Stages {
     }
 }
 
-/// Trains `cfg` into `out`, resuming an interrupted run there. A run directory holding a
-/// different configuration is an error (it would silently mix two experiments).
-pub fn train_or_resume(cfg: &Config, out: &Path) -> Result<crate::train::TrainSummary> {
+/// Trains `cfg` into `out` up to `until` steps (all of them for `None`), resuming an
+/// interrupted run there. A run directory holding a different configuration is an error (it
+/// would silently mix two experiments).
+pub fn train_or_resume(
+    cfg: &Config,
+    out: &Path,
+    until: Option<usize>,
+) -> Result<crate::train::TrainSummary> {
     let run = RunDir(out.to_path_buf());
     let resume = run.config().exists();
     if resume {
@@ -113,7 +118,7 @@ pub fn train_or_resume(cfg: &Config, out: &Path) -> Result<crate::train::TrainSu
             out: out.to_path_buf(),
             resume,
             progress: true,
-            stop_after: None,
+            stop_after: until,
         },
     )
 }
@@ -299,15 +304,37 @@ pub fn demos_stage(out: &Path, episodes: usize, seed: u32) -> Result<DemoStats> 
 
 /// Trains (or resumes) `cfg` into `run`; the figures come from the whole `metrics.jsonl`,
 /// so a run finished earlier reports the same.
-pub fn train_stage(cfg: &crate::train::Config, run: &Path) -> Result<TrainStats> {
-    let s = train_or_resume(cfg, run)?;
-    let ms = crate::train::read_metrics(&crate::train::RunDir(run.to_path_buf()).metrics())?;
+pub fn train_stage(
+    cfg: &crate::train::Config,
+    run: &Path,
+    until: Option<usize>,
+) -> Result<TrainStats> {
+    let dir = crate::train::RunDir(run.to_path_buf());
+    let latest = match dir.config().exists() {
+        true => crate::train::checkpoint::latest(&dir)?,
+        false => None,
+    };
+    let done = latest
+        .as_deref()
+        .map(crate::train::checkpoint::steps_done)
+        .transpose()?
+        .unwrap_or(0);
+    // A run killed after reaching `until` but before its stage was recorded has nothing left
+    // to train for this stage.
+    let (steps, wall_s) = match (until, &latest) {
+        (Some(u), Some(ckpt)) if done >= u => (done, crate::train::checkpoint::wall_s(ckpt)?),
+        _ => {
+            let s = train_or_resume(cfg, run, until)?;
+            (s.steps, s.wall_s)
+        }
+    };
+    let ms = crate::train::read_metrics(&dir.metrics())?;
     let train: Vec<_> = ms.iter().filter(|m| m.kind == "train").collect();
     let val = ms.iter().rev().find(|m| m.kind == "val");
     let (first, last) = (train.first().copied(), train.last().copied());
     Ok(TrainStats {
-        steps: s.steps,
-        train_wall_s: s.wall_s,
+        steps,
+        train_wall_s: wall_s,
         first_loss: first.map_or(f32::NAN, |m| m.loss),
         last_loss: last.map_or(f32::NAN, |m| m.loss),
         last_diffusion: last.map_or(f32::NAN, |m| m.diffusion),

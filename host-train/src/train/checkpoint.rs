@@ -60,6 +60,19 @@ pub fn steps_done(dir: &Path) -> Result<usize> {
     Ok(state.step)
 }
 
+/// Seconds a checkpoint's run had trained when it was saved (0 for checkpoints older than
+/// the record).
+pub fn wall_s(dir: &Path) -> Result<f64> {
+    let path = dir.join(WALL);
+    match std::fs::read(&path) {
+        Ok(b) => Ok(serde_json::from_slice::<Wall>(&b)
+            .with_context(|| format!("{}: invalid", path.display()))?
+            .wall_s),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(0.0),
+        Err(e) => Err(e).with_context(|| format!("reading {}", path.display())),
+    }
+}
+
 /// Writes the EMA weights as safetensors, named as in the model file.
 pub fn ema_bytes(model: &Crossway, ema: &[Tensor<1>]) -> Result<Vec<u8>> {
     let values: Vec<Vec<u8>> = ema
