@@ -160,3 +160,25 @@ fn a_stopped_run_resumes_to_the_same_bytes() {
     }
     assert_same_export(&whole, &parts, "resumed");
 }
+
+#[test]
+fn an_experiments_curve_points_leave_the_run_a_straight_run() {
+    // `crossway experiment` trains each run to its curve steps, then to the end, through
+    // train_stage; a stage repeated after a kill at its step trains nothing more.
+    use crossway_train::pipeline::stages::train_stage;
+    let (dir, cfg) = fixture(9);
+    let whole = dir.path().join("whole");
+    train_on(2, &cfg, TrainOptions::new(whole.clone()));
+    let parts = dir.path().join("parts");
+    assert_eq!(train_stage(&cfg, &parts, Some(4)).unwrap().steps, 4);
+    let metrics = std::fs::read(parts.join("metrics.jsonl")).unwrap();
+    assert_eq!(train_stage(&cfg, &parts, Some(4)).unwrap().steps, 4);
+    assert!(metrics == std::fs::read(parts.join("metrics.jsonl")).unwrap());
+    assert_eq!(train_stage(&cfg, &parts, Some(6)).unwrap().steps, 6);
+    assert_eq!(train_stage(&cfg, &parts, None).unwrap().steps, 8);
+    assert!(
+        std::fs::read(whole.join("metrics.jsonl")).unwrap()
+            == std::fs::read(parts.join("metrics.jsonl")).unwrap()
+    );
+    assert_same_export(&whole, &parts, "trained through the curve stages");
+}

@@ -13,7 +13,9 @@ use crossway_core::sampler::SamplerConfig;
 use crossway_core::schedule::SchedulerKind;
 use serde::{Deserialize, Serialize};
 
-use super::format::{host_description, minutes, score_vs_steps, StepPoint};
+use super::format::{
+    host_description, minutes, score_vs_steps, score_vs_training, PlotPoint, StepPoint,
+};
 use super::stages::{
     demos_stage, eval_model, export_stage, sampler_name, train_stage, DemoStats, EvalResult,
     Record, Stages, TrainStats,
@@ -415,7 +417,10 @@ pub fn run(config: &Path, out: &Path) -> Result<Results> {
     let wall_s = demos.wall_s
         + runs
             .iter()
-            .map(|r| r.train.result.train_wall_s + r.eval.wall_s)
+            .map(|r| {
+                let curve: f64 = r.curve.iter().map(|p| p.eval.wall_s).sum();
+                r.train.result.train_wall_s + r.eval.wall_s + curve
+            })
             .sum::<f64>()
         + sweep.iter().map(|s| s.wall_s).sum::<f64>();
     let results = Results {
@@ -448,7 +453,7 @@ pub fn results_markdown(r: &Results, out: &Path) -> Result<String> {
         t,
         "Host: {}. Demonstrations: {} expert episodes (seeds from {}), {} kept. Every run is \
          evaluated on the same {} Push-T seeds from {} with {}; scores are mean ± standard \
-         deviation over the training seeds {:?}. Wall time of the timed stages (demonstrations, \
+         deviation over the training seeds {:?} (unless a variant names its own). Wall time of the timed stages (demonstrations, \
          training as recorded by the trainer, evaluations): {:.0} min.\n",
         r.host,
         c.demos.episodes,
@@ -519,6 +524,8 @@ pub fn results_markdown(r: &Results, out: &Path) -> Result<String> {
     for v in &c.variant {
         writeln!(t, "- `{}`: `{}`", v.name, v.set.join("`, `"))?;
     }
+    comparison_markdown(r, &mut t)?;
+    learning_curve_markdown(r, out, &mut t)?;
     if let Some(b) = &r.best {
         writeln!(
             t,
@@ -553,6 +560,147 @@ pub fn results_markdown(r: &Results, out: &Path) -> Result<String> {
         }
     }
     Ok(t)
+}
+
+/// Final scores of one variant's runs, in training order.
+fn variant_scores(r: &Results, variant: &str) -> Vec<f64> {
+    r.runs
+        .iter()
+        .filter(|x| x.variant == variant)
+        .map(|x| x.eval.result.summary.score)
+        .collect()
+}
+
+/// Every variant against the first (the reference): the difference of mean scores with
+/// Welch's 95% interval over training seeds.
+fn comparison_markdown(r: &Results, t: &mut String) -> Result<()> {
+    let Some((reference, others)) = r.config.variant.split_first() else {
+        return Ok(());
+    };
+    let base = variant_scores(r, &reference.name);
+    if base.is_empty() || others.is_empty() {
+        return Ok(());
+    }
+    writeln!(
+        t,
+        "
+## Against `{}`
+
+The difference of mean scores over training seeds, with its 95% \
+         confidence interval and two-sided p-value from Welch's t-test (unequal variances; the \
+         seeds' scores as the samples, each a mean over the same {} episodes). An interval \
+         that contains 0 means the seeds cannot tell the two apart.\n",
+        reference.name, r.config.eval.episodes
+    )?;
+    writeln!(
+        t,
+        "| variant | seeds | difference | 95% interval | p |\n|---|---|---|---|---|"
+    )?;
+    for v in others {
+        let xs = variant_scores(r, &v.name);
+        if xs.is_empty() {
+            continue;
+        }
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        match super::stats::welch(&xs, &base) {
+            Some(w) => writeln!(
+                t,
+                "| {} | {} | **{:+.3}** | {:+.3} to {:+.3} | {:.2} |",
+                v.name,
+                xs.len(),
+                w.diff,
+                w.ci95.0,
+                w.ci95.1,
+                w.p
+            )?,
+            None => writeln!(
+                t,
+                "| {} | {} | {:+.3} | - (one seed, or no spread) | - |",
+                v.name,
+                xs.len(),
+                mean(&xs) - mean(&base)
+            )?,
+        }
+    }
+    Ok(())
+}
+
+/// Score against training steps for every variant (mean ± std over seeds at each of the
+/// experiment's curve steps and at the end), as a table and `learning_curve.png`.
+fn learning_curve_markdown(r: &Results, out: &Path, t: &mut String) -> Result<()> {
+    if r.config.curve.is_empty() {
+        return Ok(());
+    }
+    // Each variant's (step, scores over seeds), the end of the schedule last.
+    let mut series = Vec::new();
+    let mut steps: Vec<usize> = Vec::new();
+    for v in &r.config.variant {
+        let runs: Vec<&RunResult> = r.runs.iter().filter(|x| x.variant == v.name).collect();
+        let mut at: Vec<(usize, Vec<f64>)> = Vec::new();
+        for run in &runs {
+            let points = run.curve.iter().map(|p| (p.step, &p.eval.result));
+            let end = std::iter::once((run.train.result.steps, &run.eval.result));
+            for (step, e) in points.chain(end) {
+                match at.iter_mut().find(|(s, _)| *s == step) {
+                    Some((_, xs)) => xs.push(e.summary.score),
+                    None => at.push((step, vec![e.summary.score])),
+                }
+            }
+        }
+        at.sort_by_key(|(s, _)| *s);
+        steps.extend(at.iter().map(|(s, _)| *s));
+        if !at.is_empty() {
+            series.push((v.name.clone(), runs.len(), at));
+        }
+    }
+    if series.is_empty() {
+        return Ok(());
+    }
+    steps.sort_unstable();
+    steps.dedup();
+    writeln!(
+        t,
+        "\n## Learning curve\n\nScore (mean ± std over training seeds) at steps of each run's \
+         schedule: the runs are exported and evaluated on their way, so every point is the \
+         same run at an earlier step.\n\n![learning curve](learning_curve.png)\n"
+    )?;
+    let head: Vec<String> = steps.iter().map(|s| format!("step {s}")).collect();
+    writeln!(t, "| variant | {} |", head.join(" | "))?;
+    writeln!(t, "|---|{}", "---|".repeat(steps.len()))?;
+    let mut plot = Vec::new();
+    for (name, n, at) in &series {
+        let cells: Vec<String> = steps
+            .iter()
+            .map(|s| match at.iter().find(|(x, _)| x == s) {
+                Some((_, xs)) if xs.len() > 1 => {
+                    let (m, sd) = mean_std(xs);
+                    format!("{m:.3} ± {sd:.3}")
+                }
+                Some((_, xs)) => format!("{:.3}", xs[0]),
+                None => "-".into(),
+            })
+            .collect();
+        writeln!(t, "| {name} | {} |", cells.join(" | "))?;
+        let pts = at
+            .iter()
+            .map(|(s, xs)| {
+                let (m, sd) = mean_std(xs);
+                PlotPoint {
+                    x: *s as f64,
+                    y: m,
+                    err: if xs.len() > 1 { sd } else { 0.0 },
+                    apart: false,
+                }
+            })
+            .collect();
+        let seeds = if *n == 1 { "seed" } else { "seeds" };
+        plot.push((format!("{name} ({n} {seeds})"), pts));
+    }
+    score_vs_training(
+        &plot,
+        "Push-T score vs training steps (± std over seeds)",
+        &out.join("learning_curve.png"),
+    )
 }
 
 #[cfg(test)]
@@ -619,6 +767,177 @@ mod tests {
         std::fs::write(&p, good.replace("steps = 4", "steps = 500")).unwrap();
         let e = format!("{:#}", ExperimentConfig::load(&p).unwrap_err());
         assert!(e.contains("500 denoising steps"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    fn parse(text: &str) -> ExperimentConfig {
+        toml::from_str(text).unwrap()
+    }
+
+    const TWO_VARIANTS: &str = "name = \"x\"\ntrain_config = \"train.toml\"\nseeds = [0, 1]\n\
+        [demos]\nepisodes = 2\nseed = 0\n\
+        [[variant]]\nname = \"base\"\n\
+        [[variant]]\nname = \"extra\"\nseeds = [5]\n\
+        [[variant]]\nname = \"a\"\n\
+        [eval]\nepisodes = 1\nseed = 0\nscheduler = \"ddim\"\nsteps = 4\n";
+
+    #[test]
+    fn variants_with_their_own_seeds_train_after_the_grid() {
+        let cfg = parse(TWO_VARIANTS);
+        let plan: Vec<String> = cfg
+            .plan()
+            .iter()
+            .map(|(v, seed)| run_name(&v.name, *seed))
+            .collect();
+        assert_eq!(
+            plan,
+            [
+                "base-seed0",
+                "a-seed0",
+                "base-seed1",
+                "a-seed1",
+                "extra-seed5"
+            ]
+        );
+        // An experiment stored before variants could have seeds reads back equal.
+        let json =
+            serde_json::to_string(&parse(&TWO_VARIANTS.replace("seeds = [5]\n", ""))).unwrap();
+        assert!(
+            !json.contains("\"seeds\":null") && !json.contains("curve"),
+            "{json}"
+        );
+    }
+
+    #[test]
+    fn curve_steps_and_variant_seeds_are_checked() {
+        let dir = std::env::temp_dir().join(format!("crossway-exp-curve-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("train.toml"), "preset = \"edge\"\n").unwrap();
+        let p = dir.join("e.toml");
+        for (text, needle) in [
+            (
+                TWO_VARIANTS.replace("seeds = [5]", "seeds = []"),
+                "variant \"extra\": seeds is empty",
+            ),
+            (
+                TWO_VARIANTS.replace("[demos]", "curve = [200, 100]\n[demos]"),
+                "curve = [200, 100]",
+            ),
+            (
+                TWO_VARIANTS.replace("[demos]", "curve = [0]\n[demos]"),
+                "curve = [0]",
+            ),
+        ] {
+            std::fs::write(&p, text).unwrap();
+            let e = format!("{:#}", ExperimentConfig::load(&p).unwrap_err());
+            assert!(e.contains(needle), "{needle:?} not in {e}");
+        }
+        std::fs::write(
+            &p,
+            TWO_VARIANTS.replace("[demos]", "curve = [100, 200]\n[demos]"),
+        )
+        .unwrap();
+        assert_eq!(ExperimentConfig::load(&p).unwrap().0.curve, [100, 200]);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    fn run_result(variant: &str, seed: u64, scores: &[(usize, f64)]) -> RunResult {
+        let eval = |score: f64| Record {
+            wall_s: 1.0,
+            result: EvalResult {
+                model: PathBuf::from("m.crwy"),
+                scheduler: "ddim".into(),
+                steps: 10,
+                seed: 0,
+                summary: crate::eval::Summary {
+                    episodes: 50,
+                    score,
+                    score_std: 0.1,
+                    score_ci95: 0.03,
+                    success_rate: 0.0,
+                    success_ci95: 0.0,
+                    mean_steps: 300.0,
+                },
+            },
+        };
+        let train = |steps: usize| Record {
+            wall_s: 1.0,
+            result: TrainStats {
+                steps,
+                train_wall_s: 1.0,
+                first_loss: 1.0,
+                last_loss: 0.1,
+                last_diffusion: 0.1,
+                last_recon_image: None,
+                val_diffusion: None,
+                val_recon_image: None,
+            },
+        };
+        let (&(end, last), points) = scores.split_last().unwrap();
+        RunResult {
+            variant: variant.into(),
+            seed,
+            train: train(end),
+            eval: eval(last),
+            curve: points
+                .iter()
+                .map(|&(step, s)| CurvePoint {
+                    step,
+                    train: train(step),
+                    eval: eval(s),
+                })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn the_results_compare_every_variant_with_the_first_and_draw_the_curve() {
+        let mut cfg = parse(TWO_VARIANTS);
+        cfg.curve = vec![100];
+        // The SciPy case of stats::welch: a = 0.362, 0.386, 0.483 against 0.336, 0.412, 0.426.
+        let runs = vec![
+            run_result("base", 0, &[(100, 0.2), (200, 0.336)]),
+            run_result("a", 0, &[(100, 0.3), (200, 0.362)]),
+            run_result("base", 1, &[(100, 0.3), (200, 0.412)]),
+            run_result("a", 1, &[(100, 0.3), (200, 0.386)]),
+            run_result("base", 2, &[(100, 0.4), (200, 0.426)]),
+            run_result("a", 2, &[(100, 0.3), (200, 0.483)]),
+            run_result("extra", 5, &[(100, 0.1), (200, 0.5)]),
+        ];
+        let r = Results {
+            config: cfg,
+            host: "test".into(),
+            demos: Record {
+                wall_s: 1.0,
+                result: DemoStats {
+                    episodes: 2,
+                    kept: 2,
+                    steps: 100,
+                    expert_score: 1.0,
+                    expert_successes: 2,
+                },
+            },
+            runs,
+            best: None,
+            sweep: vec![],
+            wall_s: 1.0,
+        };
+        let dir = std::env::temp_dir().join(format!("crossway-exp-md-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let md = results_markdown(&r, &dir).unwrap();
+        assert!(
+            md.contains("| a | 3 | **+0.019** | -0.114 to +0.152 | 0.70 |"),
+            "{md}"
+        );
+        assert!(md.contains("| extra | 1 | +0.109 | - (one seed"), "{md}");
+        assert!(md.contains("| variant | step 100 | step 200 |"), "{md}");
+        assert!(
+            md.contains("| base | 0.300 ± 0.100 | 0.391 ± 0.048 |"),
+            "{md}"
+        );
+        assert!(md.contains("| extra | 0.100 | 0.500 |"), "{md}");
+        let png = std::fs::read(dir.join("learning_curve.png")).unwrap();
+        assert_eq!(&png[1..4], b"PNG");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

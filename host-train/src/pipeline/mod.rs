@@ -8,6 +8,7 @@ pub mod format;
 pub mod quickstart;
 pub mod report;
 pub mod stages;
+pub mod stats;
 
 use std::path::PathBuf;
 
