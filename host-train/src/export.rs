@@ -9,10 +9,10 @@ use crossway_core::config::{PolicyConfig, ScheduleConfig};
 use crossway_core::model_file::Configs;
 use crossway_core::params::{for_each_model_tensor, Layer, Param};
 
-use crate::data::Normalizers;
 use crate::model::params::trainable_specs;
 use crate::model_io::{encode_configs, NamedTensor};
 use crate::train::{checkpoint, Config, CoreConfigs, RunDir};
+use crossway_datasets::Normalizers;
 
 /// Builds the model file of a run from its latest checkpoint's EMA weights.
 pub fn export_run(run_dir: &Path) -> Result<Vec<u8>> {
@@ -49,7 +49,7 @@ pub fn export_run_int8(run_dir: &Path, calib: usize) -> Result<Vec<u8>> {
     let cfg: Config = toml::from_str(&std::fs::read_to_string(run.config())?)
         .with_context(|| format!("{}: invalid", run.config().display()))?;
     let keys: Vec<String> = cfg.data.low_dim.iter().map(|k| k.key.clone()).collect();
-    let buf = crate::data::ReplayBuffer::load(
+    let buf = crossway_datasets::ReplayBuffer::load(
         &cfg.data.path,
         &cfg.data.action_key,
         &keys,

@@ -475,8 +475,8 @@ pub struct Window {
 /// before an episode's start repeat its first frame).
 pub fn dataset_windows(
     policy: &crossway_core::policy::Policy<'_>,
-    buf: &crate::data::ReplayBuffer,
-    low_dim: &[crate::data::LowDimKey],
+    buf: &crossway_datasets::ReplayBuffer,
+    low_dim: &[crossway_datasets::LowDimKey],
     n: usize,
 ) -> Result<Vec<Window>> {
     let d = policy.encoder().config().low_dim as usize;
@@ -535,7 +535,7 @@ pub fn window_conds(
     policy: &crossway_core::policy::Policy<'_>,
     windows: &[Window],
 ) -> Result<Vec<Vec<f32>>> {
-    let mut scratch = crate::eval::ScratchBuf::new(policy.scratch_len());
+    let mut scratch = crossway_pusht::eval::ScratchBuf::new(policy.scratch_len());
     windows
         .iter()
         .enumerate()
@@ -861,8 +861,8 @@ pub fn action_error(
     sampler: SamplerConfig,
     seed: u64,
 ) -> Result<ActionError> {
-    let mut a = crate::eval::CorePolicy::new(f32_model)?;
-    let mut b = crate::eval::CorePolicy::new(int8_model)?;
+    let mut a = crossway_pusht::eval::CorePolicy::new(f32_model)?;
+    let mut b = crossway_pusht::eval::CorePolicy::new(int8_model)?;
     let norm = f32_model.action_normalizer();
     let mut err = crossway_firmware_sim::AbsError::default();
     for (i, w) in windows.iter().enumerate() {

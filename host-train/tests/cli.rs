@@ -181,13 +181,9 @@ fn train_export_and_sample_from_observations() {
         "4",
     ]);
     assert!(ok, "{err}");
-    let buf = crossway_train::data::ReplayBuffer::load(
-        &data,
-        "action",
-        &["state".to_string()],
-        Some("img"),
-    )
-    .unwrap();
+    let buf =
+        crossway_datasets::ReplayBuffer::load(&data, "action", &["state".to_string()], Some("img"))
+            .unwrap();
     let rows = buf.episode(1);
     let mut low = Vec::new();
     for (j, r) in [rows.start + 3, rows.start + 4].into_iter().enumerate() {

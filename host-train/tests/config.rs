@@ -173,7 +173,7 @@ fn tiny_dataset() -> std::path::PathBuf {
             .collect();
         let state: Vec<f32> = (0..rows * 5).map(|i| (i % 97) as f32 * 3.0).collect();
         let action: Vec<f32> = (0..rows * 2).map(|i| (i % 89) as f32 * 4.0).collect();
-        let w = crossway_train::data::ReplayWriter::create(&path).unwrap();
+        let w = crossway_datasets::ReplayWriter::create(&path).unwrap();
         w.write_f32("img", &[32, 32, 3], &img, 32).unwrap();
         w.write_f32("state", &[5], &state, rows).unwrap();
         w.write_f32("action", &[2], &action, rows).unwrap();

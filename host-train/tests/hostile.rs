@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use crossway_train::data::ReplayWriter;
+use crossway_datasets::ReplayWriter;
 
 /// Exit statuses of `crossway` (README, "Exit status and safety").
 const FAILURE: i32 = 1;

@@ -9,9 +9,9 @@ use crossway_core::model_file::Model;
 use crossway_core::observation::{BlockPose, LowDimLayout};
 use crossway_core::sampler::SamplerConfig;
 use crossway_core::schedule::SchedulerKind;
-use crossway_train::data::{DataConfig, Dataset, ReplayBuffer, ReplayWriter};
-use crossway_train::envs::demos::gen_demos;
-use crossway_train::eval::evaluate_model;
+use crossway_datasets::{DataConfig, Dataset, ReplayBuffer, ReplayWriter};
+use crossway_pusht::demos::gen_demos;
+use crossway_pusht::eval::evaluate_model;
 use crossway_train::train::{self, Config, TrainOptions};
 
 fn tmp(name: &str) -> PathBuf {
@@ -119,7 +119,7 @@ fn our_demos_record_the_corners_and_centre_of_gravity() {
             "{k:?}"
         );
     }
-    let described = crossway_train::envs::demos::describe_layout(&layout_of(&demos()).unwrap());
+    let described = crossway_pusht::demos::describe_layout(&layout_of(&demos()).unwrap());
     assert!(described.contains("crossway"), "{described}");
 }
 
@@ -135,7 +135,7 @@ fn another_keypoint_convention_is_fitted_from_its_dataset() {
             "{k:?}"
         );
     }
-    let described = crossway_train::envs::demos::describe_layout(&layout);
+    let described = crossway_pusht::demos::describe_layout(&layout);
     assert!(described.contains("dataset's own"), "{described}");
 
     // What a controller assembles from a recorded pose is the dataset's row.

@@ -1,6 +1,6 @@
 //! Push-T pieces against fixtures from the reference tools (tests/golden/generate_pusht.py).
 
-use crossway_train::envs::np_random::RandomState;
+use crossway_pusht::np_random::RandomState;
 use serde::Deserialize;
 
 #[derive(Deserialize)]
@@ -99,7 +99,7 @@ struct Coverage {
 
 #[test]
 fn coverage_and_keypoints_match_gym_pusht() {
-    use crossway_train::envs::geometry::{coverage, Pose};
+    use crossway_pusht::geometry::{coverage, Pose};
     let p = concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../tests/golden/fixtures/pusht/coverage.json"

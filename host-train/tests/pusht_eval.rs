@@ -1,10 +1,10 @@
 //! The Push-T expert, demonstrations and closed-loop evaluation.
 
-use crossway_train::envs::demos::{gen_demos, record_demo, replay_dataset};
-use crossway_train::envs::expert::Expert;
-use crossway_train::envs::pusht::MAX_STEPS;
-use crossway_train::eval::{evaluate, summarize, Controller, ExpertController, RandomController};
-use crossway_train::rng::SplitRng;
+use crossway_host_common::rng::SplitRng;
+use crossway_pusht::demos::{gen_demos, record_demo, replay_dataset};
+use crossway_pusht::eval::{evaluate, summarize, Controller, ExpertController, RandomController};
+use crossway_pusht::expert::Expert;
+use crossway_pusht::pusht::MAX_STEPS;
 
 fn seeds(n: u32) -> Vec<u32> {
     (100000..100000 + n).collect()
@@ -50,7 +50,7 @@ fn demonstrations_round_trip_and_replay_exactly() {
     assert!(format!("{err:#}").contains("already exists"), "{err:#}");
 
     // The trainer's reader sees the layout of pusht.md.
-    let buf = crossway_train::data::ReplayBuffer::load(
+    let buf = crossway_datasets::ReplayBuffer::load(
         &out,
         "action",
         &["state".into(), "keypoint".into(), "n_contacts".into()],

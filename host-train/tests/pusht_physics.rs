@@ -2,7 +2,7 @@
 //! 6.11.1; tests/golden/generate_pusht.py): the same start states and actions must give the
 //! same agent and block, sub-step by sub-step where the fixture has them.
 
-use crossway_train::envs::pusht::{PoseOrder, PushT};
+use crossway_pusht::pusht::{PoseOrder, PushT};
 use serde::Deserialize;
 
 #[derive(Deserialize)]

@@ -1,8 +1,8 @@
 //! The Push-T renderer against gym-pusht 0.1.8's own images (tests/golden/generate_pusht.py,
 //! render_cases): the 512 x 512 pygame canvas, cv2's resize of it and the 96 x 96 observation.
 
-use crossway_train::envs::geometry::Pose;
-use crossway_train::envs::render::{
+use crossway_pusht::geometry::Pose;
+use crossway_pusht::render::{
     render_canvas, render_canvas_with_contacts, render_observation,
     render_observation_with_contacts, resize_linear, Canvas, CONTACT_COLOUR, OBS_SIZE, WINDOW_SIZE,
 };

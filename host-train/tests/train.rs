@@ -11,9 +11,9 @@ use burn::tensor::{Device, Tensor};
 use crossway_core::config::Stage;
 use crossway_core::model_file::Model;
 use crossway_core::params::Layer;
-use crossway_train::data::{Dataset, ReplayWriter};
+use crossway_datasets::{Dataset, ReplayWriter};
+use crossway_host_common::rng::SplitRng;
 use crossway_train::model::{Crossway, ModelShape};
-use crossway_train::rng::SplitRng;
 use crossway_train::train::{
     self, alphas_cumprod, noise_batch, read_metrics, to_device, Config, TrainOptions,
 };
@@ -262,7 +262,7 @@ fn every_decoder_design_and_backend_trains() {
         let mut cfg = small_config(&data, 3, extra);
         if lowdim {
             assert_eq!(cfg.data.image_key, None, "the lowdim preset takes no image");
-            cfg.data.low_dim = vec![crossway_train::data::LowDimKey {
+            cfg.data.low_dim = vec![crossway_datasets::LowDimKey {
                 key: "state".into(),
                 take: None,
             }];

@@ -69,7 +69,7 @@ fn write_model(name: &str, bytes: &[u8]) -> PathBuf {
 /// Tests run in parallel and read the same model files: each is written through a temporary
 /// name unique to the call, then renamed, so none is ever seen half-written.
 fn write_atomic(path: &Path, bytes: &[u8]) {
-    crossway_train::model_io::write_atomic(path, bytes).unwrap();
+    crossway_host_common::files::write_atomic(path, bytes).unwrap();
 }
 
 /// The int8 model of the f32 model at `f32_path` (`quantize_model`), calibrated on the
@@ -107,7 +107,7 @@ fn quantize_with(f32_path: &Path, name: &str, n: usize, encoder: bool) -> PathBu
         let q = crossway_train::quantize::quantize_policy(&bytes, &windows).unwrap();
         return write_model(name, &q);
     }
-    let mut scratch = crossway_train::eval::ScratchBuf::new(policy.scratch_len());
+    let mut scratch = crossway_pusht::eval::ScratchBuf::new(policy.scratch_len());
     let conds: Vec<Vec<f32>> = obs[4..]
         .iter()
         .map(|o| {

@@ -10,8 +10,8 @@ use crossway_core::sampler::SamplerConfig;
 use crossway_core::schedule::SchedulerKind;
 use crossway_firmware_sim::parts::Machine;
 use crossway_firmware_sim::{build, run, BuildOptions};
-use crossway_train::envs::pusht::MAX_STEPS;
-use crossway_train::eval::evaluate_model;
+use crossway_pusht::eval::evaluate_model;
+use crossway_pusht::pusht::MAX_STEPS;
 
 fn models() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../models")

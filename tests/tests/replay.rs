@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use crossway_train::data::{DataConfig, Dataset, LowDimKey};
+use crossway_datasets::{DataConfig, Dataset, LowDimKey};
 use serde::Deserialize;
 
 #[derive(Deserialize)]

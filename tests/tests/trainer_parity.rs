@@ -9,11 +9,11 @@ use crossway_core::policy::{Observation, Policy, Scratch};
 use crossway_core::rng::NoiseSource;
 use crossway_core::sampler::{SamplerConfig, Step};
 use crossway_core::schedule::SchedulerKind;
-use crossway_train::data::{push_chw, Limits, Normalizers};
+use crossway_datasets::{push_chw, Limits, Normalizers};
+use crossway_host_common::rng::SplitRng;
 use crossway_train::export::export_model;
 use crossway_train::model::decoder::{DecoderConfig, Design};
 use crossway_train::model::{Crossway, Inputs, ModelShape};
-use crossway_train::rng::SplitRng;
 use crossway_train::train::{alphas_cumprod, CoreConfigs};
 
 fn configs(trunk: Trunk, crop: u32, frame: u32) -> (UnetConfig, EncoderConfig) {

@@ -9,7 +9,8 @@ use crossway_core::rng::{GaussianRng, NoiseSource};
 use crossway_core::sampler::{sample, sampler_scratch_len, SamplerConfig};
 use crossway_core::schedule::SchedulerKind;
 
-use crate::model_io::{encode, parse_model, random_tensors, read_model};
+use crate::model_io::{encode, random_tensors};
+use crossway_host_common::files::{parse_model, read_model};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum Preset {
@@ -122,7 +123,7 @@ fn bench_model(label: &str, model: &Model<'_>, seconds: f64, steps: u32) -> Resu
             .collect();
         let low = vec![0.0f32; policy.n_obs() * policy.encoder().config().low_dim as usize];
         let mut cond = vec![0.0; policy.cond_len()];
-        let mut scratch = crate::eval::ScratchBuf::new(policy.scratch_len());
+        let mut scratch = crossway_pusht::eval::ScratchBuf::new(policy.scratch_len());
         let obs = crossway_core::policy::Observation {
             frames: &frames,
             low_dim: &low,
@@ -402,7 +403,7 @@ fn compare_train_with_torch(
 /// replayed along an expert episode (contacts most of the time), one 96x96 observation, one
 /// expert decision.
 pub fn pusht(seconds: f64) -> Result<()> {
-    use crate::envs::{expert::Expert, pusht::PushT, render::render_observation_with_contacts};
+    use crossway_pusht::{expert::Expert, pusht::PushT, render::render_observation_with_contacts};
     let budget = Duration::from_secs_f64(seconds);
     let seed = 100000;
     let mut env = PushT::from_seed(seed);

@@ -7,7 +7,7 @@ use crossway_core::params::{for_each_encoder_tensor, unet_param_count};
 use crossway_core::policy::{Policy, PolicyUnet};
 use crossway_core::sampler::sampler_scratch_len;
 
-use crate::model_io::{parse_model, read_model};
+use crossway_host_common::files::{parse_model, read_model};
 
 pub fn run(path: &Path) -> Result<()> {
     let bytes = read_model(path)?;
@@ -63,7 +63,7 @@ pub fn run(path: &Path) -> Result<()> {
         writeln!(
             out,
             "low-dim      {}",
-            crate::envs::demos::describe_layout(&h.low_dim_layout)
+            crossway_pusht::demos::describe_layout(&h.low_dim_layout)
         )?;
         let p = Policy::new(&model)?;
         let need = p.scratch_len();

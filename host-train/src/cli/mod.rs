@@ -236,7 +236,7 @@ enum Command {
         #[arg(long, value_enum, default_value = "ddim")]
         scheduler: SchedulerArg,
         /// Episode length limit, actions.
-        #[arg(long, default_value_t = crate::eval::DEFAULT_MAX_STEPS)]
+        #[arg(long, default_value_t = crossway_pusht::eval::DEFAULT_MAX_STEPS)]
         max_steps: usize,
         /// Directory for episodes.csv, eval.json and GIFs (new or empty).
         #[arg(long)]
@@ -359,14 +359,14 @@ fn run(cli: Cli) -> Result<()> {
             prefix,
             force,
         } => {
-            crate::model_io::refuse_existing(&out, force)?;
+            crossway_host_common::files::refuse_existing(&out, force)?;
             let naming = naming.map(|n| match n {
                 NamingArg::DiffusionPolicy => crossway_core::params::Naming::DiffusionPolicy,
                 NamingArg::Lerobot => crossway_core::params::Naming::LeRobot,
             });
             let imported =
                 crate::import::import_files(&safetensors, &config, naming, prefix.as_deref())?;
-            crate::model_io::write_atomic(&out, &imported.model)?;
+            crossway_host_common::files::write_atomic(&out, &imported.model)?;
             println!(
                 "imported {} ({:?} naming, prefix {:?}) -> {} ({} bytes)",
                 safetensors.display(),
@@ -465,12 +465,12 @@ fn run(cli: Cli) -> Result<()> {
             calib,
             force,
         } => {
-            crate::model_io::refuse_existing(&out, force)?;
+            crossway_host_common::files::refuse_existing(&out, force)?;
             let bytes = match quantize {
                 None => crate::export::export_run(&run)?,
                 Some(QuantizeArg::Int8) => crate::export::export_run_int8(&run, calib)?,
             };
-            crate::model_io::write_atomic(&out, &bytes)?;
+            crossway_host_common::files::write_atomic(&out, &bytes)?;
             emit(&format!(
                 "exported {} -> {} ({} bytes)\n",
                 run.display(),

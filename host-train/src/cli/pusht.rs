@@ -9,15 +9,15 @@ use crossway_core::schedule::SchedulerKind;
 use indicatif::ProgressBar;
 
 use super::SchedulerArg;
-use crate::envs::demos;
-use crate::envs::expert::Expert;
-use crate::eval::{
+use crossway_host_common::files::{parse_model, read_model, write_atomic};
+use crossway_pusht::demos;
+use crossway_pusht::eval::{
     self, Controller, EpisodeResult, ExpertController, MAX_EPISODES, MAX_EPISODE_STEPS,
 };
-use crate::model_io::{parse_model, read_model, write_atomic};
+use crossway_pusht::expert::Expert;
 
 fn bar(len: usize, what: &str) -> ProgressBar {
-    crate::progress::bar(len, what, "")
+    crossway_host_common::progress::bar(len, what, "")
 }
 
 pub fn gen_demos(out: &Path, episodes: usize, seed: u32, keep_failures: bool) -> Result<()> {

@@ -10,9 +10,9 @@ use crossway_core::schedule::SchedulerKind;
 use serde::{Deserialize, Serialize};
 
 use super::SchedulerArg;
-use crate::data::ReplayBuffer;
-use crate::eval::ScratchBuf;
-use crate::model_io::{parse_model, read_model, write_atomic};
+use crossway_datasets::ReplayBuffer;
+use crossway_host_common::files::{parse_model, read_model, write_atomic};
+use crossway_pusht::eval::ScratchBuf;
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -20,7 +20,7 @@ use super::stages::{
     demos_stage, eval_model, export_stage, sampler_name, train_stage, DemoStats, EvalResult,
     Record, Stages, TrainStats,
 };
-use crate::model_io::write_atomic;
+use crossway_host_common::files::write_atomic;
 
 /// `experiment.toml`.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -104,7 +104,7 @@ impl ExperimentConfig {
             "{}: no [[variant]] tables",
             path.display()
         );
-        let most = crate::eval::MAX_EPISODES;
+        let most = crossway_pusht::eval::MAX_EPISODES;
         for (key, n) in [
             ("eval.episodes", cfg.eval.episodes),
             ("demos.episodes", cfg.demos.episodes),
@@ -849,7 +849,7 @@ mod tests {
                 scheduler: "ddim".into(),
                 steps: 10,
                 seed: 0,
-                summary: crate::eval::Summary {
+                summary: crossway_pusht::eval::Summary {
                     episodes: 50,
                     score,
                     score_std: 0.1,

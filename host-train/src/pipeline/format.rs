@@ -116,7 +116,7 @@ fn plot_scores(series: &[(String, Vec<PlotPoint>)], axes: &Axes, out: &Path) -> 
         .fold(0.0f64, f64::max)
         .clamp(0.1, 1.0);
     let y_range = 0f64..(hi * 1.15).min(1.05);
-    crate::model_io::write_atomic_with(out, |tmp| {
+    crossway_host_common::files::write_atomic_with(out, |tmp| {
         let root = BitMapBackend::new(tmp, (760, 460)).into_drawing_area();
         root.fill(&WHITE)?;
         let text = font_available();

@@ -12,8 +12,8 @@ use super::stages::{
     action_error_stage, ddim, demos_stage, eval_model, export_stage, firmware_stage, train_stage,
     DemoStats, EvalResult, ExportStats, FirmwareFigures, Record, Stages, TrainStats, EVAL_STEPS,
 };
-use crate::model_io::write_atomic;
 use crate::quantize::ActionError;
+use crossway_host_common::files::write_atomic;
 
 /// Expert demonstrations the quickstart records by default.
 pub const DEFAULT_DEMOS: usize = 200;

@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use super::format::{host_description, kb, mb, minutes, score_vs_steps, StepPoint};
 use super::quickstart::{QuickstartOptions, QuickstartResults};
 use super::stages::{EvalResult, FirmwareFigures, Record};
-use crate::model_io::write_atomic;
+use crossway_host_common::files::write_atomic;
 
 fn score_cell(e: &EvalResult) -> String {
     format!(

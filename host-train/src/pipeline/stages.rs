@@ -11,10 +11,10 @@ use crossway_core::schedule::SchedulerKind;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-use crate::eval::{self, Summary};
-use crate::model_io::{parse_model, read_model, write_atomic};
 use crate::quantize::ActionError;
 use crate::train::{Config, RunDir, TrainOptions};
+use crossway_host_common::files::{parse_model, read_model, write_atomic};
+use crossway_pusht::eval::{self, Summary};
 
 /// What a finished stage recorded.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -183,7 +183,7 @@ pub fn sampler_name(s: crossway_core::sampler::SamplerConfig) -> String {
 }
 
 pub fn progress_bar(len: usize, what: &str) -> indicatif::ProgressBar {
-    crate::progress::bar(len, what, "    ")
+    crossway_host_common::progress::bar(len, what, "    ")
 }
 
 /// What the demonstration stage recorded.
@@ -287,7 +287,7 @@ pub fn demos_stage(out: &Path, episodes: usize, seed: u32) -> Result<DemoStats> 
         std::fs::remove_dir_all(out).with_context(|| format!("removing {}", out.display()))?;
     }
     let bar = progress_bar(episodes, "expert episodes");
-    let s = crate::envs::demos::gen_demos(out, episodes, seed, false, Some(&bar))?;
+    let s = crossway_pusht::demos::gen_demos(out, episodes, seed, false, Some(&bar))?;
     bar.finish_and_clear();
     eprintln!(
         "    expert score {:.3}, {} of {} successful episodes kept ({} steps)",
@@ -365,7 +365,7 @@ pub fn export_stage(run: &Path, out: &Path, int8_calib: Option<usize>) -> Result
 pub fn action_error_stage(
     f32_path: &Path,
     int8_path: &Path,
-    dataset: &crate::data::DataConfig,
+    dataset: &crossway_datasets::DataConfig,
     n: usize,
 ) -> Result<ActionError> {
     let (fb, qb) = (read_model(f32_path)?, read_model(int8_path)?);
@@ -373,7 +373,7 @@ pub fn action_error_stage(
     let policy = crossway_core::policy::Policy::new(&f)
         .map_err(|e| anyhow::anyhow!("{}: {e}", f32_path.display()))?;
     let keys: Vec<String> = dataset.low_dim.iter().map(|k| k.key.clone()).collect();
-    let buf = crate::data::ReplayBuffer::load(
+    let buf = crossway_datasets::ReplayBuffer::load(
         &dataset.path,
         &dataset.action_key,
         &keys,

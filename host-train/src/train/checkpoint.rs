@@ -13,7 +13,7 @@ use burn::tensor::{Bytes, Device, Tensor, TensorData};
 use super::{RunDir, TrainState};
 use crate::model::params::Spec;
 use crate::model::Crossway;
-use crate::model_io::write_atomic;
+use crossway_host_common::files::write_atomic;
 
 const KEEP: usize = 2;
 

@@ -8,8 +8,8 @@ use crossway_core::config::{EncoderConfig, ImageEncoderConfig, Trunk, UnetConfig
 use crossway_core::error::ConfigError;
 use serde::{Deserialize, Serialize};
 
-use crate::data::{DataConfig, LowDimKey};
 use crate::model::decoder::{DecoderConfig, Design};
+use crossway_datasets::{DataConfig, LowDimKey};
 
 /// The `[model]` table.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -64,7 +64,7 @@ pub fn loss_curves(metrics: &Path, out: &Path) -> Result<()> {
         .copied()
         .fold(0.0, f32::max)
         .max(lo as f32 * 1.01) as f64;
-    crate::model_io::write_atomic_with(out, |tmp| {
+    crossway_host_common::files::write_atomic_with(out, |tmp| {
         let root = BitMapBackend::new(tmp, (900, 520)).into_drawing_area();
         root.fill(&WHITE)?;
         let text = font_available();
@@ -153,5 +153,5 @@ pub fn reconstruction_grid(
             }
         }
     }
-    crate::model_io::write_atomic_with(out, |tmp| Ok(img.save(tmp)?))
+    crossway_host_common::files::write_atomic_with(out, |tmp| Ok(img.save(tmp)?))
 }

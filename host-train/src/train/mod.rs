@@ -16,10 +16,10 @@ use burn::tensor::{Device, Tensor, TensorData};
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
-use crate::data::{Dataset, HostBatch, Window};
 use crate::model::{Crossway, Inputs, ModelShape};
-use crate::rng::SplitRng;
 pub use config::Config;
+use crossway_datasets::{Dataset, HostBatch, Window};
+use crossway_host_common::rng::SplitRng;
 
 /// The device of a backend name.
 pub fn device_of(backend: &str) -> Result<Device> {
@@ -488,7 +488,7 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
         );
     } else if !run.config().is_file() {
         anyhow::ensure!(
-            !crate::model_io::holds_entries(&run.0)?,
+            !crossway_host_common::files::holds_entries(&run.0)?,
             "--out {} holds files that are not a training run: choose a new or empty directory",
             run.0.display()
         );
@@ -555,14 +555,17 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
         );
     }
     std::fs::create_dir_all(&run.0).with_context(|| format!("creating {}", run.0.display()))?;
-    crate::model_io::write_atomic(&run.config(), toml::to_string(cfg)?.as_bytes())?;
+    crossway_host_common::files::write_atomic(&run.config(), toml::to_string(cfg)?.as_bytes())?;
     let core = CoreConfigs {
         unet: unet.clone(),
         encoder: encoder.clone(),
         low_dim_layout: ds.low_dim_layout.clone(),
     };
-    crate::model_io::write_atomic(&run.core(), serde_json::to_string_pretty(&core)?.as_bytes())?;
-    crate::model_io::write_atomic(
+    crossway_host_common::files::write_atomic(
+        &run.core(),
+        serde_json::to_string_pretty(&core)?.as_bytes(),
+    )?;
+    crossway_host_common::files::write_atomic(
         &run.normalizers(),
         serde_json::to_string_pretty(&ds.normalizers)?.as_bytes(),
     )?;
@@ -598,7 +601,7 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
         .open(run.metrics())
         .with_context(|| format!("opening {}", run.metrics().display()))?;
     let bar = if opts.progress {
-        crate::progress::bar(total, "steps", "")
+        crossway_host_common::progress::bar(total, "steps", "")
     } else {
         ProgressBar::hidden()
     };

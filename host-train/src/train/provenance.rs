@@ -137,7 +137,7 @@ pub fn record(path: &Path, inv: Invocation) -> Result<()> {
         Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
     };
     p.invocations.push(inv);
-    crate::model_io::write_atomic(path, &serde_json::to_vec_pretty(&p)?)
+    crossway_host_common::files::write_atomic(path, &serde_json::to_vec_pretty(&p)?)
 }
 
 #[cfg(test)]

@@ -35,7 +35,7 @@ pub const FRAME: usize = 32;
 /// Episodes of a coloured square moving towards a goal: the action is the next position, the
 /// state the current one, the frame shows the square.
 pub fn write_dataset(dir: &Path, episodes: usize, len: usize, seed: u64) {
-    let mut rng = crossway_train::rng::SplitRng::new(seed);
+    let mut rng = crossway_host_common::rng::SplitRng::new(seed);
     let (mut img, mut state, mut action, mut ends) = (vec![], vec![], vec![], vec![]);
     for e in 0..episodes {
         let (mut x, mut y) = (rng.below(400) as f32 + 50.0, rng.below(400) as f32 + 50.0);
@@ -64,7 +64,7 @@ pub fn write_dataset(dir: &Path, episodes: usize, len: usize, seed: u64) {
         }
         ends.push(((e + 1) * len) as i64);
     }
-    let w = crossway_train::data::ReplayWriter::create(dir).unwrap();
+    let w = crossway_datasets::ReplayWriter::create(dir).unwrap();
     w.write_f32("img", &[FRAME, FRAME, 3], &img, 64).unwrap();
     w.write_f32("state", &[5], &state, 256).unwrap();
     w.write_f32("action", &[2], &action, 256).unwrap();

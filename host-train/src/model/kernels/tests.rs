@@ -28,8 +28,8 @@ thread_local! {
     /// Each test runs on a thread of its own: the same inputs on every run, whatever runs
     /// beside it (burn's generator is global and unseeded, and an unlucky draw of a tiny
     /// GroupNorm group, two nearly equal values, makes its gradients ill-conditioned).
-    static INPUTS: std::cell::RefCell<crate::rng::SplitRng> =
-        std::cell::RefCell::new(crate::rng::SplitRng::new(0x5eed));
+    static INPUTS: std::cell::RefCell<crossway_host_common::rng::SplitRng> =
+        std::cell::RefCell::new(crossway_host_common::rng::SplitRng::new(0x5eed));
 }
 
 /// Standard normal values, from the test's own seeded generator.

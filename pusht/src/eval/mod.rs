@@ -17,12 +17,12 @@ use crossway_core::rng::GaussianRng;
 use crossway_core::sampler::SamplerConfig;
 use serde::{Deserialize, Serialize};
 
-use crate::envs::expert::Expert;
-use crate::envs::geometry::Pose;
-use crate::envs::pusht::{PushT, MAX_STEPS};
-use crate::envs::render::render_observation_with_contacts;
-use crate::model_io::write_atomic;
-use crate::rng::SplitRng;
+use crate::expert::Expert;
+use crate::geometry::Pose;
+use crate::pusht::{PushT, MAX_STEPS};
+use crate::render::render_observation_with_contacts;
+use crossway_host_common::files::write_atomic;
+use crossway_host_common::rng::SplitRng;
 
 /// Side of the image observation.
 pub const OBS_SIZE: usize = 96;
@@ -359,7 +359,7 @@ pub fn run_episode(
     if record {
         frames.push(frame(&env, &[]));
     }
-    let mut max_reward = crate::envs::pusht::reward(env.coverage());
+    let mut max_reward = crate::pusht::reward(env.coverage());
     let mut success = false;
     while env.steps < max_steps && !success {
         let plan = ctl.plan(&env, &h)?;
@@ -411,7 +411,7 @@ pub fn evaluate<'m>(
     record: &(dyn Fn(u32) -> bool + Sync),
     progress: Option<&indicatif::ProgressBar>,
 ) -> Result<Vec<EpisodeResult>> {
-    crate::par::par_map(seeds, progress, |&seed| {
+    crossway_host_common::par::par_map(seeds, progress, |&seed| {
         let mut c = make(seed)?;
         run_episode(
             c.as_mut(),
@@ -495,7 +495,7 @@ pub const DEFAULT_MAX_STEPS: usize = MAX_STEPS;
 /// the new ones) or cannot be created and written; an empty or new one is fine.
 pub fn check_output_dir(dir: &Path) -> Result<()> {
     anyhow::ensure!(
-        !crate::model_io::holds_entries(dir)?,
+        !crossway_host_common::files::holds_entries(dir)?,
         "--out {} is not empty: choose a new directory (nothing in it is replaced)",
         dir.display()
     );

@@ -11,7 +11,7 @@ use std::collections::VecDeque;
 
 use super::geometry::{Pose, GOAL};
 use super::pusht::PushT;
-use crate::rng::SplitRng;
+use crossway_host_common::rng::SplitRng;
 
 /// The T's outline in body coordinates, walked so that `(d.y, -d.x)` is the outward normal.
 const OUTLINE: [[f64; 2]; 8] = [

@@ -17,7 +17,7 @@ use super::expert::Expert;
 use super::geometry::Pose;
 use super::pusht::{PoseOrder, PushT, State, MAX_STEPS};
 use super::render::render_observation_with_contacts;
-use crate::data::{ReplayBuffer, ReplayWriter};
+use crossway_datasets::{ReplayBuffer, ReplayWriter};
 
 /// Side of the image observation.
 const IMG: usize = 96;
@@ -184,7 +184,8 @@ pub fn gen_demos(
             .with_context(|| format!("removing the leftover {}", partial.display()))?;
     }
     let seeds: Vec<u32> = (seed..=last).collect();
-    let demos = crate::par::par_map(&seeds, progress, |&s| Ok(record_demo(s, MAX_STEPS)))?;
+    let demos =
+        crossway_host_common::par::par_map(&seeds, progress, |&s| Ok(record_demo(s, MAX_STEPS)))?;
     let successes = demos.iter().filter(|d| d.success).count();
     let score = demos.iter().map(|d| d.max_reward).sum::<f64>() / demos.len().max(1) as f64;
     let kept: Vec<&Demo> = demos
@@ -297,7 +298,7 @@ pub fn replay_dataset(
     if let Some(p) = progress {
         p.set_length(episodes.len() as u64);
     }
-    crate::par::par_map(&episodes, progress, |&e| {
+    crossway_host_common::par::par_map(&episodes, progress, |&e| {
         let rows = buf.episode(e);
         let row = |r: usize| -> State {
             let s = states.row(r);

@@ -9,8 +9,8 @@ use image::codecs::gif::{GifEncoder, Repeat};
 use image::{Delay, Frame as GifFrame, RgbaImage};
 
 use super::Frame;
-use crate::envs::pusht::SUCCESS_COVERAGE;
-use crate::envs::render::{render_canvas_with_contacts, resize_linear, Canvas, Rgb, WINDOW_SIZE};
+use crate::pusht::SUCCESS_COVERAGE;
+use crate::render::{render_canvas_with_contacts, resize_linear, Canvas, Rgb, WINDOW_SIZE};
 
 /// Planned actions fade from this colour (next) to the background along the horizon.
 const PLAN_NEAR: Rgb = [220, 40, 40];
@@ -58,7 +58,7 @@ pub fn draw(frame: &Frame, size: usize) -> Canvas {
 /// Writes `frames` as a looping GIF at 10 frames per second (the control rate), the last frame
 /// held for a second. Written to a temporary name and renamed, so a partial file never shows.
 pub fn write(path: &Path, frames: &[Frame], size: usize) -> Result<()> {
-    crate::model_io::write_atomic_with(path, |tmp| {
+    crossway_host_common::files::write_atomic_with(path, |tmp| {
         let file = std::fs::File::create(tmp)?;
         let mut enc = GifEncoder::new_with_speed(std::io::BufWriter::new(file), 10);
         enc.set_repeat(Repeat::Infinite)?;

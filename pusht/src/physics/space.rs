@@ -151,7 +151,7 @@ impl Space {
         block.cog = v(0.0, 45.0);
         block.set_angle(0.0);
         block.set_position(v(256.0, 300.0));
-        for verts in crate::envs::geometry::T_BOXES {
+        for verts in crate::geometry::T_BOXES {
             let verts = verts.map(|p| v(p[0], p[1]));
             let planes = box_planes(verts);
             space.add_shape(

@@ -10,7 +10,7 @@ use anyhow::{ensure, Result};
 use crossway_core::normalizer::fit_limits;
 use serde::{Deserialize, Serialize};
 
-use crate::rng::SplitRng;
+use crossway_host_common::rng::SplitRng;
 pub use zarr::{Column, ReplayBuffer, ReplayWriter};
 
 /// A low-dim observation key, optionally only its first `take` columns (Push-T's agent_pos is
