@@ -1,40 +1,11 @@
-//! Test inputs: observations and noise seeds, and the blob the firmware embeds.
-//!
-//! ```text
-//! offset  size  field (little-endian)
-//!      0     4  magic "CWIN"
-//!      4     1  version = 1
-//!      5     1  precision: 0 = f32 U-Net, 1 = int8 U-Net
-//!      6     2  reserved, 0
-//!      8     4  number of inputs N
-//!     12     4  sampler steps K
-//!     16     4  scheduler: 0 = DDIM, 1 = DDPM
-//!     20     4  frame bytes per input (n_obs * frame_len)
-//!     24     4  low-dim f32 values per input (n_obs * low_dim)
-//!     28     4  calibration loop iterations
-//!     32        N records: noise seed (u64), low-dim values (f32), frames (u8 HWC), padded to 4
-//! ```
+//! Test inputs: observations and noise seeds, and the blob the firmware embeds (its layout:
+//! `crossway_firmware_protocol::input`).
 
+use anyhow::{anyhow, Result};
 use crossway_core::rng::GaussianRng;
 use crossway_core::schedule::SchedulerKind;
-
-/// The model's U-Net format, and so the parity the host asks of the firmware.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Precision {
-    /// The f32 encoder and U-Net: parity within a bound.
-    F32 = 0,
-    /// A model file whose U-Net weights are int8 (`WeightFormat::Int8`): parity bit for bit.
-    Int8 = 1,
-}
-
-impl Precision {
-    pub fn name(self) -> &'static str {
-        match self {
-            Precision::F32 => "f32",
-            Precision::Int8 => "int8",
-        }
-    }
-}
+pub use crossway_firmware_protocol::input::Precision;
+use crossway_firmware_protocol::input::{Header, HEADER_LEN};
 
 /// Iterations of the firmware's 2-instruction calibration loop.
 pub const CALIBRATION_ITERS: u32 = 10_000_000;
@@ -80,7 +51,7 @@ pub fn synthetic(n_obs: usize, frame_len: usize, low_dim: usize, n: usize) -> Ve
         .collect()
 }
 
-/// The blob the firmware parses (layout in the module docs).
+/// The blob the firmware parses.
 pub fn encode(
     precision: Precision,
     kind: SchedulerKind,
@@ -88,35 +59,22 @@ pub fn encode(
     frames_len: usize,
     low_dim_len: usize,
     inputs: &[TestInput],
-) -> Vec<u8> {
-    let mut b = Vec::new();
-    b.extend_from_slice(b"CWIN");
-    b.push(1);
-    b.push(precision as u8);
-    b.extend_from_slice(&[0, 0]);
-    let kind = match kind {
-        SchedulerKind::Ddim => 0u32,
-        SchedulerKind::Ddpm => 1,
-    };
-    for v in [
-        inputs.len() as u32,
+) -> Result<Vec<u8>> {
+    let header = Header {
+        precision,
+        count: inputs.len(),
         steps,
         kind,
-        frames_len as u32,
-        low_dim_len as u32,
-        CALIBRATION_ITERS,
-    ] {
-        b.extend_from_slice(&v.to_le_bytes());
+        frames_len,
+        low_dim_len,
+        calib_iters: CALIBRATION_ITERS,
+    };
+    let mut b = vec![0u8; header.blob_len()];
+    b[..HEADER_LEN].copy_from_slice(&header.encode());
+    for (i, inp) in inputs.iter().enumerate() {
+        header
+            .write_record(&mut b, i, inp.seed, &inp.low_dim, &inp.frames)
+            .map_err(|e| anyhow!("test input {i}: {e}"))?;
     }
-    for inp in inputs {
-        assert_eq!(inp.frames.len(), frames_len);
-        assert_eq!(inp.low_dim.len(), low_dim_len);
-        b.extend_from_slice(&inp.seed.to_le_bytes());
-        for v in &inp.low_dim {
-            b.extend_from_slice(&v.to_le_bytes());
-        }
-        b.extend_from_slice(&inp.frames);
-        b.resize(b.len().div_ceil(4) * 4, 0);
-    }
-    b
+    Ok(b)
 }

@@ -310,7 +310,7 @@ pub fn build(opts: &BuildOptions) -> Result<Firmware> {
         facts.n_obs * facts.frame_len,
         facts.low_dim_len,
         &test_inputs,
-    );
+    )?;
     check_fits(&facts, blob.len(), &opts.part)?;
 
     // One build at a time in this process (the embedded files and the ELF have fixed paths);
@@ -349,7 +349,6 @@ pub fn build(opts: &BuildOptions) -> Result<Firmware> {
     }
     cmd.env("CROSSWAY_FW_MODEL", &model_path)
         .env("CROSSWAY_FW_INPUTS", &inputs_path)
-        .env("CROSSWAY_FW_PRECISION", (facts.precision as u8).to_string())
         .env("CROSSWAY_FW_SCRATCH_LEN", facts.scratch.f32.to_string())
         .env("CROSSWAY_FW_SCRATCH_I8_LEN", facts.scratch.i8.to_string())
         .env("CROSSWAY_FW_SCRATCH_I32_LEN", facts.scratch.i32.to_string())
@@ -548,79 +547,85 @@ pub struct FirmwareOutput {
     pub raw: String,
 }
 
-fn field(line: &str, key: &str) -> Result<u64> {
-    line.split_whitespace()
-        .find_map(|w| w.strip_prefix(key).and_then(|v| v.strip_prefix('=')))
-        .ok_or_else(|| anyhow!("no {key}= in firmware line {line:?}"))?
-        .parse()
-        .with_context(|| format!("{key} in firmware line {line:?}"))
-}
-
-/// Parses the firmware's semihosting output (protocol in `firmware/src/main.rs`).
+/// Parses the firmware's semihosting output (`crossway_firmware_protocol::output`): its
+/// first protocol line must name this runner's protocol version.
 pub fn parse_output(raw: &str) -> Result<FirmwareOutput> {
+    use crossway_firmware_protocol::output::{self, Line};
     let mut o = FirmwareOutput {
         raw: raw.to_string(),
         ..Default::default()
     };
-    let mut done = false;
-    for line in raw.lines() {
-        let mut words = line.split_whitespace();
-        match words.next() {
-            Some("PANIC") => bail!("the firmware panicked: {line}\n--- output ---\n{raw}"),
-            Some("calib") => {
-                o.calib_instructions = field(line, "loop_instructions")?;
-                o.calib_ticks = field(line, "ticks")?;
+    let (mut version, mut done) = (None, false);
+    for text in raw.lines() {
+        let line = Line::parse(text).map_err(|e| anyhow!("{e}"))?;
+        if version.is_none()
+            && !matches!(line, Line::Banner { .. } | Line::Other(_) | Line::Panic(_))
+        {
+            bail!(
+                "the firmware's output does not start with its {} line: {text:?}\n--- output ---\n{raw}",
+                output::BANNER
+            );
+        }
+        match line {
+            Line::Banner { version: v, .. } => {
+                ensure!(
+                    v == output::VERSION,
+                    "the firmware speaks output protocol {v}, this runner reads {}: rebuild \
+                     both from one checkout",
+                    output::VERSION
+                );
+                version = Some(v);
             }
-            Some("meas") => o.ticks.push(InputTicks {
-                encode: if line.contains(" encode=") {
-                    Some(field(line, "encode")?)
-                } else {
-                    None
-                },
-                act: field(line, "act")?,
-                step0: field(line, "step0")?,
-                steps_rest: field(line, "steps_rest")?,
-                steps_rest_n: field(line, "steps_rest_n")?,
+            Line::Panic(_) => bail!("the firmware panicked: {text}\n--- output ---\n{raw}"),
+            Line::Calib {
+                loop_instructions,
+                ticks,
+            } => {
+                o.calib_instructions = loop_instructions;
+                o.calib_ticks = ticks;
+            }
+            Line::Meas(m) => o.ticks.push(InputTicks {
+                encode: m.encode,
+                act: m.act,
+                step0: m.step0,
+                steps_rest: m.steps_rest,
+                steps_rest_n: m.steps_rest_n,
             }),
-            Some("out") => {
-                let _index = words.next();
-                let vals = words
-                    .map(|w| u32::from_str_radix(w, 16).map(f32::from_bits))
+            Line::Out { values, .. } => {
+                let vals = values
                     .collect::<Result<Vec<_>, _>>()
-                    .with_context(|| format!("firmware output line {line:?}"))?;
+                    .map_err(|e| anyhow!("{e}"))?;
                 o.outputs.push(vals);
             }
-            Some("selftest") => o.dsp_selftest = Some(field(line, "cases")?),
-            Some("prof") => {
+            Line::Selftest { cases } => o.dsp_selftest = Some(cases),
+            Line::Prof { part, total } => {
                 let p = o.profile.get_or_insert_with(Profile::default);
-                match words.next() {
-                    Some("encoder") => p.encoder_total = field(line, "total")?,
-                    Some("unet") => p.unet_total = field(line, "total")?,
-                    _ => bail!("unknown profile part in firmware line {line:?}"),
+                match part {
+                    "encoder" => p.encoder_total = total,
+                    "unet" => p.unet_total = total,
+                    _ => bail!("unknown profile part in firmware line {text:?}"),
                 }
             }
-            Some("op") => {
-                let (Some(part), Some(op)) = (words.next(), words.next()) else {
-                    bail!("firmware op line {line:?} lacks its part and name");
-                };
-                let entry = OpTicks {
-                    part: part.to_string(),
-                    op: op.to_string(),
-                    ticks: field(line, "ticks")?,
-                    macs: field(line, "macs")?,
-                    calls: field(line, "calls")?,
-                };
-                o.profile
-                    .get_or_insert_with(Profile::default)
-                    .ops
-                    .push(entry);
+            Line::Op(op) => o
+                .profile
+                .get_or_insert_with(Profile::default)
+                .ops
+                .push(OpTicks {
+                    part: op.part.to_string(),
+                    op: op.op.to_string(),
+                    ticks: op.ticks,
+                    macs: op.macs,
+                    calls: op.calls,
+                }),
+            Line::Mem {
+                stack_used,
+                stack_total,
+            } => {
+                o.stack_used = stack_used;
+                o.stack_total = stack_total;
             }
-            Some("mem") => {
-                o.stack_used = field(line, "stack_used")?;
-                o.stack_total = field(line, "stack_total")?;
-            }
-            Some("done") => done = true,
-            _ => {}
+            Line::Done => done = true,
+            Line::Other(_) => {}
         }
     }
     if !done {
@@ -761,7 +766,7 @@ pub fn int8_accuracy(fw: &Firmware, outputs: &[Vec<f32>], reference: &Path) -> R
     let bytes = fs::read(&fw.options.model)?;
     let model = Model::parse(&bytes).map_err(|e| anyhow!("{e}"))?;
     let norm = model.action_normalizer();
-    let mut err = AbsError::default();
+    let mut err = crossway_host_common::compare::AbsError::default();
     for (q, f) in outputs.iter().zip(&f32_out) {
         let (mut q, mut f) = (q.clone(), f.clone());
         norm.normalize(&mut q);
@@ -774,33 +779,6 @@ pub fn int8_accuracy(fw: &Firmware, outputs: &[Vec<f32>], reference: &Path) -> R
         max_abs: err.max_abs,
         mean_abs: err.mean_abs(),
     })
-}
-
-/// Running max and mean of `|a - b|` over paired values; a NaN difference makes the max
-/// infinite, so a broken output can never look accurate.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct AbsError {
-    pub values: usize,
-    pub max_abs: f32,
-    pub sum: f64,
-}
-
-impl AbsError {
-    pub fn add(&mut self, a: &[f32], b: &[f32]) {
-        for (x, y) in a.iter().zip(b) {
-            let d = (x - y).abs();
-            self.max_abs = if d.is_nan() {
-                f32::INFINITY
-            } else {
-                self.max_abs.max(d)
-            };
-            self.sum += f64::from(d);
-            self.values += 1;
-        }
-    }
-    pub fn mean_abs(&self) -> f64 {
-        self.sum / self.values.max(1) as f64
-    }
 }
 
 /// A firmware run with its host comparison and derived figures.
@@ -1404,7 +1382,7 @@ mod tests {
                 calls: 3
             }
         );
-        let e = parse_output("op unet conv_k ticks=1\ndone\n").unwrap_err();
+        let e = parse_output(&format!("{BANNER}op unet conv_k ticks=1\ndone\n")).unwrap_err();
         assert!(e.to_string().contains("macs"), "{e}");
         // The int8 firmware times no encoder call of its own.
         let raw = raw
@@ -1413,12 +1391,36 @@ mod tests {
         assert_eq!(parse_output(&raw).unwrap().ticks[0].encode, None);
     }
 
+    const BANNER: &str = "CROSSWAY-FW 1 part=stm32h743 flash=1 ram=1 precision=f32\n";
+
     #[test]
     fn a_panic_or_a_missing_done_is_an_error() {
-        let e = parse_output("calib loop_instructions=2 ticks=1\nPANIC panic: boom\n").unwrap_err();
+        let calib = "calib loop_instructions=2 ticks=1\n";
+        let e = parse_output(&format!("{BANNER}{calib}PANIC panic: boom\n")).unwrap_err();
         assert!(e.to_string().contains("panicked"), "{e}");
-        let e = parse_output("calib loop_instructions=2 ticks=1\n").unwrap_err();
+        // A panic before the banner (a fault at boot) is reported as one too.
+        let e = parse_output("PANIC hard fault at pc 0x00000000\n").unwrap_err();
+        assert!(e.to_string().contains("panicked"), "{e}");
+        let e = parse_output(&format!("{BANNER}{calib}")).unwrap_err();
         assert!(e.to_string().contains("did not finish"), "{e}");
+    }
+
+    #[test]
+    fn output_of_another_protocol_version_or_without_its_banner_is_refused() {
+        let rest = "calib loop_instructions=2 ticks=1\ndone\n";
+        let e = parse_output(&(BANNER.replace(" 1 ", " 2 ") + rest)).unwrap_err();
+        assert!(
+            e.to_string().contains("protocol 2, this runner reads 1"),
+            "{e}"
+        );
+        let e = parse_output(rest).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("does not start with its CROSSWAY-FW line"),
+            "{e}"
+        );
+        // QEMU's own messages may come first.
+        assert!(parse_output(&format!("qemu-system-arm: note\n{BANNER}{rest}")).is_ok());
     }
 
     #[test]
@@ -1428,7 +1430,7 @@ mod tests {
             frames: vec![1, 2, 3],
             low_dim: vec![0.5],
         };
-        let b = inputs::encode(Precision::F32, SchedulerKind::Ddim, 4, 3, 1, &[inp]);
+        let b = inputs::encode(Precision::F32, SchedulerKind::Ddim, 4, 3, 1, &[inp]).unwrap();
         assert_eq!(&b[0..4], b"CWIN");
         assert_eq!((b[4], b[5]), (1, 0));
         assert_eq!(b.len(), 32 + 8 + 4 + 4);

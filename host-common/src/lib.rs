@@ -1,9 +1,10 @@
-//! `crossway-host-common`: what every host-side crate of Crossway shares: atomic file writes
-//! and model files read with their path in every error ([`files`]), the checkpointable
-//! generator of the trainer, the expert and the evaluation ([`rng`]), work spread over the
-//! cores in a fixed result order ([`par`]) and progress that shows wherever output goes
-//! ([`progress`]).
+//! `crossway-host-common`: what every host-side crate of Crossway shares: the error between
+//! two policies' outputs ([`compare`]), atomic file writes and model files read with their
+//! path in every error ([`files`]), the checkpointable generator of the trainer, the expert
+//! and the evaluation ([`rng`]), work spread over the cores in a fixed result order ([`par`])
+//! and progress that shows wherever output goes ([`progress`]).
 
+pub mod compare;
 pub mod files;
 pub mod par;
 pub mod progress;

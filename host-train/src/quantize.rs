@@ -864,7 +864,7 @@ pub fn action_error(
     let mut a = crossway_pusht::eval::CorePolicy::new(f32_model)?;
     let mut b = crossway_pusht::eval::CorePolicy::new(int8_model)?;
     let norm = f32_model.action_normalizer();
-    let mut err = crossway_firmware_sim::AbsError::default();
+    let mut err = crossway_host_common::compare::AbsError::default();
     for (i, w) in windows.iter().enumerate() {
         let obs = crossway_core::policy::Observation {
             frames: &w.frames,

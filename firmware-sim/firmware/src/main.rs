@@ -9,23 +9,13 @@
 //! Built and run by the host runner (`crossway-firmware-sim`, `firmware-sim/src/`) under
 //! `qemu-system-arm -icount shift=0`, where SysTick counts instructions, not cycles.
 //!
-//! The output protocol (one record per line, `key=value` fields):
-//! ```text
-//! CROSSWAY-FW 1 part=stm32h743 precision=f32
-//! calib loop_instructions=N ticks=T
-//! selftest dsp cases=N             (the Arm DSP assembly matched its portable twin)
-//! meas I encode=T act=T step0=T steps_rest=T steps_rest_n=N
-//! out I HEX HEX ...              (action values as f32 bit patterns, row-major)
-//! prof PART total=T                (int8: one encoder frame / one U-Net forward, profiled)
-//! op PART NAME ticks=T macs=M calls=C (per operation class of `crossway_core::profile::Op`)
-//! mem stack_used=B stack_total=B
-//! done
-//! ```
-//! A panic or hard fault prints `PANIC ...` and exits QEMU with a failure status.
+//! The input blob it embeds and the lines it prints are `crossway-firmware-protocol`'s (the
+//! runner reads both with the same crate).
+//! A panic or hard fault prints a `PANIC` line and exits QEMU with a failure status.
 #![no_std]
 #![no_main]
 
-use core::fmt::{self, Write as _};
+use core::fmt;
 use core::ptr::{addr_of, addr_of_mut};
 use core::sync::atomic::{AtomicU32, Ordering};
 
@@ -38,7 +28,8 @@ use crossway_core::policy::{Observation, Policy, Scratch};
 use crossway_core::profile::{Op, Profiler};
 use crossway_core::rng::{GaussianRng, NoiseSource};
 use crossway_core::sampler::{SamplerConfig, Step};
-use crossway_core::schedule::SchedulerKind;
+use crossway_firmware_protocol::input::{Inputs, Precision};
+use crossway_firmware_protocol::output::{self as line, Meas, OpLine};
 
 mod config {
     include!(concat!(env!("OUT_DIR"), "/config.rs"));
@@ -55,7 +46,7 @@ pub struct Aligned<T: ?Sized>(T);
 pub static CROSSWAY_MODEL: Aligned<[u8; MODEL_LEN]> =
     Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/model.crwy")));
 
-/// The test inputs written by the runner (layout: `firmware-sim/src/inputs.rs`).
+/// The test inputs written by the runner (layout: `crossway_firmware_protocol::input`).
 #[no_mangle]
 #[used]
 pub static CROSSWAY_INPUTS: Aligned<[u8; INPUTS_LEN]> =
@@ -69,71 +60,6 @@ static mut SCRATCH_I32: [i32; SCRATCH_I32_LEN] = [0; SCRATCH_I32_LEN];
 static mut ACTIONS: [f32; ACTION_LEN] = [0.0; ACTION_LEN];
 static mut COND: [f32; COND_LEN] = [0.0; COND_LEN];
 static mut LOW_DIM: [f32; LOW_DIM_LEN] = [0.0; LOW_DIM_LEN];
-
-// ---- input blob ---------------------------------------------------------------------------
-
-/// Precision byte of the input header: an f32 model (parity within a bound)...
-const PRECISION_F32: u8 = 0;
-/// ... or a model with an int8 U-Net (parity bit for bit).
-const PRECISION_INT8: u8 = 1;
-const INPUT_HEADER_LEN: usize = 32;
-
-struct Inputs<'a> {
-    precision: u8,
-    count: usize,
-    steps: u32,
-    kind: SchedulerKind,
-    frames_len: usize,
-    low_dim_len: usize,
-    calib_iters: u32,
-    body: &'a [u8],
-}
-
-fn le32(b: &[u8], at: usize) -> u32 {
-    u32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]])
-}
-
-impl<'a> Inputs<'a> {
-    fn parse(b: &'a [u8]) -> Result<Self, &'static str> {
-        if b.len() < INPUT_HEADER_LEN || &b[0..4] != b"CWIN" || b[4] != 1 {
-            return Err("no input blob embedded (build through crossway-firmware-sim)");
-        }
-        let kind = match le32(b, 16) {
-            0 => SchedulerKind::Ddim,
-            1 => SchedulerKind::Ddpm,
-            _ => return Err("unknown scheduler kind in the input blob"),
-        };
-        let inputs = Inputs {
-            precision: b[5],
-            count: le32(b, 8) as usize,
-            steps: le32(b, 12),
-            kind,
-            frames_len: le32(b, 20) as usize,
-            low_dim_len: le32(b, 24) as usize,
-            calib_iters: le32(b, 28),
-            body: &b[INPUT_HEADER_LEN..],
-        };
-        if inputs.body.len() != inputs.count * inputs.record_len() {
-            return Err("input blob length does not match its header");
-        }
-        if inputs.low_dim_len != LOW_DIM_LEN {
-            return Err("input low-dim length differs from the generated constant");
-        }
-        Ok(inputs)
-    }
-
-    fn record_len(&self) -> usize {
-        8 + 4 * self.low_dim_len + self.frames_len.div_ceil(4) * 4
-    }
-
-    /// Seed, low-dim bytes (f32 LE) and frames of input `i`.
-    fn get(&self, i: usize) -> (u64, &'a [u8], &'a [u8]) {
-        let r = &self.body[i * self.record_len()..(i + 1) * self.record_len()];
-        let seed = u64::from(le32(r, 0)) | (u64::from(le32(r, 4)) << 32);
-        let ld = 8 + 4 * self.low_dim_len;
-        (seed, &r[8..ld], &r[ld..ld + self.frames_len])
-    }
-}
 
 // ---- timing -------------------------------------------------------------------------------
 
@@ -256,7 +182,7 @@ impl fmt::Write for Out {
 }
 
 fn fail(out: &mut Out, what: &str, e: &dyn fmt::Display) -> ! {
-    let _ = writeln!(out, "PANIC {what}: {e}");
+    let _ = line::write_panic(out, what, e);
     out.flush();
     debug::exit(debug::EXIT_FAILURE);
     loop {
@@ -273,7 +199,11 @@ fn panic(info: &core::panic::PanicInfo) -> ! {
 #[exception]
 unsafe fn HardFault(ef: &ExceptionFrame) -> ! {
     let mut out = Out::new();
-    let _ = writeln!(out, "PANIC hard fault at pc {:#010x}", ef.pc());
+    let _ = line::write_panic(
+        &mut out,
+        "hard fault",
+        &format_args!("at pc {:#010x}", ef.pc()),
+    );
     out.flush();
     debug::exit(debug::EXIT_FAILURE);
     loop {
@@ -298,26 +228,21 @@ fn main() -> ! {
         Ok(i) => i,
         Err(e) => fail(&mut out, "inputs", &e),
     };
-    let precision = match inputs.precision {
-        PRECISION_F32 => "f32",
-        PRECISION_INT8 => "int8",
-        _ => "unknown",
-    };
-    let _ = writeln!(
-        out,
-        "CROSSWAY-FW 1 part={PART} flash={FLASH_BYTES} ram={RAM_BYTES} precision={precision}"
-    );
+    let header = inputs.header;
+    if header.low_dim_len != LOW_DIM_LEN {
+        fail(
+            &mut out,
+            "inputs",
+            &"input low-dim length differs from the generated constant",
+        );
+    }
+    let _ = line::write_banner(&mut out, PART, FLASH_BYTES, RAM_BYTES, header.precision);
 
     // Calibration: a loop of known instruction count against SysTick.
     let t0 = now();
-    spin(inputs.calib_iters);
+    spin(header.calib_iters);
     let t1 = now();
-    let _ = writeln!(
-        out,
-        "calib loop_instructions={} ticks={}",
-        2 * u64::from(inputs.calib_iters),
-        t1 - t0
-    );
+    let _ = line::write_calib(&mut out, 2 * u64::from(header.calib_iters), t1 - t0);
 
     // The core's SMLAD/SXTB16 assembly against its portable twin, on random inputs.
     const DSP_CASES: u32 = 1000;
@@ -328,18 +253,13 @@ fn main() -> ! {
             &format_args!("the Arm DSP kernels differ from the portable ones on case {case}"),
         );
     }
-    let _ = writeln!(out, "selftest dsp cases={DSP_CASES}");
+    let _ = line::write_selftest(&mut out, u64::from(DSP_CASES));
 
     run(&inputs, &mut out);
 
     let (low, top) = stack_bounds();
-    let _ = writeln!(
-        out,
-        "mem stack_used={} stack_total={}",
-        stack_used(),
-        top - low
-    );
-    let _ = writeln!(out, "done");
+    let _ = line::write_mem(&mut out, stack_used(), top - low);
+    let _ = line::write_done(&mut out);
     out.flush();
     debug::exit(debug::EXIT_SUCCESS);
     loop {
@@ -367,18 +287,18 @@ impl OpCounter {
 
     /// The `prof` line and one `op` line per class that ran.
     fn report(&self, out: &mut Out, part: &str, total: u64) {
-        let _ = writeln!(out, "prof {part} total={total}");
+        let _ = line::write_prof(out, part, total);
         for op in Op::ALL {
             let i = op.index();
             if self.calls[i] > 0 {
-                let _ = writeln!(
-                    out,
-                    "op {part} {} ticks={} macs={} calls={}",
-                    op.name(),
-                    self.ticks[i],
-                    self.macs[i],
-                    self.calls[i]
-                );
+                let o = OpLine {
+                    part,
+                    op: op.name(),
+                    ticks: self.ticks[i],
+                    macs: self.macs[i],
+                    calls: u64::from(self.calls[i]),
+                };
+                let _ = line::write_op(out, &o);
             }
         }
     }
@@ -420,35 +340,29 @@ impl crossway_core::sampler::Observer for StepTimer {
 
 /// Converts input `i`'s low-dim bytes into `low_dim`; its seed and frames.
 fn load_input<'a>(inputs: &Inputs<'a>, i: usize, low_dim: &mut [f32]) -> (u64, &'a [u8]) {
-    let (seed, ld, frames) = inputs.get(i);
-    for (v, b) in low_dim.iter_mut().zip(ld.chunks_exact(4)) {
-        *v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-    }
-    (seed, frames)
+    let r = inputs.get(i).expect("i < count");
+    r.low_dim_into(low_dim);
+    (r.seed, r.frames)
 }
 
 /// The `meas` and `out` lines of input `i`.
-fn report(out: &mut Out, i: usize, encode: Option<u64>, act: u64, timer: &StepTimer, a: &[f32]) {
-    let _ = write!(out, "meas {i}");
-    if let Some(e) = encode {
-        let _ = write!(out, " encode={e}");
-    }
-    let _ = writeln!(
-        out,
-        " act={act} step0={} steps_rest={} steps_rest_n={}",
-        timer.first, timer.rest, timer.rest_n
-    );
-    let _ = write!(out, "out {i}");
-    for v in a.iter() {
-        let _ = write!(out, " {:08x}", v.to_bits());
-    }
-    let _ = writeln!(out);
+fn report(out: &mut Out, i: usize, encode: u64, act: u64, timer: &StepTimer, a: &[f32]) {
+    let m = Meas {
+        index: i,
+        encode: Some(encode),
+        act,
+        step0: timer.first,
+        steps_rest: timer.rest,
+        steps_rest_n: u64::from(timer.rest_n),
+    };
+    let _ = line::write_meas(out, &m);
+    let _ = line::write_out(out, i, a);
 }
 
 fn sampler_of(inputs: &Inputs<'_>) -> SamplerConfig {
     SamplerConfig {
-        kind: inputs.kind,
-        steps: inputs.steps,
+        kind: inputs.header.kind,
+        steps: inputs.header.steps,
     }
 }
 
@@ -465,7 +379,13 @@ fn run(inputs: &Inputs<'_>, out: &mut Out) {
         Err(e) => fail(out, "policy", &e),
     };
     let int8 = policy.unet().format() == WeightFormat::Int8;
-    if inputs.precision != if int8 { PRECISION_INT8 } else { PRECISION_F32 } {
+    if inputs.header.precision
+        != if int8 {
+            Precision::Int8
+        } else {
+            Precision::F32
+        }
+    {
         fail(
             out,
             "inputs",
@@ -480,7 +400,7 @@ fn run(inputs: &Inputs<'_>, out: &mut Out) {
     {
         fail(out, "buffers", &"generated sizes differ from the model's");
     }
-    if inputs.frames_len != policy.n_obs() * policy.frame_len() {
+    if inputs.header.frames_len != policy.n_obs() * policy.frame_len() {
         fail(out, "inputs", &"frame bytes differ from the model's");
     }
     // SAFETY: the only references to these statics, taken once.
@@ -500,7 +420,7 @@ fn run(inputs: &Inputs<'_>, out: &mut Out) {
         i32: &mut i32s[..need.i32],
     };
     let sampler = sampler_of(inputs);
-    for i in 0..inputs.count {
+    for i in 0..inputs.header.count {
         let (seed, frames) = load_input(inputs, i, low_dim);
         let obs = Observation {
             frames,
@@ -536,7 +456,7 @@ fn run(inputs: &Inputs<'_>, out: &mut Out) {
         if let Err(e) = r {
             fail(out, "act", &e);
         }
-        report(out, i, Some(t1 - t0), t3 - t2, &timer, &actions[..]);
+        report(out, i, t1 - t0, t3 - t2, &timer, &actions[..]);
     }
     if !int8 {
         return;

@@ -1,0 +1,15 @@
+//! `crossway-firmware-protocol`: what the test firmware (`firmware-sim/firmware`) and its host
+//! runner (`crossway-firmware-sim`) say to each other, defined once for both sides.
+//!
+//! - [`input`]: the blob the runner writes and the firmware embeds: a header ("CWIN", version,
+//!   precision, sampler, sizes) and one record per test input.
+//! - [`output`]: the lines the firmware prints over semihosting, written by its `write_*`
+//!   functions and read back by [`output::Line::parse`]; the first line names the protocol
+//!   [`output::VERSION`], which the runner checks.
+//!
+//! `no_std` and allocation-free: the firmware links it as it is.
+#![cfg_attr(not(test), no_std)]
+#![deny(unsafe_code)]
+
+pub mod input;
+pub mod output;
