@@ -286,7 +286,8 @@ mod tests {
         }
     }
 
-    /// int8.md's definition, written independently: floor((a b + 2^30) / 2^31) in i128.
+    /// gemmlowp's `SaturatingRoundingDoublingHighMul` (for `b >= 0`) written independently, as
+    /// exact integer arithmetic: floor((a b + 2^30) / 2^31) in i128.
     fn high_mul_ref(a: i32, b: i32) -> i64 {
         let p = a as i128 * b as i128 + (1i128 << 30);
         p.div_euclid(1i128 << 31) as i64
