@@ -23,8 +23,7 @@ fn conv_norm(
 ) -> Tensor<4> {
     let y = conv2d_at(x, c, stride, padding, bias);
     let ch = y.dims()[1];
-    let gamma = c.take();
-    let beta = c.take();
+    let (gamma, beta) = c.norm(ch);
     group_norm(y, ch / TRUNK_GROUP_CHANNELS as usize, gamma, beta, act)
 }
 

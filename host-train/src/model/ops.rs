@@ -7,19 +7,18 @@ use super::params::Cursor;
 
 /// `y = x W^T + b` with a PyTorch `(out, in)` weight, for `x` of shape `(B, in)`.
 pub fn linear(x: Tensor<2>, c: &mut Cursor<'_>) -> Tensor<2> {
-    let w: Tensor<2> = c.take();
-    let b: Tensor<1> = c.take();
+    let w = c.weight([None, Some(x.dims()[1])]);
+    let b = c.bias(w.dims()[0]);
     x.matmul(w.transpose()) + b.unsqueeze_dim(0)
 }
 
 /// `Conv1dBlock`: Conv1d(k, padding k/2) -> GroupNorm -> Mish.
 pub fn conv1d_block(x: Tensor<3>, c: &mut Cursor<'_>, groups: usize) -> Tensor<3> {
-    let w: Tensor<3> = c.take();
-    let b: Tensor<1> = c.take();
-    let k = w.dims()[2];
+    let w = c.weight([None, Some(x.dims()[1]), None]);
+    let [out, _, k] = w.dims();
+    let b = c.bias(out);
     let h = kernels::conv1d(x, w, Some(b), 1, k / 2);
-    let gamma = c.take();
-    let beta = c.take();
+    let (gamma, beta) = c.norm(out);
     kernels::group_norm(h, groups, gamma, beta, Activation::Mish)
 }
 
@@ -31,8 +30,9 @@ pub fn conv2d_at(
     padding: usize,
     bias: bool,
 ) -> Tensor<4> {
-    let w: Tensor<4> = c.take();
-    let b = bias.then(|| c.take::<1>());
+    let w = c.weight([None, Some(x.dims()[1]), None, None]);
+    let out = w.dims()[0];
+    let b = bias.then(|| c.bias(out));
     kernels::conv2d(x, w, b, [stride, stride], [padding, padding])
 }
 

@@ -122,16 +122,24 @@ pub struct Cursor<'a> {
 }
 
 impl Cursor<'_> {
-    /// The next tensor as rank `D`. The graphs and the specs come from one definition; a
-    /// mismatch is a bug, reported with the tensor's name.
-    pub fn take<const D: usize>(&mut self) -> Tensor<D> {
-        let spec = &self.p.specs[self.i];
-        assert_eq!(
-            spec.shape.len(),
-            D,
-            "tensor {} has shape {:?}, the graph wants rank {D}",
-            spec.name,
-            spec.shape
+    /// The next tensor, checked against what the graph reading it knows: its kind (weight or
+    /// bias) and the dims it can tell from its input (`None`: not known there). The graphs
+    /// and the specs come from one definition; a mismatch is a bug, reported with the
+    /// tensor's name, so a read out of order fails even between tensors of one rank.
+    fn take<const D: usize>(&mut self, kind: Wb, known: [Option<usize>; D]) -> Tensor<D> {
+        let Some(spec) = self.p.specs.get(self.i) else {
+            panic!("the graph reads a {kind:?} past the last tensor");
+        };
+        let fits = spec.shape.len() == D
+            && spec.name.param == kind
+            && known
+                .iter()
+                .zip(&spec.shape)
+                .all(|(k, &d)| k.is_none_or(|k| k == d));
+        assert!(
+            fits,
+            "tensor {} has shape {:?}, the graph wants a {kind:?} of shape {known:?}",
+            spec.name, spec.shape
         );
         let mut dims = [0usize; D];
         dims.copy_from_slice(&spec.shape);
@@ -139,8 +147,70 @@ impl Cursor<'_> {
         self.p.tensors[self.i - 1].val().reshape(dims)
     }
 
+    /// The next tensor as a weight of rank `D` whose dims match `known` where given.
+    pub fn weight<const D: usize>(&mut self, known: [Option<usize>; D]) -> Tensor<D> {
+        self.take(Wb::Weight, known)
+    }
+
+    /// The next tensor as a bias of `len` values.
+    pub fn bias(&mut self, len: usize) -> Tensor<1> {
+        self.take(Wb::Bias, [Some(len)])
+    }
+
+    /// A normalization's gamma and beta over `channels`.
+    pub fn norm(&mut self, channels: usize) -> (Tensor<1>, Tensor<1>) {
+        let gamma = self.take(Wb::Weight, [Some(channels)]);
+        (gamma, self.take(Wb::Bias, [Some(channels)]))
+    }
+
     /// Name of the next tensor (for checks).
     pub fn peek(&self) -> Option<Layer> {
         self.p.specs.get(self.i).map(|s| s.name.layer)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params() -> CoreParams {
+        let cfg = UnetConfig {
+            action_dim: 2,
+            horizon: 8,
+            down_dims: heapless::Vec::from_slice(&[8, 16]).unwrap(),
+            kernel_size: 3,
+            n_groups: 4,
+            step_embed_dim: 8,
+            global_cond_dim: 4,
+            film_scale: true,
+        };
+        CoreParams::init(trainable_specs(&cfg, None), &Device::flex())
+    }
+
+    #[test]
+    fn the_cursor_reads_tensors_by_kind_and_shape() {
+        let p = params();
+        let mut c = p.cursor_at(|l| matches!(l, Layer::StepLinear { .. }));
+        // The step MLP's first linear: (4 * 8, 8) and its bias.
+        assert_eq!(c.weight([None, Some(8)]).dims(), [32, 8]);
+        assert_eq!(c.bias(32).dims(), [32]);
+    }
+
+    #[test]
+    #[should_panic(
+        expected = "diffusion_step_encoder.1.weight has shape [32, 8], the graph wants a Bias"
+    )]
+    fn a_bias_read_where_a_weight_is_is_refused() {
+        let p = params();
+        let mut c = p.cursor_at(|l| matches!(l, Layer::StepLinear { .. }));
+        let _ = c.bias(32);
+    }
+
+    #[test]
+    #[should_panic(expected = "of shape [None, Some(9)]")]
+    fn a_weight_of_the_right_rank_and_another_shape_is_refused() {
+        let p = params();
+        let mut c = p.cursor_at(|l| matches!(l, Layer::StepLinear { .. }));
+        let _ = c.weight([None, Some(9)]);
     }
 }

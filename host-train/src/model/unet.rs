@@ -59,8 +59,8 @@ pub fn forward(
         };
         let h = conv1d_block(h, c, groups);
         if c_in != c_out {
-            let w: Tensor<3> = c.take();
-            let b: Tensor<1> = c.take();
+            let w = c.weight([Some(c_out), Some(c_in), Some(1)]);
+            let b = c.bias(c_out);
             h + conv1d(x, w, Some(b), 1, 0)
         } else {
             h + x
@@ -77,8 +77,8 @@ pub fn forward(
         ch = di;
         skips.push(x.clone());
         if i + 1 < levels {
-            let w: Tensor<3> = c.take();
-            let b: Tensor<1> = c.take();
+            let w = c.weight([Some(di), Some(di), None]);
+            let b = c.bias(di);
             x = conv1d(x, w, Some(b), 2, 1);
         }
     }
@@ -94,13 +94,14 @@ pub fn forward(
         x = res_block(x, &mut c, 2 * ch, di);
         x = res_block(x, &mut c, di, di);
         ch = di;
-        let w: Tensor<3> = c.take();
-        let b: Tensor<1> = c.take();
+        let w = c.weight([Some(di), Some(di), None]);
+        let b = c.bias(di);
         x = conv_transpose1d(x, w, Some(b), 2, 1);
     }
     x = conv1d_block(x, &mut c, groups);
-    let w: Tensor<3> = c.take();
-    let b: Tensor<1> = c.take();
+    let action_dim = cfg.action_dim as usize;
+    let w = c.weight([Some(action_dim), Some(ch), Some(1)]);
+    let b = c.bias(action_dim);
     let out = conv1d(x, w, Some(b), 1, 0);
     debug_assert!(c.peek().is_none(), "U-Net parameters left unread");
     UnetOutput {
