@@ -196,16 +196,13 @@ impl<'a> Line<'a> {
     pub fn parse(line: &'a str) -> Result<Self, LineError<'a>> {
         let err = |what| LineError { line, what };
         // `key=value` as a number, `what` naming the key in the error.
-        let num = |key: &str, what: &'static str| -> Result<u64, LineError<'a>> {
-            line.split_whitespace()
-                .find_map(|w| w.strip_prefix(key).and_then(|v| v.strip_prefix('=')))
-                .and_then(|v| v.parse().ok())
-                .ok_or(err(what))
-        };
         let text = |key: &str, what: &'static str| -> Result<&'a str, LineError<'a>> {
             line.split_whitespace()
                 .find_map(|w| w.strip_prefix(key).and_then(|v| v.strip_prefix('=')))
                 .ok_or(err(what))
+        };
+        let num = |key: &str, what: &'static str| -> Result<u64, LineError<'a>> {
+            text(key, what)?.parse().map_err(|_| err(what))
         };
         let mut words = line.split_whitespace();
         let Some(kind) = words.next() else {

@@ -601,7 +601,6 @@ The difference of mean scores over training seeds, with its 95% \
         if xs.is_empty() {
             continue;
         }
-        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
         match super::stats::welch(&xs, &base) {
             Some(w) => writeln!(
                 t,
@@ -618,7 +617,7 @@ The difference of mean scores over training seeds, with its 95% \
                 "| {} | {} | {:+.3} | - (one seed, or no spread) | - |",
                 v.name,
                 xs.len(),
-                mean(&xs) - mean(&base)
+                mean_std(&xs).0 - mean_std(&base).0
             )?,
         }
     }

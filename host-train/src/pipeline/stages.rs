@@ -310,10 +310,7 @@ pub fn train_stage(
     until: Option<usize>,
 ) -> Result<TrainStats> {
     let dir = crate::train::RunDir(run.to_path_buf());
-    let latest = match dir.config().exists() {
-        true => crate::train::checkpoint::latest(&dir)?,
-        false => None,
-    };
+    let latest = crate::train::checkpoint::latest(&dir)?;
     let done = latest
         .as_deref()
         .map(crate::train::checkpoint::steps_done)
