@@ -2,9 +2,8 @@
 //! ([`EncoderKernels`]) like the U-Net: per frame, the low-dim state is normalized and placed
 //! first, then the image features `ReLU(Linear(SpatialSoftmax(Conv1x1(trunk(crop)))))`.
 
-use crate::config::resnet_pool_out;
 use crate::config::{
-    EncoderConfig, ImageEncoderConfig, Trunk, RESNET18_STAGES, RESNET18_STEM, TRUNK_GROUP_CHANNELS,
+    trunk_steps, EncoderConfig, ImageEncoderConfig, TrunkStep, TRUNK_GROUP_CHANNELS,
 };
 use crate::cursor::ParamStream;
 use crate::error::{check_len as check, check_scratch, Error};
@@ -33,27 +32,15 @@ pub trait EncoderKernels {
         left: usize,
         x: &mut [Self::Act],
     ) -> Result<Self::Q, Error>;
-    /// `Conv2d -> GroupNorm(C / 16) -> ReLU (if relu)`; the conv has a bias when `bias`.
-    #[allow(clippy::too_many_arguments)]
+    /// `Conv2d -> GroupNorm(C / 16) -> ReLU (if `layer.relu`)` from `x` into `y`.
     fn conv_norm(
         &mut self,
-        x: &[Self::Act],
-        xq: Self::Q,
-        g: Conv2dGeom,
-        s_in: usize,
+        x: FeatureMap<'_, Self::Act, Self::Q>,
+        layer: ConvNormLayer,
         y: &mut [Self::Act],
-        bias: bool,
-        relu: bool,
     ) -> Result<Self::Q, Error>;
-    /// `MaxPool2d(3, stride 2, padding 1)`.
-    fn max_pool(
-        &mut self,
-        x: &[Self::Act],
-        xq: Self::Q,
-        channels: usize,
-        s_in: usize,
-        y: &mut [Self::Act],
-    ) -> Self::Q;
+    /// `MaxPool2d(3, stride 2, padding 1)` from `x` into `y`.
+    fn max_pool(&mut self, x: FeatureMap<'_, Self::Act, Self::Q>, y: &mut [Self::Act]) -> Self::Q;
     /// `y = ReLU(y + shortcut)` over the first `n` elements.
     fn add_relu(
         &mut self,
@@ -63,19 +50,76 @@ pub trait EncoderKernels {
         sq: Self::Q,
         n: usize,
     ) -> Result<Self::Q, Error>;
-    /// `Conv2d(C, K, 1)` into `maps`, spatial softmax into `coords` (`2 K`), then
-    /// `ReLU(Linear(2 K, feature_dim))` into `out`.
-    #[allow(clippy::too_many_arguments)]
+    /// `Conv2d(C, K, 1)` of the trunk's output `x` into `maps`, spatial softmax into `coords`
+    /// (`2 K`), then `ReLU(Linear(2 K, feature_dim))` into `out`.
     fn head(
         &mut self,
-        x: &[Self::Act],
-        xq: Self::Q,
-        channels: usize,
-        side: usize,
+        x: FeatureMap<'_, Self::Act, Self::Q>,
         maps: &mut [Self::Act],
         coords: &mut [f32],
         out: &mut [f32],
     ) -> Result<(), Error>;
+}
+
+/// A feature map as the trunk graph hands it to a kernel set: `channels` planes of
+/// `side x side` values, channel-major, in the set's representation, with their encoding (the
+/// image counterpart of [`crate::unet::Activation`]).
+#[derive(Debug)]
+pub struct FeatureMap<'a, A, Q> {
+    /// At least `channels * side * side` values.
+    pub data: &'a [A],
+    /// The encoding of `data`.
+    pub q: Q,
+    /// Planes.
+    pub channels: usize,
+    /// Side of a plane.
+    pub side: usize,
+}
+
+impl<A, Q: Copy> Clone for FeatureMap<'_, A, Q> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<A, Q: Copy> Copy for FeatureMap<'_, A, Q> {}
+
+impl<'a, A, Q> FeatureMap<'a, A, Q> {
+    /// `channels` planes of side `side` of `data`, encoded `q`.
+    pub fn new(data: &'a [A], q: Q, channels: usize, side: usize) -> Self {
+        FeatureMap {
+            data,
+            q,
+            channels,
+            side,
+        }
+    }
+
+    /// The first `channels * side * side` values.
+    pub fn values(&self) -> &'a [A] {
+        &self.data[..self.channels * self.side * self.side]
+    }
+}
+
+/// One `Conv2d -> GroupNorm -> activation` layer of the trunk.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConvNormLayer {
+    /// The convolution's geometry (`c_in` is the input's channels).
+    pub geom: Conv2dGeom,
+    /// The convolution has a bias (a plain trunk's stages).
+    pub bias: bool,
+    /// ReLU after the norm; identity when `false` (a basic block's second conv and shortcut).
+    pub relu: bool,
+}
+
+/// The working memory of one [`encode_image`]: activations
+/// ([`ImageEncoderConfig::act_scratch_len`] elements) and the keypoints' `2 K` coordinates.
+#[derive(Debug)]
+pub struct EncoderScratch<'s, A> {
+    /// Activation elements: the trunk's buffers, then the keypoint maps.
+    pub act: &'s mut [A],
+    /// `2 K` f32 values.
+    pub coords: &'s mut [f32],
 }
 
 /// Top-left corner of the centre crop (robomimic's `(size - crop) // 2`).
@@ -83,19 +127,17 @@ pub fn centre_crop_offset(frame_size: usize, crop: usize) -> usize {
     (frame_size - crop) / 2
 }
 
-/// Runs the image encoder on one frame. `act` needs [`ImageEncoderConfig::act_scratch_len`] elements,
-/// `coords` `2 K`. `top`/`left` place the crop (see [`centre_crop_offset`]).
-#[allow(clippy::too_many_arguments)]
+/// Runs the image encoder on one frame: the crop at `(top, left)` (see [`centre_crop_offset`]),
+/// the steps of [`trunk_steps`], then the keypoint head, into `out`.
 pub fn encode_image<K: EncoderKernels>(
     img: &ImageEncoderConfig,
     k: &mut K,
     frame: &[u8],
-    top: usize,
-    left: usize,
+    (top, left): (usize, usize),
     out: &mut [f32],
-    act: &mut [K::Act],
-    coords: &mut [f32],
+    scratch: EncoderScratch<'_, K::Act>,
 ) -> Result<(), Error> {
+    let EncoderScratch { act, coords } = scratch;
     let fs = img.frame_size as usize;
     let crop = img.crop_size as usize;
     check("frame", frame.len(), 3 * fs * fs)?;
@@ -117,78 +159,58 @@ pub fn encode_image<K: EncoderKernels>(
     let m = img.max_activation_len();
     let (mut x, rest) = act.split_at_mut(m);
     let (mut y, rest) = rest.split_at_mut(m);
+    let (h, maps) = rest.split_at_mut(m * (img.trunk_buffers() - 2));
     let mut xq = k.load_crop(frame, fs, crop, top, left, &mut x[..3 * crop * crop])?;
-    let mut side = crop;
-    let mut ch = 3;
-    let maps = match &img.trunk {
-        Trunk::Plain {
-            widths,
-            strides,
-            kernel_size,
-        } => {
-            for (&w, &s) in widths.iter().zip(strides) {
-                let g = Conv2dGeom {
-                    c_in: ch,
-                    c_out: w as usize,
-                    kernel: *kernel_size as usize,
-                    stride: s as usize,
-                    padding: *kernel_size as usize / 2,
+    let (mut ch, mut side) = (3, crop);
+    for step in trunk_steps(img) {
+        match step {
+            TrunkStep::ConvNorm {
+                geom, side, bias, ..
+            } => {
+                let layer = ConvNormLayer {
+                    geom,
+                    bias,
+                    relu: true,
                 };
-                xq = k.conv_norm(x, xq, g, side, y, true, true)?;
-                core::mem::swap(&mut x, &mut y);
-                side = g.out_size(side);
-                ch = g.c_out;
+                xq = k.conv_norm(FeatureMap::new(x, xq, geom.c_in, side), layer, y)?;
             }
-            rest
-        }
-        Trunk::ResNet18 => {
-            let (h, maps) = rest.split_at_mut(m);
-            let stem = RESNET18_STEM;
-            let yq = k.conv_norm(x, xq, stem, side, y, false, true)?;
-            side = stem.out_size(side);
-            xq = k.max_pool(y, yq, stem.c_out, side, x);
-            side = resnet_pool_out(side);
-            ch = stem.c_out;
-            for &(w, stride) in RESNET18_STAGES.iter() {
-                let w = w as usize;
-                for block in 0..2 {
-                    let s = if block == 0 { stride as usize } else { 1 };
-                    let g1 = Conv2dGeom {
-                        c_in: ch,
-                        c_out: w,
-                        kernel: 3,
-                        stride: s,
-                        padding: 1,
-                    };
-                    let out_side = g1.out_size(side);
-                    let hq = k.conv_norm(x, xq, g1, side, h, false, true)?;
-                    let g2 = Conv2dGeom {
-                        c_in: w,
-                        stride: 1,
-                        ..g1
-                    };
-                    let yq = k.conv_norm(h, hq, g2, out_side, y, false, false)?;
-                    let n = w * out_side * out_side;
-                    if s != 1 || ch != w {
-                        let gd = Conv2dGeom {
-                            kernel: 1,
-                            padding: 0,
-                            ..g1
-                        };
-                        let dq = k.conv_norm(x, xq, gd, side, h, false, false)?;
-                        xq = k.add_relu(y, yq, h, dq, n)?;
-                    } else {
-                        xq = k.add_relu(y, yq, x, xq, n)?;
+            TrunkStep::MaxPool { channels, side } => {
+                xq = k.max_pool(FeatureMap::new(x, xq, channels, side), y);
+            }
+            TrunkStep::BasicBlock {
+                conv1,
+                conv2,
+                shortcut,
+                side,
+                ..
+            } => {
+                let layer = |geom, relu| ConvNormLayer {
+                    geom,
+                    bias: false,
+                    relu,
+                };
+                let input = FeatureMap::new(&*x, xq, conv1.c_in, side);
+                let mid = conv1.out_size(side);
+                let hq = k.conv_norm(input, layer(conv1, true), h)?;
+                let yq = k.conv_norm(
+                    FeatureMap::new(h, hq, conv2.c_in, mid),
+                    layer(conv2, false),
+                    y,
+                )?;
+                let n = conv2.c_out * mid * mid;
+                xq = match shortcut {
+                    Some(g) => {
+                        let dq = k.conv_norm(input, layer(g, false), h)?;
+                        k.add_relu(y, yq, h, dq, n)?
                     }
-                    core::mem::swap(&mut x, &mut y);
-                    side = out_side;
-                    ch = w;
-                }
+                    None => k.add_relu(y, yq, x, xq, n)?,
+                };
             }
-            maps
         }
-    };
-    k.head(x, xq, ch, side, maps, coords, out)
+        core::mem::swap(&mut x, &mut y);
+        (ch, side) = step.output();
+    }
+    k.head(FeatureMap::new(x, xq, ch, side), maps, coords, out)
 }
 
 /// What the f32 encoder kernels computed at one quantization site, with the layer's
@@ -340,14 +362,15 @@ impl<O: EncoderObserver> EncoderKernels for F32EncoderKernels<'_, O> {
 
     fn conv_norm(
         &mut self,
-        x: &[f32],
-        xq: O::Q,
-        g: Conv2dGeom,
-        s_in: usize,
+        x: FeatureMap<'_, f32, O::Q>,
+        layer: ConvNormLayer,
         y: &mut [f32],
-        bias: bool,
-        relu: bool,
     ) -> Result<O::Q, Error> {
+        let ConvNormLayer {
+            geom: g,
+            bias,
+            relu,
+        } = layer;
         let w = self.params.take(g.c_out * g.c_in * g.kernel * g.kernel)?;
         let b = if bias {
             Some(self.params.take(g.c_out)?)
@@ -356,10 +379,10 @@ impl<O: EncoderObserver> EncoderKernels for F32EncoderKernels<'_, O> {
         };
         let gamma = self.params.take(g.c_out)?;
         let beta = self.params.take(g.c_out)?;
-        let s_out = g.out_size(s_in);
+        let s_out = g.out_size(x.side);
         let plane = s_out * s_out;
         let y = &mut y[..g.c_out * plane];
-        nn::conv2d(g, &x[..g.c_in * s_in * s_in], s_in, w, b, y);
+        nn::conv2d(g, x.values(), x.side, w, b, y);
         let groups = g.c_out / TRUNK_GROUP_CHANNELS as usize;
         if relu {
             nn::group_norm_act(y, g.c_out, plane, groups, gamma, beta, nn::relu);
@@ -367,7 +390,7 @@ impl<O: EncoderObserver> EncoderKernels for F32EncoderKernels<'_, O> {
             nn::group_norm_act(y, g.c_out, plane, groups, gamma, beta, |v| v);
         }
         Ok(self.observer.site(EncoderSite::ConvNorm {
-            input: xq,
+            input: x.q,
             geom: g,
             w,
             b,
@@ -377,16 +400,9 @@ impl<O: EncoderObserver> EncoderKernels for F32EncoderKernels<'_, O> {
         }))
     }
 
-    fn max_pool(
-        &mut self,
-        x: &[f32],
-        xq: O::Q,
-        channels: usize,
-        s_in: usize,
-        y: &mut [f32],
-    ) -> O::Q {
-        nn::max_pool_3s2(x, channels, s_in, y);
-        self.observer.site(EncoderSite::Pool { input: xq })
+    fn max_pool(&mut self, x: FeatureMap<'_, f32, O::Q>, y: &mut [f32]) -> O::Q {
+        nn::max_pool_3s2(x.data, x.channels, x.side, y);
+        self.observer.site(EncoderSite::Pool { input: x.q })
     }
 
     fn add_relu(
@@ -409,14 +425,17 @@ impl<O: EncoderObserver> EncoderKernels for F32EncoderKernels<'_, O> {
 
     fn head(
         &mut self,
-        x: &[f32],
-        xq: O::Q,
-        channels: usize,
-        side: usize,
+        x: FeatureMap<'_, f32, O::Q>,
         maps: &mut [f32],
         coords: &mut [f32],
         out: &mut [f32],
     ) -> Result<(), Error> {
+        let FeatureMap {
+            q: xq,
+            channels,
+            side,
+            ..
+        } = x;
         let k = self.keypoints;
         let g = Conv2dGeom {
             c_in: channels,
@@ -428,7 +447,7 @@ impl<O: EncoderObserver> EncoderKernels for F32EncoderKernels<'_, O> {
         let w = self.params.take(k * channels)?;
         let b = self.params.take(k)?;
         let maps = &mut maps[..k * side * side];
-        nn::conv2d(g, &x[..channels * side * side], side, w, Some(b), maps);
+        nn::conv2d(g, x.values(), side, w, Some(b), maps);
         nn::spatial_softmax(maps, k, side, coords);
         let fc_w = self.params.take(self.feature_dim * 2 * k)?;
         let fc_b = self.params.take(self.feature_dim)?;
@@ -510,7 +529,7 @@ impl<'a> Encoder<'a> {
         out: &mut [f32],
         scratch: &mut [f32],
     ) -> Result<(), Error> {
-        let Some((img, image, (top, left))) =
+        let Some((img, image, crop)) =
             frame_state(&self.cfg, self.obs_normalizer.as_ref(), low_dim, crop, out)?
         else {
             return Ok(());
@@ -519,7 +538,14 @@ impl<'a> Encoder<'a> {
         let (act, coords) = scratch.split_at_mut(img.act_scratch_len());
         let coords = &mut coords[..2 * img.keypoints as usize];
         let mut k = F32EncoderKernels::new(img, self.image_params);
-        encode_image(img, &mut k, frame, top, left, image, act, coords)?;
+        encode_image(
+            img,
+            &mut k,
+            frame,
+            crop,
+            image,
+            EncoderScratch { act, coords },
+        )?;
         crate::error::check_consumed(k.remaining())
     }
 }

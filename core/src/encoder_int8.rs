@@ -19,7 +19,7 @@
 use crate::config::for_each_trunk_conv;
 use crate::config::{EncoderConfig, ImageEncoderConfig, Trunk, TRUNK_GROUP_CHANNELS};
 use crate::cursor::{record, Blob, Q_LEN, TABLE_LEN};
-use crate::encoder::{encode_image, EncoderKernels};
+use crate::encoder::{encode_image, ConvNormLayer, EncoderKernels, EncoderScratch, FeatureMap};
 use crate::error::{check_consumed, check_len as check, Error};
 use crate::nn::Conv2dGeom;
 use crate::nn::{
@@ -159,14 +159,13 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
 
     fn conv_norm(
         &mut self,
-        x: &[i8],
-        xq: QParams,
-        g: Conv2dGeom,
-        s_in: usize,
+        x: FeatureMap<'_, i8, QParams>,
+        layer: ConvNormLayer,
         y: &mut [i8],
-        _bias: bool,
-        relu: bool,
     ) -> Result<QParams, Error> {
+        // The bias lives in the int32 accumulator's record whether the f32 layer had one or not.
+        let ConvNormLayer { geom: g, relu, .. } = layer;
+        let s_in = x.side;
         let ConvNorm {
             out,
             w,
@@ -180,7 +179,7 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
         let n = g.c_out * plane;
         let acc = &mut self.acc[..n];
         self.prof.begin();
-        let input = QTensor::new(&x[..g.c_in * s_in * s_in], s_in, xq.zero_point);
+        let input = QTensor::new(x.values(), s_in, x.q.zero_point);
         conv2d_s8(g, input, QFilter::new(w, bias), acc, self.cols);
         let macs = n * g.c_in * g.kernel * g.kernel;
         self.prof.end(Op::Conv2d, macs as u64);
@@ -207,18 +206,11 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
         Ok(out)
     }
 
-    fn max_pool(
-        &mut self,
-        x: &[i8],
-        xq: QParams,
-        channels: usize,
-        s_in: usize,
-        y: &mut [i8],
-    ) -> QParams {
+    fn max_pool(&mut self, x: FeatureMap<'_, i8, QParams>, y: &mut [i8]) -> QParams {
         self.prof.begin();
-        max_pool_3s2(x, channels, s_in, y);
+        max_pool_3s2(x.data, x.channels, x.side, y);
         self.prof.end(Op::MaxPool, 0);
-        xq
+        x.q
     }
 
     fn add_relu(
@@ -244,14 +236,12 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
 
     fn head(
         &mut self,
-        x: &[i8],
-        xq: QParams,
-        channels: usize,
-        side: usize,
+        x: FeatureMap<'_, i8, QParams>,
         maps: &mut [i8],
         coords: &mut [f32],
         out: &mut [f32],
     ) -> Result<(), Error> {
+        let (channels, side) = (x.channels, x.side);
         let k = self.keypoints;
         let KeypointHead {
             maps: mq,
@@ -273,7 +263,7 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
         let plane = side * side;
         let acc = &mut self.acc[..k * plane];
         self.prof.begin();
-        let input = QTensor::new(&x[..channels * plane], side, xq.zero_point);
+        let input = QTensor::new(x.values(), side, x.q.zero_point);
         conv2d_s8(g, input, QFilter::new(w, bias), acc, self.cols);
         self.prof.end(Op::Conv2d, (k * plane * channels) as u64);
         self.prof.begin();
@@ -363,7 +353,7 @@ impl<'a> Int8Encoder<'a> {
         s: Scratch<'_>,
         prof: &mut dyn Profiler,
     ) -> Result<(), Error> {
-        let Some((img, image, (top, left))) = crate::encoder::frame_state(
+        let Some((img, image, crop)) = crate::encoder::frame_state(
             &self.cfg,
             self.obs_normalizer.as_ref(),
             low_dim,
@@ -385,16 +375,11 @@ impl<'a> Int8Encoder<'a> {
             feature_dim: img.feature_dim as usize,
             prof,
         };
-        encode_image(
-            img,
-            &mut k,
-            frame,
-            top,
-            left,
-            image,
-            &mut act[..need.i8],
-            &mut coords[..need.f32],
-        )?;
+        let scratch = EncoderScratch {
+            act: &mut act[..need.i8],
+            coords: &mut coords[..need.f32],
+        };
+        encode_image(img, &mut k, frame, crop, image, scratch)?;
         check_consumed(k.blob.remaining())
     }
 }

@@ -21,7 +21,7 @@
 //! use crossway_core::params::for_each_tensor;
 //! use crossway_core::policy::{PolicyUnet, Scratch};
 //! use crossway_core::rng::GaussianRng;
-//! use crossway_core::sampler::SamplerConfig;
+//! use crossway_core::sampler::{SamplerConfig, Sampling};
 //! use crossway_core::schedule::SchedulerKind;
 //!
 //! let cfg = UnetConfig {
@@ -54,10 +54,14 @@
 //! let need = unet.sample_scratch_len();
 //! let (mut f, mut q, mut w) = (vec![0.0; need.f32], vec![0i8; need.i8], vec![0i32; need.i32]);
 //! let mut actions = [0.0f32; 16];
-//! let cfg = SamplerConfig { kind: SchedulerKind::Ddim, steps: 10 };
+//! let run = Sampling {
+//!     schedule: &model.schedule().unwrap(),
+//!     config: SamplerConfig { kind: SchedulerKind::Ddim, steps: 10 },
+//!     noise: &mut GaussianRng::new(7),
+//!     observer: &mut (),
+//! };
 //! let scratch = Scratch { f32: &mut f, i8: &mut q, i32: &mut w };
-//! unet.sample(&model.schedule().unwrap(), cfg, &[0.1, 0.2, 0.3, 0.4], &mut GaussianRng::new(7),
-//!             &mut (), &mut actions, scratch).unwrap();
+//! unet.sample(run, &[0.1, 0.2, 0.3, 0.4], &mut actions, scratch).unwrap();
 //! assert!(actions.iter().all(|a| a.is_finite()));
 //! ```
 #![no_std]

@@ -6,7 +6,9 @@
 
 use core::fmt;
 
-use crate::config::{for_each_trunk_conv, EncoderConfig, Stage, Trunk, TrunkConv, UnetConfig};
+use crate::config::{
+    for_each_trunk_conv, unet_steps, EncoderConfig, Stage, Trunk, TrunkConv, UnetConfig, UnetStep,
+};
 
 /// A tensor shape of rank 1 to 4.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -387,16 +389,13 @@ pub fn for_each_policy_tensor<E>(
     Ok(())
 }
 
-/// Calls `f(layer, weight_shape, bias_shape)` for each parameterised U-Net layer in forward order.
+/// Calls `f(layer, weight_shape, bias_shape)` for each parameterised U-Net layer in forward
+/// order: the step MLP's two Linear layers, then the layers of each of [`unet_steps`].
 pub fn for_each_unet_layer<E>(
     cfg: &UnetConfig,
     f: &mut impl FnMut(Layer, Shape, Shape) -> Result<(), E>,
 ) -> Result<(), E> {
     let d = cfg.step_embed_dim as usize;
-    let k = cfg.kernel_size as usize;
-    let cond = cfg.cond_dim();
-    let film = if cfg.film_scale { 2 } else { 1 };
-    let levels = cfg.levels();
     f(
         Layer::StepLinear { index: 1 },
         Shape::of([4 * d, d]),
@@ -407,85 +406,104 @@ pub fn for_each_unet_layer<E>(
         Shape::of([d, 4 * d]),
         Shape::of([d]),
     )?;
-    let block = |f: &mut dyn FnMut(Layer, Shape, Shape) -> Result<(), E>,
-                 stage: Stage,
-                 block: u8,
-                 cin: usize,
-                 cout: usize|
-     -> Result<(), E> {
-        let conv = |conv, norm| Layer::BlockConv {
+    for step in unet_steps(cfg) {
+        for_each_step_layer(cfg, step, f)?;
+    }
+    Ok(())
+}
+
+/// The parameterised layers of one U-Net step, in the order the graph reads them.
+fn for_each_step_layer<E>(
+    cfg: &UnetConfig,
+    step: UnetStep,
+    f: &mut impl FnMut(Layer, Shape, Shape) -> Result<(), E>,
+) -> Result<(), E> {
+    let k = cfg.kernel_size as usize;
+    let film = if cfg.film_scale { 2 } else { 1 };
+    match step {
+        UnetStep::ResBlock {
             stage,
             block,
-            conv,
-            norm,
-        };
-        f(conv(0, false), Shape::of([cout, cin, k]), Shape::of([cout]))?;
-        f(conv(0, true), Shape::of([cout]), Shape::of([cout]))?;
-        f(
-            Layer::BlockCond { stage, block },
-            Shape::of([film * cout, cond]),
-            Shape::of([film * cout]),
-        )?;
-        f(
-            conv(1, false),
-            Shape::of([cout, cout, k]),
-            Shape::of([cout]),
-        )?;
-        f(conv(1, true), Shape::of([cout]), Shape::of([cout]))?;
-        if cin != cout {
+            c_in,
+            c_out,
+            ..
+        } => {
+            let conv = |conv, norm| Layer::BlockConv {
+                stage,
+                block,
+                conv,
+                norm,
+            };
             f(
-                Layer::BlockResidual { stage, block },
-                Shape::of([cout, cin, 1]),
-                Shape::of([cout]),
+                conv(0, false),
+                Shape::of([c_out, c_in, k]),
+                Shape::of([c_out]),
             )?;
-        }
-        Ok(())
-    };
-    let mut cin = cfg.action_dim as usize;
-    for i in 0..levels {
-        let di = cfg.dim(i);
-        let s = Stage::Down(i as u8);
-        block(f, s, 0, cin, di)?;
-        block(f, s, 1, di, di)?;
-        if i + 1 < levels {
+            f(conv(0, true), Shape::of([c_out]), Shape::of([c_out]))?;
             f(
-                Layer::Resample { stage: s },
-                Shape::of([di, di, 3]),
-                Shape::of([di]),
+                Layer::BlockCond { stage, block },
+                Shape::of([film * c_out, cfg.cond_dim()]),
+                Shape::of([film * c_out]),
             )?;
+            f(
+                conv(1, false),
+                Shape::of([c_out, c_out, k]),
+                Shape::of([c_out]),
+            )?;
+            f(conv(1, true), Shape::of([c_out]), Shape::of([c_out]))?;
+            if c_in != c_out {
+                f(
+                    Layer::BlockResidual { stage, block },
+                    Shape::of([c_out, c_in, 1]),
+                    Shape::of([c_out]),
+                )?;
+            }
+            Ok(())
         }
-        cin = di;
-    }
-    block(f, Stage::Mid, 0, cin, cin)?;
-    block(f, Stage::Mid, 1, cin, cin)?;
-    for (j, i) in (0..levels - 1).rev().enumerate() {
-        let s = Stage::Up(j as u8);
-        let di = cfg.dim(i);
-        block(f, s, 0, 2 * cfg.dim(i + 1), di)?;
-        block(f, s, 1, di, di)?;
+        UnetStep::Downsample {
+            level, channels, ..
+        } => f(
+            Layer::Resample {
+                stage: Stage::Down(level),
+            },
+            Shape::of([channels, channels, 3]),
+            Shape::of([channels]),
+        ),
         // ConvTranspose1d weights are (in, out, k).
-        f(
-            Layer::Resample { stage: s },
-            Shape::of([di, di, 4]),
-            Shape::of([di]),
-        )?;
+        UnetStep::Upsample {
+            stage, channels, ..
+        } => f(
+            Layer::Resample {
+                stage: Stage::Up(stage),
+            },
+            Shape::of([channels, channels, 4]),
+            Shape::of([channels]),
+        ),
+        UnetStep::FinalBlock { channels, .. } => {
+            f(
+                Layer::FinalBlock { norm: false },
+                Shape::of([channels, channels, k]),
+                Shape::of([channels]),
+            )?;
+            f(
+                Layer::FinalBlock { norm: true },
+                Shape::of([channels]),
+                Shape::of([channels]),
+            )
+        }
+        UnetStep::Output {
+            channels,
+            action_dim,
+            ..
+        } => f(
+            Layer::FinalOut,
+            Shape::of([action_dim, channels, 1]),
+            Shape::of([action_dim]),
+        ),
+        UnetStep::PushSkip { .. } | UnetStep::Intersection { .. } | UnetStep::PopSkip { .. } => {
+            Ok(())
+        }
     }
-    let d0 = cfg.dim(0);
-    f(
-        Layer::FinalBlock { norm: false },
-        Shape::of([d0, d0, k]),
-        Shape::of([d0]),
-    )?;
-    f(
-        Layer::FinalBlock { norm: true },
-        Shape::of([d0]),
-        Shape::of([d0]),
-    )?;
-    f(
-        Layer::FinalOut,
-        Shape::of([cfg.action_dim as usize, d0, 1]),
-        Shape::of([cfg.action_dim as usize]),
-    )
 }
 
 /// Number of tensors in the model file of `cfg`.
@@ -512,31 +530,37 @@ impl UnetConfig {
     /// Multiply-accumulates of one U-Net evaluation (convolutions and linear layers;
     /// ConvTranspose counted at every input position, padding taps included).
     pub fn macs(&self) -> u64 {
-        let t = self.horizon as u64;
-        // Output positions per use of each weight, from where the layer sits.
-        let block_len = |s: Stage| self.stage_len(s) as u64;
-        let mut total = 0u64;
-        let _ = for_each_unet_layer(self, &mut |layer, w, _| {
-            let uses = match layer {
-                Layer::BlockConv { norm: true, .. } | Layer::FinalBlock { norm: true } => 0,
-                Layer::ActionNormalizer
-                | Layer::ObsNormalizer
-                | Layer::TrunkConv { .. }
-                | Layer::Keypoints
-                | Layer::ImageFc => 0,
-                Layer::StepLinear { .. } | Layer::BlockCond { .. } => 1,
-                Layer::BlockConv { stage, .. } | Layer::BlockResidual { stage, .. } => {
-                    block_len(stage)
+        let d = self.step_embed_dim as u64;
+        let k = self.kernel_size as u64;
+        let film = if self.film_scale { 2 } else { 1 };
+        let cond = self.cond_dim() as u64;
+        let m = |a: usize, b: usize, c: u64| (a as u64).saturating_mul(b as u64).saturating_mul(c);
+        unet_steps(self).fold(8 * d * d, |total, step| {
+            total.saturating_add(match step {
+                UnetStep::ResBlock {
+                    c_in, c_out, len, ..
+                } => {
+                    let residual = if c_in != c_out { m(c_out, c_in, 1) } else { 0 };
+                    (m(c_out, c_in, k) + m(c_out, c_out, k) + residual)
+                        .saturating_mul(len as u64)
+                        .saturating_add(m(film * c_out, 1, cond))
                 }
-                Layer::Resample {
-                    stage: Stage::Down(i),
-                } => t >> (i + 1),
-                Layer::Resample { stage } => block_len(stage),
-                Layer::FinalBlock { .. } | Layer::FinalOut => t,
-            };
-            total = total.saturating_add(w.numel().saturating_mul(uses));
-            Ok::<(), ()>(())
-        });
-        total
+                UnetStep::Downsample { channels, len, .. } => {
+                    m(channels, channels, 3).saturating_mul(len as u64 / 2)
+                }
+                UnetStep::Upsample { channels, len, .. } => {
+                    m(channels, channels, 4).saturating_mul(len as u64)
+                }
+                UnetStep::FinalBlock { channels, len } => m(channels, channels, k * len as u64),
+                UnetStep::Output {
+                    channels,
+                    action_dim,
+                    len,
+                } => m(action_dim, channels, len as u64),
+                UnetStep::PushSkip { .. }
+                | UnetStep::Intersection { .. }
+                | UnetStep::PopSkip { .. } => 0,
+            })
+        })
     }
 }

@@ -15,7 +15,7 @@ use crate::normalizer::Normalizer;
 use crate::profile::Profiler;
 use crate::quant::WeightFormat;
 use crate::rng::NoiseSource;
-use crate::sampler::{sample, sampler_scratch_len, Observer, SamplerConfig};
+use crate::sampler::{sample, sampler_scratch_len, Observer, SamplerConfig, Sampling};
 use crate::schedule::Schedule;
 use crate::unet::Unet;
 use crate::unet_int8::Int8Unet;
@@ -141,15 +141,11 @@ impl<'a> PolicyUnet<'a> {
     }
 
     /// The denoising loop on condition `cond`: `actions` (normalized units) from the noise
-    /// of `noise`, each step reported to `observer`.
-    #[allow(clippy::too_many_arguments)]
+    /// of `run.noise`, each step reported to `run.observer`.
     pub fn sample<N: NoiseSource + ?Sized, O: Observer + ?Sized>(
         &self,
-        schedule: &Schedule,
-        sampler: SamplerConfig,
+        run: Sampling<'_, N, O>,
         cond: &[f32],
-        noise: &mut N,
-        observer: &mut O,
         actions: &mut [f32],
         s: Scratch<'_>,
     ) -> Result<(), Error> {
@@ -163,22 +159,18 @@ impl<'a> PolicyUnet<'a> {
             i32: s.i32,
         };
         match self {
-            PolicyUnet::F32(u) => sample(
-                u, schedule, sampler, cond, noise, observer, actions, samp, work.f32,
-            ),
-            PolicyUnet::Int8(u) => sample(
-                &u.denoiser(),
-                schedule,
-                sampler,
-                cond,
-                noise,
-                observer,
-                actions,
-                samp,
-                &mut work,
-            ),
+            PolicyUnet::F32(u) => sample(u, run, cond, actions, samp, work.f32),
+            PolicyUnet::Int8(u) => sample(&u.denoiser(), run, cond, actions, samp, &mut work),
         }
     }
+}
+
+/// Where [`Policy::profile`] reports the operations of each network.
+pub struct Profilers<'p> {
+    /// The observation encoder's.
+    pub encoder: &'p mut dyn Profiler,
+    /// The U-Net's.
+    pub unet: &'p mut dyn Profiler,
 }
 
 /// The policy of a model file with an observation encoder, f32 or int8 part by part.
@@ -326,34 +318,33 @@ impl<'a> Policy<'a> {
                 i32: &mut *rest.i32,
             },
         )?;
-        self.unet.sample(
-            &self.schedule,
-            sampler,
-            cond,
+        let run = Sampling {
+            schedule: &self.schedule,
+            config: sampler,
             noise,
             observer,
-            actions,
-            rest.reborrow(),
-        )?;
+        };
+        self.unet.sample(run, cond, actions, rest.reborrow())?;
         self.action_normalizer.unnormalize(actions);
         Ok(())
     }
 
     /// One U-Net forward of `sample` at `timestep` on the condition of `obs`, the encoder's
-    /// operations reported to `encoder_prof` and the U-Net's to `unet_prof` (int8 parts
-    /// report, f32 ones do not); the predicted noise goes to `eps`. For measurements (the
-    /// firmware's per-op report).
-    #[allow(clippy::too_many_arguments)]
+    /// operations reported to `profilers.encoder` and the U-Net's to `profilers.unet` (int8
+    /// parts report, f32 ones do not); the predicted noise goes to `eps`. For measurements
+    /// (the firmware's per-op report).
     pub fn profile(
         &self,
         obs: &Observation<'_>,
-        sample: &[f32],
-        timestep: u32,
+        (sample, timestep): (&[f32], u32),
         eps: &mut [f32],
-        encoder_prof: &mut dyn Profiler,
-        unet_prof: &mut dyn Profiler,
+        profilers: Profilers<'_>,
         s: Scratch<'_>,
     ) -> Result<(), Error> {
+        let Profilers {
+            encoder: encoder_prof,
+            unet: unet_prof,
+        } = profilers;
         s.check(self.scratch_len())?;
         let (cond, net) = s.f32.split_at_mut(self.cond_len());
         let mut work = Scratch {

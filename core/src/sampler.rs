@@ -86,20 +86,37 @@ pub const fn sampler_scratch_len(action_len: usize) -> usize {
     3 * action_len
 }
 
+/// How one denoising loop runs: the schedule, the sampler, where its noise comes from and who
+/// watches its steps (`&mut ()` for nobody).
+#[derive(Debug)]
+pub struct Sampling<'a, N: ?Sized, O: ?Sized> {
+    /// The training schedule the sampler steps through.
+    pub schedule: &'a Schedule,
+    /// DDPM or DDIM, and how many steps.
+    pub config: SamplerConfig,
+    /// The initial noise and DDPM's step noise.
+    pub noise: &'a mut N,
+    /// Called after every step.
+    pub observer: &'a mut O,
+}
+
 /// Runs the reverse diffusion: fills `out` (normalized actions, `(horizon, action_dim)`)
-/// starting from noise drawn from `noise`.
-#[allow(clippy::too_many_arguments)]
+/// starting from noise drawn from `run.noise`. `scratch` holds [`sampler_scratch_len`] f32
+/// elements; `net_scratch` is the denoiser's.
 pub fn sample<D: Denoiser + ?Sized, N: NoiseSource + ?Sized, O: Observer + ?Sized>(
     denoiser: &D,
-    schedule: &Schedule,
-    cfg: SamplerConfig,
+    run: Sampling<'_, N, O>,
     cond: &[f32],
-    noise: &mut N,
-    observer: &mut O,
     out: &mut [f32],
     scratch: &mut [f32],
     net_scratch: &mut D::Scratch,
 ) -> Result<(), Error> {
+    let Sampling {
+        schedule,
+        config: cfg,
+        noise,
+        observer,
+    } = run;
     let n = denoiser.action_len();
     if out.len() != n {
         return Err(Error::BufferLength {

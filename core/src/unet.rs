@@ -2,7 +2,7 @@
 //! over a kernel set ([`UnetKernels`]). The f32 kernel set is here; the int8 one
 //! ([`crate::unet_int8`]) runs the same [`forward`].
 
-use crate::config::UnetConfig;
+use crate::config::{unet_steps, UnetConfig, UnetStep};
 use crate::cursor::ParamStream;
 use crate::error::{check_len, check_scratch, Error};
 use crate::nn::{self, Conv1dSpec, F32Slice};
@@ -168,12 +168,20 @@ fn split<T>(buf: &mut [T], n: usize) -> (&mut [T], &mut [T]) {
     buf.split_at_mut(n)
 }
 
+/// The working memory of one U-Net evaluation: activations in the kernel set's representation
+/// ([`UnetConfig::activation_scratch_len`] elements: three working buffers and the skips) and
+/// the f32 condition path ([`UnetConfig::cond_scratch_len`]).
+#[derive(Debug)]
+pub struct UnetScratch<'s, A> {
+    /// Activation elements.
+    pub act: &'s mut [A],
+    /// f32 elements of the condition, its Mish, the step MLP's hidden layer and FiLM.
+    pub cond: &'s mut [f32],
+}
+
 /// One U-Net evaluation: predicts the noise `eps` (`(horizon, action_dim)`) in `sample` at
-/// diffusion step `timestep`, conditioned on the observation features `global_cond`.
-///
-/// `act` needs [`UnetConfig::activation_scratch_len`] elements, `cond` needs
-/// [`UnetConfig::cond_scratch_len`]. The config must be valid.
-#[allow(clippy::too_many_arguments)]
+/// diffusion step `timestep`, conditioned on the observation features `global_cond`, by running
+/// the kernel set over the steps of [`unet_steps`]. The config must be valid.
 pub fn forward<K: UnetKernels>(
     cfg: &UnetConfig,
     k: &mut K,
@@ -181,9 +189,9 @@ pub fn forward<K: UnetKernels>(
     timestep: f32,
     global_cond: &[f32],
     eps: &mut [f32],
-    act: &mut [K::Act],
-    cond: &mut [f32],
+    scratch: UnetScratch<'_, K::Act>,
 ) -> Result<(), Error> {
+    let UnetScratch { act, cond } = scratch;
     check_len("sample", sample.len(), cfg.action_len())?;
     check_len("eps", eps.len(), cfg.action_len())?;
     check_len(
@@ -194,8 +202,6 @@ pub fn forward<K: UnetKernels>(
     check_scratch(act.len(), cfg.activation_scratch_len())?;
     check_scratch(cond.len(), cfg.cond_scratch_len())?;
     k.rewind();
-    let levels = cfg.levels();
-    let t = cfg.horizon as usize;
     let a = cfg.action_dim as usize;
     let d = cfg.step_embed_dim as usize;
     let kernel = cfg.kernel_size as usize;
@@ -222,17 +228,14 @@ pub fn forward<K: UnetKernels>(
     let (h, skips) = split(rest, m);
     let film_scale = cfg.film_scale;
 
-    // ConditionalResidualBlock1D: x (c_in) -> y (c_out).
+    // ConditionalResidualBlock1D: x (c_in) -> y (c_out), through h.
     let mut res_block = |k: &mut K,
-                         x: &[K::Act],
-                         xq: K::Q,
+                         x: Activation<'_, K::Act, K::Q>,
                          y: &mut [K::Act],
                          h: &mut [K::Act],
-                         c_in: usize,
-                         c_out: usize,
-                         len: usize|
+                         c_out: usize|
      -> Result<K::Q, Error> {
-        let x = Activation::new(x, xq, c_in, len);
+        let len = x.len;
         let hq = k.conv_block(x, h, c_out, kernel, groups)?;
         let hm = ActivationMut::new(&mut h[..c_out * len], hq, c_out, len);
         let hq = k.film(mc, film, hm, film_scale)?;
@@ -240,60 +243,59 @@ pub fn forward<K: UnetKernels>(
         k.residual(x, ActivationMut::new(y, yq, c_out, len))
     };
 
-    let mut xq = k.load_sample(sample, a, &mut x[..a * t]);
+    let mut xq = k.load_sample(sample, a, &mut x[..a * cfg.horizon as usize]);
     let mut skip_q = [K::Q::default(); MAX_SKIPS];
-    let mut ch = a;
-    let mut len = t;
     let mut skip_off = 0;
-    #[allow(clippy::needless_range_loop)] // i also selects the level's width
-    for i in 0..levels {
-        let di = cfg.dim(i);
-        xq = res_block(k, x, xq, y, h, ch, di, len)?;
-        core::mem::swap(&mut x, &mut y);
-        xq = res_block(k, x, xq, y, h, di, di, len)?;
-        core::mem::swap(&mut x, &mut y);
-        ch = di;
-        // The reference keeps s0 too but never reads it.
-        if i > 0 {
-            skips[skip_off..skip_off + ch * len].copy_from_slice(&x[..ch * len]);
-            skip_q[i] = xq;
-            skip_off += ch * len;
+    for step in unet_steps(cfg) {
+        match step {
+            UnetStep::ResBlock {
+                c_in, c_out, len, ..
+            } => {
+                xq = res_block(k, Activation::new(x, xq, c_in, len), y, h, c_out)?;
+                core::mem::swap(&mut x, &mut y);
+            }
+            UnetStep::PushSkip {
+                level,
+                channels,
+                len,
+            } => {
+                let n = channels * len;
+                skips[skip_off..skip_off + n].copy_from_slice(&x[..n]);
+                skip_q[level] = xq;
+                skip_off += n;
+            }
+            UnetStep::Downsample { channels, len, .. } => {
+                xq = k.downsample(x, xq, channels, len, y)?;
+                core::mem::swap(&mut x, &mut y);
+            }
+            UnetStep::Intersection { .. } => {}
+            UnetStep::PopSkip {
+                level,
+                channels,
+                len,
+            } => {
+                let n = channels * len;
+                skip_off -= n;
+                let skip = &skips[skip_off..skip_off + n];
+                xq = k.concat(&mut x[..2 * n], n, xq, skip, skip_q[level])?;
+            }
+            UnetStep::Upsample { channels, len, .. } => {
+                xq = k.upsample(x, xq, channels, len, y)?;
+                core::mem::swap(&mut x, &mut y);
+            }
+            UnetStep::FinalBlock { channels, len } => {
+                let input = Activation::new(x, xq, channels, len);
+                xq = k.conv_block(input, y, channels, kernel, groups)?;
+                core::mem::swap(&mut x, &mut y);
+            }
+            UnetStep::Output {
+                channels,
+                action_dim,
+                len,
+            } => k.output(x, xq, channels, len, action_dim, eps)?,
         }
-        if i + 1 < levels {
-            xq = k.downsample(x, xq, ch, len, y)?;
-            core::mem::swap(&mut x, &mut y);
-            len /= 2;
-        }
     }
-    for _ in 0..2 {
-        xq = res_block(k, x, xq, y, h, ch, ch, len)?;
-        core::mem::swap(&mut x, &mut y);
-    }
-    for i in (0..levels - 1).rev() {
-        // Pop the skip of level i + 1 and concatenate it after x.
-        let n = ch * len;
-        skip_off -= n;
-        xq = k.concat(
-            &mut x[..2 * n],
-            n,
-            xq,
-            &skips[skip_off..skip_off + n],
-            skip_q[i + 1],
-        )?;
-        let di = cfg.dim(i);
-        xq = res_block(k, x, xq, y, h, 2 * ch, di, len)?;
-        core::mem::swap(&mut x, &mut y);
-        xq = res_block(k, x, xq, y, h, di, di, len)?;
-        core::mem::swap(&mut x, &mut y);
-        ch = di;
-        // Both up levels upsample (a reference quirk kept for checkpoint compatibility).
-        xq = k.upsample(x, xq, ch, len, y)?;
-        core::mem::swap(&mut x, &mut y);
-        len *= 2;
-    }
-    xq = k.conv_block(Activation::new(x, xq, ch, len), y, ch, kernel, groups)?;
-    core::mem::swap(&mut x, &mut y);
-    k.output(x, xq, ch, len, a, eps)
+    Ok(())
 }
 
 /// What the f32 kernel set computed at one quantization site, with the layer's parameters and
@@ -754,6 +756,7 @@ impl<'a> Unet<'a> {
         check_scratch(scratch.len(), self.scratch_len())?;
         let (act, cond) = scratch.split_at_mut(self.cfg.activation_scratch_len());
         let mut k = F32Kernels::new(self.params);
+        let scratch = UnetScratch { act, cond };
         forward(
             &self.cfg,
             &mut k,
@@ -761,8 +764,7 @@ impl<'a> Unet<'a> {
             timestep as f32,
             global_cond,
             eps,
-            act,
-            cond,
+            scratch,
         )?;
         crate::error::check_consumed(k.remaining())
     }

@@ -29,8 +29,7 @@
 //!
 //! [`int8_blob_len`] walks the same layers and adds the records' sizes.
 
-use crate::config::Stage;
-use crate::config::UnetConfig;
+use crate::config::{unet_steps, Stage, UnetConfig, UnetStep};
 use crate::cursor::{record, Blob, Q_LEN, TABLE_LEN};
 use crate::error::Error;
 use crate::nn::{
@@ -43,7 +42,7 @@ use crate::params::{for_each_unet_layer, Layer};
 use crate::profile::{Op, Profiler};
 use crate::quant::{CodeMap, QParams};
 use crate::scratch::{Scratch, ScratchLen};
-use crate::unet::{forward, resample_spec, Activation, ActivationMut, UnetKernels};
+use crate::unet::{forward, resample_spec, Activation, ActivationMut, UnetKernels, UnetScratch};
 
 record! {
     /// A step-embedding Linear, kept f32.
@@ -163,38 +162,48 @@ pub fn int8_blob_len(cfg: &UnetConfig) -> usize {
 /// Words of im2col column scratch the int8 kernels need: the most any layer asks for
 /// (`nn::*_scratch_len` of its shape).
 pub fn int8_columns_len(cfg: &UnetConfig) -> usize {
-    let (t, len) = (cfg.horizon as usize, |s: Stage| cfg.stage_len(s));
-    let mut m = linear_s8_scratch_len(cfg.cond_dim());
-    let _ = for_each_unet_layer(cfg, &mut |layer, w, _| {
-        let d = w.dims();
-        let conv = |c_in: u32, kernel: u32| Conv1dSpec {
-            c_in: c_in as usize,
-            c_out: d[0] as usize,
-            kernel: kernel as usize,
+    let kernel = cfg.kernel_size as usize;
+    let conv = |c_in, c_out, kernel, len| {
+        let spec = Conv1dSpec {
+            c_in,
+            c_out,
+            kernel,
             stride: 1,
-            padding: kernel as usize / 2,
+            padding: kernel / 2,
         };
-        m = m.max(match layer {
-            Layer::BlockConv {
-                stage, norm: false, ..
+        conv1d_s8_scratch_len(spec, len)
+    };
+    unet_steps(cfg).fold(linear_s8_scratch_len(cfg.cond_dim()), |m, step| {
+        m.max(match step {
+            UnetStep::ResBlock {
+                c_in, c_out, len, ..
+            } => {
+                let residual = if c_in != c_out {
+                    conv(c_in, c_out, 1, len)
+                } else {
+                    0
+                };
+                conv(c_in, c_out, kernel, len)
+                    .max(conv(c_out, c_out, kernel, len))
+                    .max(residual)
             }
-            | Layer::BlockResidual { stage, .. } => {
-                conv1d_s8_scratch_len(conv(d[1], d[2]), len(stage))
+            UnetStep::Downsample { channels, len, .. } => {
+                conv1d_s8_scratch_len(resample_spec(channels, false), len)
             }
-            Layer::FinalBlock { norm: false } | Layer::FinalOut => {
-                conv1d_s8_scratch_len(conv(d[1], d[2]), t)
+            UnetStep::Upsample { channels, .. } => {
+                conv_transpose1d_s8_scratch_len(resample_spec(channels, true))
             }
-            Layer::Resample {
-                stage: Stage::Up(_),
-            } => conv_transpose1d_s8_scratch_len(resample_spec(d[0] as usize, true)),
-            Layer::Resample { stage } => {
-                conv1d_s8_scratch_len(resample_spec(d[0] as usize, false), len(stage))
-            }
-            _ => 0,
-        });
-        Ok::<(), ()>(())
-    });
-    m
+            UnetStep::FinalBlock { channels, len } => conv(channels, channels, kernel, len),
+            UnetStep::Output {
+                channels,
+                action_dim,
+                len,
+            } => conv(channels, action_dim, 1, len),
+            UnetStep::PushSkip { .. }
+            | UnetStep::Intersection { .. }
+            | UnetStep::PopSkip { .. } => 0,
+        })
+    })
 }
 
 /// The int8 kernels' own part of the scratch (the graph holds the int8 activations).
@@ -635,6 +644,10 @@ impl<'a> Int8Unet<'a> {
             },
             prof,
         );
+        let scratch = UnetScratch {
+            act,
+            cond: &mut s.f32[..self.cfg.cond_scratch_len()],
+        };
         forward(
             &self.cfg,
             &mut k,
@@ -642,8 +655,7 @@ impl<'a> Int8Unet<'a> {
             timestep as f32,
             global_cond,
             eps,
-            act,
-            &mut s.f32[..self.cfg.cond_scratch_len()],
+            scratch,
         )?;
         crate::error::check_consumed(k.remaining())
     }

@@ -9,7 +9,7 @@ use crossway_core::model_file::Model;
 use crossway_core::nn::{conv1d, conv_transpose1d, group_norm_mish, mish, Conv1dSpec, F32Slice};
 use crossway_core::params::unet_param_count;
 use crossway_core::rng::{GaussianRng, NoiseSource};
-use crossway_core::sampler::{sample, sampler_scratch_len, SamplerConfig};
+use crossway_core::sampler::{sample, sampler_scratch_len, SamplerConfig, Sampling};
 use crossway_core::schedule::{Schedule, SchedulerKind};
 
 fn bytes_of(v: &[f32]) -> Vec<u8> {
@@ -120,7 +120,8 @@ fn forward_checks_buffers_and_uses_every_parameter() {
         F32Slice::new(&file[file.len() - 4 * params..]).unwrap(),
     );
     let (act, c) = scratch.split_at_mut(cfg.activation_scratch_len());
-    crossway_core::unet::forward(&cfg, &mut k, &x, 3.0, &cond, &mut eps, act, c).unwrap();
+    let scratch = crossway_core::unet::UnetScratch { act, cond: c };
+    crossway_core::unet::forward(&cfg, &mut k, &x, 3.0, &cond, &mut eps, scratch).unwrap();
     assert_eq!(k.remaining(), 0);
 }
 
@@ -153,11 +154,13 @@ fn step_counts_that_cannot_work_are_errors() {
     };
     let r = sample(
         &unet,
-        &s,
-        cfg,
+        Sampling {
+            schedule: &s,
+            config: cfg,
+            noise: &mut GaussianRng::new(0),
+            observer: &mut (),
+        },
         &[0.0; 4],
-        &mut GaussianRng::new(0),
-        &mut (),
         &mut out,
         &mut scratch,
         &mut net[..],
@@ -186,11 +189,13 @@ fn sampling_is_deterministic_per_seed() {
         let cfg = SamplerConfig { kind, steps: 10 };
         sample(
             &unet,
-            &s,
-            cfg,
+            Sampling {
+                schedule: &s,
+                config: cfg,
+                noise: &mut GaussianRng::new(seed),
+                observer: &mut (),
+            },
             &[0.5; 4],
-            &mut GaussianRng::new(seed),
-            &mut (),
             &mut out,
             &mut scratch,
             &mut net[..],

@@ -2,7 +2,9 @@
 
 use anyhow::{ensure, Result};
 use crossway_core::config::ImageEncoderConfig;
-use crossway_core::encoder::{encode_image, EncoderObserver, EncoderSite, F32EncoderKernels};
+use crossway_core::encoder::{
+    encode_image, EncoderObserver, EncoderScratch, EncoderSite, F32EncoderKernels,
+};
 use crossway_core::encoder_int8::{ConvNormOut, KeypointHeadOut};
 use crossway_core::nn::{conv2d_weights_tap_major, F32Slice};
 
@@ -46,7 +48,11 @@ pub fn calibrate_encoder(
         crossway_core::encoder::centre_crop_offset(img.frame_size as usize, img.crop_size as usize);
     for (i, f) in frames.iter().enumerate() {
         let mut k = F32EncoderKernels::with_observer(img, params, &mut cal);
-        encode_image(img, &mut k, f, c, c, &mut out, &mut act, &mut coords)
+        let scratch = EncoderScratch {
+            act: &mut act,
+            coords: &mut coords,
+        };
+        encode_image(img, &mut k, f, (c, c), &mut out, scratch)
             .map_err(|e| anyhow::anyhow!("calibrating the encoder on frame {i}: {e}"))?;
     }
     ensure!(!cal.ranges.is_empty(), "encoder calibration saw no frame");
@@ -162,7 +168,11 @@ pub fn encoder_blob(
     let mut out = vec![0.0; img.feature_dim as usize];
     let c =
         crossway_core::encoder::centre_crop_offset(img.frame_size as usize, img.crop_size as usize);
-    encode_image(img, &mut k, frame, c, c, &mut out, &mut act, &mut coords)
+    let scratch = EncoderScratch {
+        act: &mut act,
+        coords: &mut coords,
+    };
+    encode_image(img, &mut k, frame, (c, c), &mut out, scratch)
         .map_err(|e| anyhow::anyhow!("quantizing the encoder: {e}"))?;
     k.into_observer().blob.finish(
         "encoder blob",

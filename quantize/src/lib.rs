@@ -14,9 +14,9 @@ use crossway_core::config::UnetConfig;
 use crossway_core::nn::{conv1d_weights_tap_major, mish, transposed_weights_by_phase, F32Slice};
 use crossway_core::quant::{lookup_table, quantize_multiplier, QParams};
 use crossway_core::rng::GaussianRng;
-use crossway_core::sampler::{sample, sampler_scratch_len, Denoiser, SamplerConfig};
+use crossway_core::sampler::{sample, sampler_scratch_len, Denoiser, SamplerConfig, Sampling};
 use crossway_core::schedule::{Schedule, SchedulerKind};
-use crossway_core::unet::{forward, F32Kernels, Site, SiteObserver};
+use crossway_core::unet::{forward, F32Kernels, Site, SiteObserver, UnetScratch};
 use crossway_core::unet_int8::{
     int8_blob_len, ConvBlockOut, DequantizedOut, FilmOut, ResampleOut, StepLinearOut,
 };
@@ -102,6 +102,7 @@ pub fn calibrate(
             scratch: &mut [f32],
         ) -> Result<(), Error> {
             let (act, c) = scratch.split_at_mut(self.cfg.activation_scratch_len());
+            let scratch = UnetScratch { act, cond: c };
             forward(
                 self.cfg,
                 &mut *self.k.borrow_mut(),
@@ -109,8 +110,7 @@ pub fn calibrate(
                 t as f32,
                 cond,
                 eps,
-                act,
-                c,
+                scratch,
             )
         }
     }
@@ -128,11 +128,13 @@ pub fn calibrate(
             let mut noise = GaussianRng::new(seed.wrapping_add(i as u64));
             sample(
                 &d,
-                schedule,
-                sampler,
+                Sampling {
+                    schedule,
+                    config: sampler,
+                    noise: &mut noise,
+                    observer: &mut (),
+                },
                 c,
-                &mut noise,
-                &mut (),
                 &mut out,
                 &mut samp,
                 &mut net,
@@ -453,7 +455,8 @@ pub fn int8_blob(cfg: &UnetConfig, params: F32Slice<'_>, cal: &Calibration) -> R
     let mut scratch = vec![0.0; cfg.scratch_len()];
     let (act, c) = scratch.split_at_mut(cfg.activation_scratch_len());
     let cond = vec![0.0; cfg.global_cond_dim as usize];
-    forward(cfg, &mut k, &vec![0.0; n], 0.0, &cond, &mut eps, act, c)
+    let scratch = UnetScratch { act, cond: c };
+    forward(cfg, &mut k, &vec![0.0; n], 0.0, &cond, &mut eps, scratch)
         .map_err(|e| anyhow::anyhow!("quantizing the U-Net: {e:?}"))?;
     k.into_observer()
         .blob

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use crossway_core::config::ScheduleConfig;
 use crossway_core::model_file::Model;
 use crossway_core::rng::NoiseSource;
-use crossway_core::sampler::{sample, sampler_scratch_len, SamplerConfig, Step};
+use crossway_core::sampler::{sample, sampler_scratch_len, SamplerConfig, Sampling, Step};
 use crossway_core::schedule::{Schedule, SchedulerKind};
 use serde::Deserialize;
 
@@ -180,11 +180,13 @@ fn check_trajectory(file: &str) {
     };
     sample(
         &unet,
-        &schedule,
-        cfg,
+        Sampling {
+            schedule: &schedule,
+            config: cfg,
+            noise: &mut noise,
+            observer: &mut record,
+        },
         &f.cond,
-        &mut noise,
-        &mut record,
         &mut out,
         &mut scratch,
         &mut net[..],

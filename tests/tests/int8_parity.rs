@@ -7,7 +7,7 @@ use crossway_core::model_file::Model;
 use crossway_core::observation::LowDimLayout;
 use crossway_core::policy::{Observation, Policy};
 use crossway_core::rng::GaussianRng;
-use crossway_core::sampler::{sample, sampler_scratch_len, SamplerConfig};
+use crossway_core::sampler::{sample, sampler_scratch_len, SamplerConfig, Sampling};
 use crossway_core::schedule::SchedulerKind;
 use crossway_core::scratch::Scratch;
 use crossway_core::unet_int8::Int8Unet;
@@ -158,11 +158,13 @@ fn int8_unet_tracks_f32_over_ddim_trajectories() {
             let mut s2 = vec![0.0; sampler_scratch_len(n)];
             sample(
                 &unet,
-                &schedule,
-                sampler,
+                Sampling {
+                    schedule: &schedule,
+                    config: sampler,
+                    noise: &mut GaussianRng::new(i as u64),
+                    observer: &mut (),
+                },
                 c,
-                &mut GaussianRng::new(i as u64),
-                &mut (),
                 &mut a_f,
                 &mut s1,
                 &mut net[..],
@@ -175,11 +177,13 @@ fn int8_unet_tracks_f32_over_ddim_trajectories() {
             };
             sample(
                 &q.denoiser(),
-                &schedule,
-                sampler,
+                Sampling {
+                    schedule: &schedule,
+                    config: sampler,
+                    noise: &mut GaussianRng::new(i as u64),
+                    observer: &mut (),
+                },
                 c,
-                &mut GaussianRng::new(i as u64),
-                &mut (),
                 &mut a_q,
                 &mut s2,
                 &mut b,

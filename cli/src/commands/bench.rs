@@ -8,7 +8,7 @@ use clap::ValueEnum;
 use crossway_core::config::{PolicyConfig, ScheduleConfig, UnetConfig};
 use crossway_core::model_file::Model;
 use crossway_core::rng::{GaussianRng, NoiseSource};
-use crossway_core::sampler::{sample, sampler_scratch_len, SamplerConfig};
+use crossway_core::sampler::{sample, sampler_scratch_len, SamplerConfig, Sampling};
 use crossway_core::schedule::SchedulerKind;
 
 use crossway_host_common::files::{parse_model, read_model};
@@ -98,11 +98,13 @@ fn bench_model(label: &str, model: &Model<'_>, seconds: f64, steps: u32) -> Resu
         let mut noise = GaussianRng::new(2);
         Ok(sample(
             &unet,
-            &schedule,
-            cfg,
+            Sampling {
+                schedule: &schedule,
+                config: cfg,
+                noise: &mut noise,
+                observer: &mut (),
+            },
             &cond,
-            &mut noise,
-            &mut (),
             &mut actions,
             &mut scratch,
             &mut net[..],

@@ -7,7 +7,7 @@ use anyhow::{bail, Context, Result};
 use crossway_core::model_file::Model;
 use crossway_core::policy::{Observation, Policy, PolicyUnet};
 use crossway_core::rng::GaussianRng;
-use crossway_core::sampler::{Observer, SamplerConfig, Step};
+use crossway_core::sampler::{self, Observer, SamplerConfig, Step};
 use crossway_core::schedule::SchedulerKind;
 use serde::{Deserialize, Serialize};
 
@@ -288,15 +288,13 @@ fn sample(model_path: &Path, input: Input<'_>, s: Sampling<'_>) -> Result<()> {
     };
     let mut rng = GaussianRng::new(s.seed);
     let mut recorder = Recorder(s.trace.is_some().then_some(&mut trace));
-    unet.sample(
-        &schedule,
-        cfg,
-        &cond.cond,
-        &mut rng,
-        &mut recorder,
-        &mut actions,
-        scratch.get(),
-    )?;
+    let run = sampler::Sampling {
+        schedule: &schedule,
+        config: cfg,
+        noise: &mut rng,
+        observer: &mut recorder,
+    };
+    unet.sample(run, &cond.cond, &mut actions, scratch.get())?;
     let mut unnorm = actions.clone();
     model.action_normalizer().unnormalize(&mut unnorm);
     report(&model, s, &actions, &unnorm, &trace)

@@ -24,7 +24,7 @@ use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::{debug, hio};
 use crossway_core::model_file::Model;
 use crossway_core::model_file::WeightFormat;
-use crossway_core::policy::{Observation, Policy, Scratch};
+use crossway_core::policy::{Observation, Policy, Profilers, Scratch};
 use crossway_core::profile::{Op, Profiler};
 use crossway_core::rng::{GaussianRng, NoiseSource};
 use crossway_core::sampler::{SamplerConfig, Step};
@@ -508,13 +508,15 @@ fn profile(policy: &Policy<'_>, inputs: &Inputs<'_>, out: &mut Out, buf: &mut Bu
         fail(out, "profile", &e);
     }
     let t2 = now();
+    let profilers = Profilers {
+        encoder: &mut OpCounter::new(),
+        unet: &mut unet,
+    };
     let r = policy.profile(
         &obs,
-        &sample,
-        50,
+        (&sample, 50),
         buf.actions,
-        &mut OpCounter::new(),
-        &mut unet,
+        profilers,
         buf.scratch.reborrow(),
     );
     let t3 = now();

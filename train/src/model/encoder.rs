@@ -1,11 +1,13 @@
-//! The observation encoder (docs/model.md §2) in burn, batched over frames, reading its parameters
-//! in the order of [`crossway_core::params::for_each_encoder_tensor`].
+//! The observation encoder (docs/model.md §2) in burn, batched over frames: the steps of
+//! [`crossway_core::config::trunk_steps`], reading the parameters in the order of
+//! [`crossway_core::params::for_each_encoder_tensor`].
 
 use burn::tensor::activation::{relu, softmax};
 use burn::tensor::module::max_pool2d;
 use burn::tensor::ops::MaxPoolOptions;
 use burn::tensor::Tensor;
-use crossway_core::config::{ImageEncoderConfig, Trunk, RESNET18_STAGES, TRUNK_GROUP_CHANNELS};
+use crossway_core::config::{trunk_steps, ImageEncoderConfig, TrunkStep, TRUNK_GROUP_CHANNELS};
+use crossway_core::nn::Conv2dGeom;
 use crossway_core::params::Layer;
 
 use super::ops::{conv2d_at, linear, linspace};
@@ -16,12 +18,11 @@ use crossway_burn_ops::{group_norm, Activation};
 fn conv_norm(
     x: Tensor<4>,
     c: &mut Cursor<'_>,
-    stride: usize,
-    padding: usize,
+    geom: Conv2dGeom,
     bias: bool,
     act: Activation,
 ) -> Tensor<4> {
-    let y = conv2d_at(x, c, stride, padding, bias);
+    let y = conv2d_at(x, c, geom.stride, geom.padding, bias);
     let ch = y.dims()[1];
     let (gamma, beta) = c.norm(ch);
     group_norm(y, ch / TRUNK_GROUP_CHANNELS as usize, gamma, beta, act)
@@ -32,47 +33,32 @@ fn conv_norm(
 pub fn encode_images(img: &ImageEncoderConfig, params: &CoreParams, x: Tensor<4>) -> Tensor<2> {
     let mut c = params.cursor_at(|l| matches!(l, Layer::TrunkConv { .. }));
     let mut x = x;
-    match &img.trunk {
-        Trunk::Plain {
-            strides,
-            kernel_size,
-            ..
-        } => {
-            for &s in strides {
-                x = conv_norm(
-                    x,
-                    &mut c,
-                    s as usize,
-                    *kernel_size as usize / 2,
-                    true,
-                    Activation::Relu,
-                );
+    for step in trunk_steps(img) {
+        x = match step {
+            TrunkStep::ConvNorm { geom, bias, .. } => {
+                conv_norm(x, &mut c, geom, bias, Activation::Relu)
             }
-        }
-        Trunk::ResNet18 => {
-            x = conv_norm(x, &mut c, 2, 3, false, Activation::Relu);
-            x = max_pool2d(
+            TrunkStep::MaxPool { .. } => max_pool2d(
                 x,
                 MaxPoolOptions::new([3, 3])
                     .with_stride([2, 2])
                     .with_padding([1, 1]),
-            );
-            let mut ch = 64;
-            for &(w, stride) in RESNET18_STAGES.iter() {
-                for block in 0..2 {
-                    let s = if block == 0 { stride as usize } else { 1 };
-                    let h = conv_norm(x.clone(), &mut c, s, 1, false, Activation::Relu);
-                    let h = conv_norm(h, &mut c, 1, 1, false, Activation::Identity);
-                    let shortcut = if s != 1 || ch != w as usize {
-                        conv_norm(x, &mut c, s, 0, false, Activation::Identity)
-                    } else {
-                        x
-                    };
-                    x = relu(h + shortcut);
-                    ch = w as usize;
-                }
+            ),
+            TrunkStep::BasicBlock {
+                conv1,
+                conv2,
+                shortcut,
+                ..
+            } => {
+                let h = conv_norm(x.clone(), &mut c, conv1, false, Activation::Relu);
+                let h = conv_norm(h, &mut c, conv2, false, Activation::Identity);
+                let shortcut = match shortcut {
+                    Some(g) => conv_norm(x, &mut c, g, false, Activation::Identity),
+                    None => x,
+                };
+                relu(h + shortcut)
             }
-        }
+        };
     }
     // Spatial softmax: keypoint maps, softmax over positions, expected (x, y).
     let maps = conv2d_at(x, &mut c, 1, 0, true);

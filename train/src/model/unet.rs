@@ -1,10 +1,11 @@
-//! The conditional 1-D U-Net (docs/model.md §1) in burn, batched, reading its parameters through a
-//! [`Cursor`] in the order of [`crossway_core::params::for_each_unet_layer`]. It also returns
+//! The conditional 1-D U-Net (docs/model.md §1) in burn, batched: the steps of
+//! [`crossway_core::config::unet_steps`], reading the parameters through a [`Cursor`] in the
+//! order of [`crossway_core::params::for_each_unet_layer`]. It also returns
 //! the intersection (the mid-block output) for the Crossway state decoder.
 
 use burn::tensor::activation::mish;
 use burn::tensor::{Int, Tensor};
-use crossway_core::config::UnetConfig;
+use crossway_core::config::{unet_steps, UnetConfig, UnetStep};
 use crossway_core::params::Layer;
 
 use super::ops::{conv1d_block, linear};
@@ -39,7 +40,6 @@ pub fn forward(
 ) -> UnetOutput {
     let mut c = params.cursor_at(|l| matches!(l, Layer::StepLinear { .. }));
     let groups = cfg.n_groups as usize;
-    let levels = cfg.levels();
     let d = cfg.step_embed_dim as usize;
 
     let emb = step_embedding(timesteps, d);
@@ -68,44 +68,49 @@ pub fn forward(
     };
 
     let mut x = sample.swap_dims(1, 2);
-    let mut ch = cfg.action_dim as usize;
     let mut skips = Vec::new();
-    for i in 0..levels {
-        let di = cfg.dim(i);
-        x = res_block(x, &mut c, ch, di);
-        x = res_block(x, &mut c, di, di);
-        ch = di;
-        skips.push(x.clone());
-        if i + 1 < levels {
-            let w = c.weight([Some(di), Some(di), None]);
-            let b = c.bias(di);
-            x = conv1d(x, w, Some(b), 2, 1);
-        }
+    // Replaced at the Intersection step, which every configuration has.
+    let mut intersection = x.clone();
+    for step in unet_steps(cfg) {
+        x = match step {
+            UnetStep::ResBlock { c_in, c_out, .. } => res_block(x, &mut c, c_in, c_out),
+            UnetStep::PushSkip { .. } => {
+                skips.push(x.clone());
+                x
+            }
+            UnetStep::Downsample { channels, .. } => {
+                let w = c.weight([Some(channels), Some(channels), None]);
+                let b = c.bias(channels);
+                conv1d(x, w, Some(b), 2, 1)
+            }
+            UnetStep::Intersection { .. } => {
+                intersection = x.clone();
+                x
+            }
+            UnetStep::PopSkip { .. } => match skips.pop() {
+                Some(skip) => Tensor::cat(vec![x, skip], 1),
+                None => unreachable!("unet_steps pops only the skips it pushed"),
+            },
+            UnetStep::Upsample { channels, .. } => {
+                let w = c.weight([Some(channels), Some(channels), None]);
+                let b = c.bias(channels);
+                conv_transpose1d(x, w, Some(b), 2, 1)
+            }
+            UnetStep::FinalBlock { .. } => conv1d_block(x, &mut c, groups),
+            UnetStep::Output {
+                channels,
+                action_dim,
+                ..
+            } => {
+                let w = c.weight([Some(action_dim), Some(channels), Some(1)]);
+                let b = c.bias(action_dim);
+                conv1d(x, w, Some(b), 1, 0)
+            }
+        };
     }
-    for _ in 0..2 {
-        x = res_block(x, &mut c, ch, ch);
-    }
-    let intersection = x.clone();
-    for i in (0..levels - 1).rev() {
-        // Skip of level i + 1 (s0 is never used: a reference quirk).
-        let skip = skips[i + 1].clone();
-        x = Tensor::cat(vec![x, skip], 1);
-        let di = cfg.dim(i);
-        x = res_block(x, &mut c, 2 * ch, di);
-        x = res_block(x, &mut c, di, di);
-        ch = di;
-        let w = c.weight([Some(di), Some(di), None]);
-        let b = c.bias(di);
-        x = conv_transpose1d(x, w, Some(b), 2, 1);
-    }
-    x = conv1d_block(x, &mut c, groups);
-    let action_dim = cfg.action_dim as usize;
-    let w = c.weight([Some(action_dim), Some(ch), Some(1)]);
-    let b = c.bias(action_dim);
-    let out = conv1d(x, w, Some(b), 1, 0);
     debug_assert!(c.peek().is_none(), "U-Net parameters left unread");
     UnetOutput {
-        eps: out.swap_dims(1, 2),
+        eps: x.swap_dims(1, 2),
         intersection,
     }
 }
