@@ -74,6 +74,16 @@ impl Default for DataConfig {
     }
 }
 
+impl DataConfig {
+    /// Loads the replay buffer this table names: its action key, its low-dim keys in order
+    /// and, when `images`, its image key (if it has one).
+    pub fn load_buffer(&self, images: bool) -> Result<ReplayBuffer> {
+        let keys: Vec<String> = self.low_dim.iter().map(|k| k.key.clone()).collect();
+        let image_key = self.image_key.as_deref().filter(|_| images);
+        ReplayBuffer::load(&self.path, &self.action_key, &keys, image_key)
+    }
+}
+
 /// A window: `horizon` consecutive steps of one episode starting at `start` (negative or past
 /// the end where padded by repeating the edge frame).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -161,9 +171,7 @@ impl Dataset {
         n_obs: usize,
         n_action_steps: usize,
     ) -> Result<Self> {
-        let keys: Vec<String> = cfg.low_dim.iter().map(|k| k.key.clone()).collect();
-        let buffer =
-            ReplayBuffer::load(&cfg.path, &cfg.action_key, &keys, cfg.image_key.as_deref())?;
+        let buffer = cfg.load_buffer(true)?;
         let rows = buffer.action.rows();
         let mut width = 0;
         for (k, (_, col)) in cfg.low_dim.iter().zip(&buffer.low_dim) {

@@ -2,6 +2,8 @@
 //! when it has one), calibrated on conditions, windows or a dataset.
 
 use anyhow::{ensure, Result};
+use crossway_core::model_file::Model;
+use crossway_core::policy::Policy;
 
 use crate::{calibrate, calibrate_encoder, calibration_sampler, dataset_windows, encoder_blob};
 use crate::{int8_blob, window_conds, Window};
@@ -19,16 +21,20 @@ pub fn quantize_model(f32_model: &[u8], conds: &[Vec<f32>]) -> Result<Vec<u8>> {
 /// every frame of `windows`, the U-Net on their conditions over every denoising step.
 pub fn quantize_policy(f32_model: &[u8], windows: &[Window]) -> Result<Vec<u8>> {
     let model = parse_f32(f32_model)?;
-    let policy = crossway_core::policy::Policy::new(&model)
-        .map_err(|e| anyhow::anyhow!("the f32 model has no policy: {e}"))?;
-    let conds = window_conds(&policy, windows)?;
-    let unet_blob = unet_blob_for(&model, &conds)?;
+    let policy = policy_of(&model)?;
+    quantize_parsed(&model, &policy, windows)
+}
+
+/// [`quantize_policy`] on a model already parsed, with its policy.
+fn quantize_parsed(model: &Model<'_>, policy: &Policy<'_>, windows: &[Window]) -> Result<Vec<u8>> {
+    let conds = window_conds(policy, windows)?;
+    let unet_blob = unet_blob_for(model, &conds)?;
     let enc = model
         .encoder()
         .map_err(|e| anyhow::anyhow!("the f32 model's encoder: {e}"))?
         .ok_or_else(|| anyhow::anyhow!("the f32 model has no encoder"))?;
     let Some(img) = enc.config().image.clone() else {
-        return write_quantized(&model, &unet_blob, None);
+        return write_quantized(model, &unet_blob, None);
     };
     let frames: Vec<&[u8]> = windows
         .iter()
@@ -36,7 +42,7 @@ pub fn quantize_policy(f32_model: &[u8], windows: &[Window]) -> Result<Vec<u8>> 
         .collect();
     let cal = calibrate_encoder(&img, enc.image_params(), &frames)?;
     let enc_blob = encoder_blob(&img, enc.image_params(), &cal, frames[0])?;
-    write_quantized(&model, &unet_blob, Some(&enc_blob))
+    write_quantized(model, &unet_blob, Some(&enc_blob))
 }
 
 /// The int8 model file of an f32 one, calibrated on `calib` windows of the replay buffer that
@@ -48,18 +54,18 @@ pub fn quantize_on_dataset(
     calib: usize,
 ) -> Result<Vec<u8>> {
     let model = parse_f32(f32_model)?;
-    let policy = crossway_core::policy::Policy::new(&model)
-        .map_err(|e| anyhow::anyhow!("the f32 model has no policy: {e}"))?;
-    let keys: Vec<String> = data.low_dim.iter().map(|k| k.key.clone()).collect();
-    let image_key = data.image_key.as_deref().filter(|_| policy.frame_len() > 0);
-    let buf =
-        crossway_datasets::ReplayBuffer::load(&data.path, &data.action_key, &keys, image_key)?;
+    let policy = policy_of(&model)?;
+    let buf = data.load_buffer(policy.frame_len() > 0)?;
     let windows = dataset_windows(&policy, &buf, &data.low_dim, calib)?;
-    quantize_policy(f32_model, &windows)
+    quantize_parsed(&model, &policy, &windows)
 }
 
-fn parse_f32(bytes: &[u8]) -> Result<crossway_core::model_file::Model<'_>> {
-    use crossway_core::model_file::{Model, WeightFormat};
+fn policy_of<'m>(model: &Model<'m>) -> Result<Policy<'m>> {
+    Policy::new(model).map_err(|e| anyhow::anyhow!("the f32 model has no policy: {e}"))
+}
+
+fn parse_f32(bytes: &[u8]) -> Result<Model<'_>> {
+    use crossway_core::model_file::WeightFormat;
     let model = Model::parse(bytes).map_err(|e| anyhow::anyhow!("the f32 model: {e}"))?;
     let h = model.header();
     ensure!(
@@ -69,10 +75,7 @@ fn parse_f32(bytes: &[u8]) -> Result<crossway_core::model_file::Model<'_>> {
     Ok(model)
 }
 
-fn unet_blob_for(
-    model: &crossway_core::model_file::Model<'_>,
-    conds: &[Vec<f32>],
-) -> Result<Vec<u8>> {
+fn unet_blob_for(model: &Model<'_>, conds: &[Vec<f32>]) -> Result<Vec<u8>> {
     let h = model.header();
     let unet = model.unet().map_err(|e| anyhow::anyhow!("{e}"))?;
     let schedule = model.schedule().map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -84,7 +87,7 @@ fn unet_blob_for(
 /// Writes the int8 file: the f32 tensors it keeps (action normalizer, then the f32 encoder, or
 /// only the low-dim normalizer beside an int8 encoder blob), then the blobs.
 fn write_quantized(
-    model: &crossway_core::model_file::Model<'_>,
+    model: &Model<'_>,
     unet_blob: &[u8],
     encoder_blob: Option<&[u8]>,
 ) -> Result<Vec<u8>> {

@@ -371,13 +371,7 @@ pub fn action_error_stage(
     let (f, q) = (parse_model(f32_path, &fb)?, parse_model(int8_path, &qb)?);
     let policy = crossway_core::policy::Policy::new(&f)
         .map_err(|e| anyhow::anyhow!("{}: {e}", f32_path.display()))?;
-    let keys: Vec<String> = dataset.low_dim.iter().map(|k| k.key.clone()).collect();
-    let buf = crossway_datasets::ReplayBuffer::load(
-        &dataset.path,
-        &dataset.action_key,
-        &keys,
-        dataset.image_key.as_deref(),
-    )?;
+    let buf = dataset.load_buffer(true)?;
     let windows = crossway_quantize::dataset_windows(&policy, &buf, &dataset.low_dim, n)?;
     let e = crossway_quantize::action_error(&f, &q, &windows, ddim(EVAL_STEPS), 0)?;
     eprintln!(
