@@ -81,12 +81,30 @@ pub struct Config {
     pub train: TrainConfig,
 }
 
-/// Largest horizon and layer width a configuration may ask for: far beyond any Push-T model,
-/// small enough that sizes computed from them cannot overflow.
-const MAX_HORIZON: u32 = 1024;
-const MAX_WIDTH: u32 = 4096;
-/// Most optimizer steps (and epochs) a run may ask for.
-const MAX_STEPS: usize = 100_000_000;
+/// The limits of a training configuration, in one place. Those of the image encoder are the
+/// model file's own (`crossway_core::config`), so that whatever trains also exports and runs;
+/// the others are far beyond any Push-T model and small enough that the sizes computed from
+/// them cannot overflow.
+mod limits {
+    pub use crossway_core::config::{MAX_IMAGE_DIM, MAX_TRUNK_KERNEL, MAX_TRUNK_STRIDE};
+    /// Largest horizon (and decoder future frames).
+    pub const MAX_HORIZON: u32 = 1024;
+    /// Largest layer width, group count, step embedding and decoder width.
+    pub const MAX_WIDTH: u32 = 4096;
+    /// Largest U-Net kernel.
+    pub const MAX_KERNEL: u32 = 31;
+    /// Most optimizer steps (and epochs) a run may ask for.
+    pub const MAX_STEPS: usize = 100_000_000;
+    /// Largest batch.
+    pub const MAX_BATCH: usize = 65_536;
+    /// Most validation batches an epoch evaluates.
+    pub const MAX_VAL_BATCHES: usize = 100_000;
+    /// Most decoder stages.
+    pub const MAX_DECODER_STAGES: usize = 8;
+    /// Largest decoder kernel.
+    pub const MAX_DECODER_KERNEL: usize = 15;
+}
+use limits::*;
 
 /// Collects every invalid value of a configuration, each with its key.
 #[derive(Default)]
@@ -355,7 +373,7 @@ impl Config {
         for &c in &m.down_dims {
             v.range("model.down_dims", c, 1, MAX_WIDTH);
         }
-        v.range("model.kernel_size", m.kernel_size, 1, 31);
+        v.range("model.kernel_size", m.kernel_size, 1, MAX_KERNEL);
         // Convolutions pad k / 2 on each side to keep the length, as the reference does.
         v.require(
             "model.kernel_size",
@@ -366,9 +384,9 @@ impl Config {
         v.range("model.step_embed_dim", m.step_embed_dim, 4, MAX_WIDTH);
         v.one_of("model.trunk", &m.trunk, &["plain", "resnet18", "none"]);
         if m.trunk != "none" {
-            v.range("model.crop_size", m.crop_size, 1, 4096);
-            v.range("model.keypoints", m.keypoints, 1, MAX_WIDTH);
-            v.range("model.feature_dim", m.feature_dim, 1, MAX_WIDTH);
+            v.range("model.crop_size", m.crop_size, 1, MAX_IMAGE_DIM);
+            v.range("model.keypoints", m.keypoints, 1, MAX_IMAGE_DIM);
+            v.range("model.feature_dim", m.feature_dim, 1, MAX_IMAGE_DIM);
         }
         if m.trunk == "plain" {
             v.require(
@@ -381,12 +399,17 @@ impl Config {
                 ),
             );
             for &w in &m.trunk_widths {
-                v.range("model.trunk_widths", w, 1, MAX_WIDTH);
+                v.range("model.trunk_widths", w, 1, MAX_IMAGE_DIM);
             }
             for &s in &m.trunk_strides {
-                v.range("model.trunk_strides", s, 1, 8);
+                v.range("model.trunk_strides", s, 1, MAX_TRUNK_STRIDE);
             }
-            v.range("model.trunk_kernel_size", m.trunk_kernel_size, 1, 15);
+            v.range(
+                "model.trunk_kernel_size",
+                m.trunk_kernel_size,
+                1,
+                MAX_TRUNK_KERNEL,
+            );
             v.require(
                 "model.trunk_kernel_size",
                 m.trunk_kernel_size % 2 == 1,
@@ -398,7 +421,7 @@ impl Config {
     /// `[train]`: the optimizer, the schedule and the loop.
     fn validate_train(&self, v: &mut Checker) {
         let t = &self.train;
-        v.range("train.batch_size", t.batch_size, 1, 65536);
+        v.range("train.batch_size", t.batch_size, 1, MAX_BATCH);
         v.positive("train.lr", t.lr);
         v.unit("train.betas", t.betas[0] as f64);
         v.unit("train.betas", t.betas[1] as f64);
@@ -422,7 +445,7 @@ impl Config {
             &["flex", "ndarray", "cuda", "wgpu"],
         );
         v.range("train.checkpoint_every", t.checkpoint_every, 1, MAX_STEPS);
-        v.range("train.val_batches", t.val_batches, 0, 100_000);
+        v.range("train.val_batches", t.val_batches, 0, MAX_VAL_BATCHES);
     }
 
     /// `[data]`: the keys and the split (the dataset itself is checked when it is read).
@@ -463,9 +486,19 @@ impl Config {
         let dec = &self.decoder;
         if dec.design != Design::Baseline {
             v.non_negative("decoder.alpha", dec.alpha as f64);
-            v.range("decoder.stages", dec.stages, 1, 8);
-            v.range("decoder.image_size", dec.image_size, 1, 4096);
-            v.range("decoder.kernel_size", dec.kernel_size, 1, 15);
+            v.range("decoder.stages", dec.stages, 1, MAX_DECODER_STAGES);
+            v.range(
+                "decoder.image_size",
+                dec.image_size,
+                1,
+                MAX_IMAGE_DIM as usize,
+            );
+            v.range(
+                "decoder.kernel_size",
+                dec.kernel_size,
+                1,
+                MAX_DECODER_KERNEL,
+            );
             v.range("decoder.pos_emb", dec.pos_emb, 4, MAX_WIDTH as usize);
             v.range("decoder.groups", dec.groups, 1, MAX_WIDTH as usize);
             for &c in &dec.channels {
