@@ -10,6 +10,8 @@
 //! they give the same bits for every input (the firmware's bit-exact test runs the Arm ones,
 //! the unit tests check the portable ones against the definition).
 
+use super::I32Slice;
+
 /// Sign-extends bytes 0 and 2 of `x` into two halfwords.
 #[inline(always)]
 pub fn sxtb16(x: u32) -> u32 {
@@ -60,8 +62,18 @@ pub fn dot_1x4_groups(row: &[u8], quad: &[i32], groups: usize, bias: i32) -> [i3
     }
     #[cfg(crossway_dsp)]
     {
-        let mut out = [0i32; 4];
-        arm::rows_x4(row, 0, 1, groups, &bias.to_le_bytes(), quad, &mut out, 4);
+        let (bias, mut out) = (bias.to_le_bytes(), [0i32; 4]);
+        let w = WeightRows {
+            w: row,
+            rows: 1,
+            row_step: 0,
+            bias: I32Slice { bytes: &bias },
+        };
+        let out_rows = OutputRows {
+            acc: &mut out,
+            stride: 4,
+        };
+        arm::rows_x4(w, groups, quad, out_rows);
         out
     }
     #[cfg(not(crossway_dsp))]
@@ -96,43 +108,59 @@ pub fn dot_2x1_groups(r0: &[u8], r1: &[u8], col: &[i32], groups: usize, acc: [i3
     }
 }
 
-/// `acc[o * out_stride + j] = bias[o] + row_o . column_j` for `rows` rows of `w` (row `o` at
+/// The weight side of a blocked product, in the manner of CMSIS-NN's parameter structs
+/// (`cmsis_nn_dims`, `cmsis_nn_conv_params`): `rows` int8 weight rows in `w`, row `o` starting
+/// at byte `o * row_step`, each with its int32 bias `bias.get(o)`. How many bytes of a row are
+/// read is the kernel's to say ([`rows_x4`]: `4 groups`; `mat_mult`'s `rows_times_columns`:
+/// `row_step`, a dense weight matrix).
+#[derive(Clone, Copy, Debug)]
+pub struct WeightRows<'a> {
+    /// The weight bytes, one int8 value each (weights in flash).
+    pub w: &'a [u8],
+    /// Number of rows (output channels).
+    pub rows: usize,
+    /// Bytes from the start of one row to the next's (`k`, the row length, in a dense matrix).
+    pub row_step: usize,
+    /// One bias a row (at least `rows` of them).
+    pub bias: I32Slice<'a>,
+}
+
+/// Where a blocked product writes: the results of row `o` go to `acc[o * stride..]` (an
+/// output channel of a feature map `stride` values long), at offsets the kernel says.
+#[derive(Debug)]
+pub struct OutputRows<'a> {
+    /// The int32 accumulators.
+    pub acc: &'a mut [i32],
+    /// Words from one row's results to the next's.
+    pub stride: usize,
+}
+
+/// `acc[o * stride + j] = bias[o] + row_o . column_j` for the `rows` rows of `w` (row `o` at
 /// byte `o * row_step`, each read for `4 groups` bytes) against all four columns of `quad`
-/// (`8 groups` words), the four results of a row stored side by side at `acc[o * out_stride..]`.
-/// On Arm the row loop runs inside the asm too, so a row costs about 25 instructions around
-/// its products instead of the 80 a Rust loop around [`dot_1x4_groups`] spends saving and
-/// restoring the registers the asm takes.
-#[allow(clippy::too_many_arguments)]
+/// (`8 groups` words), the four results of a row stored side by side at `acc[o * stride..]`
+/// (`out`). On Arm the row loop runs inside the asm too, so a row costs about 25 instructions
+/// around its products instead of the 80 a Rust loop around [`dot_1x4_groups`] spends saving
+/// and restoring the registers the asm takes.
 #[inline(always)]
-pub fn rows_x4(
-    w: &[u8],
-    row_step: usize,
-    rows: usize,
-    groups: usize,
-    bias: &[u8],
-    quad: &[i32],
-    acc: &mut [i32],
-    out_stride: usize,
-) {
+pub fn rows_x4(w: WeightRows<'_>, groups: usize, quad: &[i32], out: OutputRows<'_>) {
+    let (rows, row_step, out_stride) = (w.rows, w.row_step, out.stride);
     if rows == 0 {
         return;
     }
     let quad = &quad[..8 * groups];
     // Every access of the loops below, checked once.
-    let _ = &w[(rows - 1) * row_step..(rows - 1) * row_step + 4 * groups];
-    let _ = &bias[..4 * rows];
-    let _ = &acc[(rows - 1) * out_stride..(rows - 1) * out_stride + 4];
+    let _ = &w.w[(rows - 1) * row_step..(rows - 1) * row_step + 4 * groups];
+    let _ = &w.bias.as_bytes()[..4 * rows];
+    let _ = &out.acc[(rows - 1) * out_stride..(rows - 1) * out_stride + 4];
     #[cfg(crossway_dsp)]
     if groups > 0 {
-        arm::rows_x4(w, row_step, rows, groups, bias, quad, acc, out_stride);
+        arm::rows_x4(w, groups, quad, out);
         return;
     }
     for o in 0..rows {
-        let b = &bias[4 * o..4 * o + 4];
-        let b = i32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-        let row = &w[o * row_step..o * row_step + 4 * groups];
-        let r = dot_1x4_groups(row, quad, groups, b);
-        acc[o * out_stride..o * out_stride + 4].copy_from_slice(&r);
+        let row = &w.w[o * row_step..o * row_step + 4 * groups];
+        let r = dot_1x4_groups(row, quad, groups, w.bias.get(o));
+        out.acc[o * out_stride..o * out_stride + 4].copy_from_slice(&r);
     }
 }
 
@@ -175,7 +203,17 @@ pub fn arm_matches_portable(cases: u32) -> Result<(), u32> {
         }
         let bias: [u8; 20] = core::array::from_fn(|i| w[i * 7 % w.len()]);
         let mut got = [0i32; 5 * 8];
-        arm::rows_x4(&w, step, rows, g, &bias, quad, &mut got, out_stride);
+        let weights = WeightRows {
+            w: &w,
+            rows,
+            row_step: step,
+            bias: I32Slice { bytes: &bias },
+        };
+        let out = OutputRows {
+            acc: &mut got,
+            stride: out_stride,
+        };
+        arm::rows_x4(weights, g, quad, out);
         for o in 0..rows {
             let bo = i32::from_le_bytes([
                 bias[4 * o],
@@ -257,6 +295,7 @@ mod portable {
 #[cfg(crossway_dsp)]
 #[allow(unsafe_code)]
 mod arm {
+    use super::{OutputRows, WeightRows};
     use core::arch::asm;
 
     /// One group of the 1 x 4 product: a row word widened by SXTB16 twice, four LDRD of the
@@ -343,19 +382,20 @@ mod arm {
     /// See [`super::rows_x4`], which checked every bound: `w` holds `rows` rows of `row_step`
     /// bytes, the last readable for `quad.len() / 2` bytes; `bias` `4 rows` bytes; `acc` four
     /// words at each `o * out_stride`; `quad.len()` is a positive multiple of 8.
-    #[allow(clippy::too_many_arguments)]
     // One copy of the loop (about 1.3 KB) serves every caller; a call is a few instructions.
     #[inline(never)]
-    pub fn rows_x4(
-        w: &[u8],
-        row_step: usize,
-        rows: usize,
-        groups: usize,
-        bias: &[u8],
-        quad: &[i32],
-        acc: &mut [i32],
-        out_stride: usize,
-    ) {
+    pub fn rows_x4(w: WeightRows<'_>, groups: usize, quad: &[i32], out: OutputRows<'_>) {
+        let WeightRows {
+            w,
+            rows,
+            row_step,
+            bias,
+        } = w;
+        let OutputRows {
+            acc,
+            stride: out_stride,
+        } = out;
+        let bias = bias.as_bytes();
         assert!(rows > 0 && groups > 0 && quad.len() == 8 * groups);
         assert!((rows - 1) * row_step + 4 * groups <= w.len() && 4 * rows <= bias.len());
         assert!((rows - 1) * out_stride + 4 <= acc.len());

@@ -12,7 +12,7 @@
 //! **quad** interleaves four packed columns group by group (eight words a group), so the
 //! inner loop walks one pointer.
 
-use super::dsp::{dot4, dot_1x4_groups, pack16, rows_x4};
+use super::dsp::{dot4, dot_1x4_groups, pack16, rows_x4, OutputRows, WeightRows};
 use super::I32Slice;
 
 /// One group of a packed column: four values as the two words the module docs describe,
@@ -189,16 +189,17 @@ pub(crate) fn rows_times_columns(
         // another is read on to a whole word: the extra bytes (the next row's) meet the
         // quad's zero padding, so only the last rows within a word of the end are left.
         first = rows.saturating_sub((4 * groups - k).div_ceil(k));
-        rows_x4(
+        let block = WeightRows {
             w,
-            k,
-            first,
-            groups,
-            bias.as_bytes(),
-            quad,
-            &mut acc[pos[0]..],
+            rows: first,
+            row_step: k,
+            bias,
+        };
+        let out = OutputRows {
+            acc: &mut acc[pos[0]..],
             stride,
-        );
+        };
+        rows_x4(block, groups, quad, out);
     }
     for o in first..rows {
         let r = dot_1x4(&w[o * k..(o + 1) * k], quad, bias.get(o));
