@@ -9,6 +9,7 @@
 //! channel-major in int32, gathered through a tap-offset table. Then every weight row against
 //! each quad of four output positions.
 
+use super::dsp::{OutputRows, WeightRows};
 use super::mat_mult::{pack_gather_i32, pack_group, quad_words, rows_times_columns};
 use super::{QFilter, QTensor};
 use crate::nn::Conv1dSpec;
@@ -94,6 +95,12 @@ pub fn conv1d_s8(
             *o = ((j % c_in) * lp + j / c_in) as i32;
         }
     }
+    let weights = WeightRows {
+        w,
+        rows: spec.c_out,
+        row_step: k,
+        bias,
+    };
     let mut t = 0;
     while t < len_out {
         let n = (len_out - t).min(4);
@@ -110,7 +117,11 @@ pub fn conv1d_s8(
             }
         }
         let pos = [t, t + 1, t + 2, t + 3];
-        rows_times_columns(w, spec.c_out, k, bias, quad, pos, n, len_out, acc);
+        let out = OutputRows {
+            acc: &mut *acc,
+            stride: len_out,
+        };
+        rows_times_columns(weights, quad, pos, n, out);
         t += 4;
     }
 }

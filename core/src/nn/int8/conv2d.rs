@@ -8,8 +8,9 @@
 //! (the 3-channel first conv) columns are gathered through a tap-offset table. Then every
 //! weight row against each quad of four pixels of the output row.
 
+use super::dsp::{OutputRows, WeightRows};
 use super::mat_mult::{pack_gather, pack_group, quad_words, rows_times_columns, Packer};
-use super::{I32Slice, QFilter, QTensor};
+use super::{QFilter, QTensor};
 use crate::nn::Conv2dGeom;
 
 /// Reorders conv2d weights from PyTorch's `(c_out, c_in, k, k)` (`src`) into the tap-major
@@ -59,8 +60,14 @@ pub fn conv2d_s8(
     let w = &w.as_bytes()[..g.c_out * k];
     let x = &x[..g.c_in * s_in * s_in];
     let input = QTensor { data: x, ..input };
+    let weights = WeightRows {
+        w,
+        rows: g.c_out,
+        row_step: k,
+        bias,
+    };
     if g.c_in % 4 == 0 {
-        banded(g, input, w, &bias, acc, quad, rest);
+        banded(g, input, weights, acc, quad, rest);
         return;
     }
     let offsets = &mut rest[..k];
@@ -77,7 +84,11 @@ pub fn conv2d_s8(
             column(g, input, q / s_out, q % s_out, offsets, quad, lane);
         }
         let pos = [p, p + 1, p + 2, p + 3];
-        rows_times_columns(w, g.c_out, k, bias, quad, pos, n, plane, acc);
+        let out = OutputRows {
+            acc: &mut *acc,
+            stride: plane,
+        };
+        rows_times_columns(weights, quad, pos, n, out);
         p += 4;
     }
 }
@@ -86,8 +97,7 @@ pub fn conv2d_s8(
 fn banded(
     g: Conv2dGeom,
     input: QTensor<'_>,
-    w: &[u8],
-    bias: &I32Slice<'_>,
+    weights: WeightRows<'_>,
     acc: &mut [i32],
     quad: &mut [i32],
     band: &mut [i32],
@@ -99,7 +109,7 @@ fn banded(
     } = input;
     let (c_in, kw, pad) = (g.c_in, g.kernel, g.padding);
     let (s_out, step, width) = (g.out_size(s_in), c_in / 2, s_in + 2 * pad);
-    let (k, plane_in, plane) = (c_in * kw * kw, s_in * s_in, s_out * s_out);
+    let (plane_in, plane) = (s_in * s_in, s_out * s_out);
     let band = &mut band[..kw * width * step];
     let run = kw * step;
     for oy in 0..s_out {
@@ -134,7 +144,11 @@ fn banded(
             }
             let p = oy * s_out + ox;
             let pos = [p, p + 1, p + 2, p + 3];
-            rows_times_columns(w, g.c_out, k, *bias, quad, pos, n, plane, acc);
+            let out = OutputRows {
+                acc: &mut *acc,
+                stride: plane,
+            };
+            rows_times_columns(weights, quad, pos, n, out);
             ox += 4;
         }
     }

@@ -8,6 +8,7 @@
 //! `(i, tap)`, so every row the kernel reads is contiguous in flash. PyTorch's `(in, out, k)`
 //! is what the model's f32 tensor and [`super::reference`] hold.
 
+use super::dsp::{OutputRows, WeightRows};
 use super::mat_mult::{quad_words, rows_times_columns, Packer};
 use super::{QFilter, QTensor};
 use crate::nn::Conv1dSpec;
@@ -86,6 +87,12 @@ pub fn conv_transpose1d_s8(
             continue;
         }
         let quad = &mut scratch[..quad_words(k)];
+        let weights = WeightRows {
+            w: phase,
+            rows: c_out,
+            row_step: k,
+            bias,
+        };
         let mut j0 = 0;
         while j0 < n_t {
             let n = (n_t - j0).min(4);
@@ -105,7 +112,11 @@ pub fn conv_transpose1d_s8(
                 }
                 p.finish();
             }
-            rows_times_columns(phase, c_out, k, bias, quad, ts, n, len_out, acc);
+            let out = OutputRows {
+                acc: &mut *acc,
+                stride: len_out,
+            };
+            rows_times_columns(weights, quad, ts, n, out);
             j0 += 4;
         }
     }

@@ -13,7 +13,6 @@
 //! inner loop walks one pointer.
 
 use super::dsp::{dot4, dot_1x4_groups, pack16, rows_x4, OutputRows, WeightRows};
-use super::I32Slice;
 
 /// One group of a packed column: four values as the two words the module docs describe,
 /// `(v0, v2)` then `(v1, v3)`. The one definition of the packed order.
@@ -165,21 +164,24 @@ pub(crate) fn dot_1x4(r: &[u8], quad: &[i32], bias: i32) -> [i32; 4] {
     a
 }
 
-/// `acc[o * stride + pos[j]] = bias[o] + row_o . column_j` for every output row `o` of `w`
-/// (`rows` rows of `k` bytes) and the first `n` columns (`0 < n <= 4`) of `quad`.
-#[allow(clippy::too_many_arguments)]
+/// `acc[o * stride + pos[j]] = bias[o] + row_o . column_j` for every output row `o` of `w` (a
+/// dense matrix: `rows` rows of `k = row_step` bytes) and the first `n` columns (`0 < n <= 4`)
+/// of `quad`, into `out` (`acc` and `stride`).
 #[inline(always)]
 pub(crate) fn rows_times_columns(
-    w: &[u8],
-    rows: usize,
-    k: usize,
-    bias: I32Slice<'_>,
+    w: WeightRows<'_>,
     quad: &[i32],
     pos: [usize; 4],
     n: usize,
-    stride: usize,
-    acc: &mut [i32],
+    out: OutputRows<'_>,
 ) {
+    let WeightRows {
+        w,
+        rows,
+        row_step: k,
+        bias,
+    } = w;
+    let OutputRows { acc, stride } = out;
     let groups = k.div_ceil(4);
     let quad = &quad[..8 * groups];
     let w = &w[..rows * k];
