@@ -286,9 +286,14 @@ impl Space {
                 trees.set_leaf_stamp(leaf, trees.stamp);
             }
         }
-        let mut collide = |a: usize, b: usize, id: u32| -> u32 {
-            collide_shapes(a, b, id, bodies, shapes, cached, arbiters, *stamp)
+        let world = World {
+            bodies,
+            shapes,
+            stamp: *stamp,
         };
+        let mut lists = ArbiterLists { cached, arbiters };
+        let mut collide =
+            |a: usize, b: usize, id: u32| -> u32 { collide_shapes(a, b, id, &world, &mut lists) };
         let root = trees.dynamic_root.expect("dynamic leaves exist");
         trees.mark_subtree(root, &mut collide);
         trees.stamp = trees.stamp.wrapping_add(1);
@@ -334,18 +339,44 @@ impl Default for Space {
     }
 }
 
-/// `cpSpaceCollideShapes`.
-#[allow(clippy::too_many_arguments)]
+/// What [`collide_shapes`] reads of the space: its bodies and shapes as they stand, and the
+/// step's stamp (`cpSpace`'s `stamp`) that a touched arbiter takes.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct World<'s> {
+    /// The bodies (`STATIC`, `AGENT`, `BLOCK`), read for their masses and positions.
+    pub(super) bodies: &'s [Body; 3],
+    /// The shapes by index, with this step's bounding boxes.
+    pub(super) shapes: &'s [Shape],
+    /// The step's stamp.
+    pub(super) stamp: u32,
+}
+
+/// What [`collide_shapes`] writes: the arbiter cache (`cpSpace`'s `cachedArbiters`, one slot a
+/// touching pair, kept across steps) and this step's arbiters (`arbiters`, indices into
+/// `cached` in solver order).
+#[derive(Debug)]
+pub(super) struct ArbiterLists<'s> {
+    /// The arbiter cache: a new pair takes the first free slot, or a new one at the end.
+    pub(super) cached: &'s mut Vec<Option<Arbiter>>,
+    /// This step's arbiters: each colliding pair's slot is pushed once it is updated.
+    pub(super) arbiters: &'s mut Vec<usize>,
+}
+
+/// `cpSpaceCollideShapes`: collides shapes `a` and `b` of `world` (collision id `id`, returned
+/// advanced), updating or creating their arbiter in `lists`.
 pub(super) fn collide_shapes(
     a: usize,
     b: usize,
     id: u32,
-    bodies: &[Body; 3],
-    shapes: &[Shape],
-    cached: &mut Vec<Option<Arbiter>>,
-    arbiters: &mut Vec<usize>,
-    stamp: u32,
+    world: &World<'_>,
+    lists: &mut ArbiterLists<'_>,
 ) -> u32 {
+    let World {
+        bodies,
+        shapes,
+        stamp,
+    } = *world;
+    let ArbiterLists { cached, arbiters } = lists;
     let (sa, sb) = (&shapes[a], &shapes[b]);
     if !sa.bb.intersects(&sb.bb) || sa.body == sb.body {
         return id;
