@@ -241,19 +241,34 @@ fn mish_matches_its_definition() {
     assert!(mish(-100.0).abs() < 1e-30);
 }
 
-/// Direct definitions, written independently of the kernels.
-#[allow(clippy::too_many_arguments)]
-fn conv_ref(
-    x: &[f32],
+/// The geometry of [`conv_ref`]'s 1-D convolution, kept apart from the kernels' `Conv1dSpec`
+/// so that the reference shares nothing with them.
+#[derive(Clone, Copy, Debug)]
+struct RefConv {
+    /// Input channels.
     c_in: usize,
+    /// Input length.
     len: usize,
-    w: &[f32],
-    b: &[f32],
+    /// Output channels.
     c_out: usize,
+    /// Kernel taps.
     k: usize,
     stride: usize,
+    /// Zeros on each side of the input.
     pad: usize,
-) -> Vec<f32> {
+}
+
+/// Direct definitions, written independently of the kernels: `x` is `(c_in, len)`, `w`
+/// `(c_out, c_in, k)`, `b` `(c_out)`.
+fn conv_ref(g: RefConv, x: &[f32], w: &[f32], b: &[f32]) -> Vec<f32> {
+    let RefConv {
+        c_in,
+        len,
+        c_out,
+        k,
+        stride,
+        pad,
+    } = g;
     let out = (len + 2 * pad - k) / stride + 1;
     let mut y = vec![0.0; c_out * out];
     for o in 0..c_out {
@@ -309,7 +324,15 @@ fn conv_kernels_match_direct_definitions() {
             &mut y,
             false,
         );
-        let r = conv_ref(&x, c_in, len, &w, &b, c_out, k, stride, pad);
+        let g = RefConv {
+            c_in,
+            len,
+            c_out,
+            k,
+            stride,
+            pad,
+        };
+        let r = conv_ref(g, &x, &w, &b);
         for (a, e) in y.iter().zip(&r) {
             assert!((a - e).abs() < 1e-5);
         }
