@@ -381,9 +381,10 @@ mod arm {
 
     /// See [`super::rows_x4`], which checked every bound: `w` holds `rows` rows of `row_step`
     /// bytes, the last readable for `quad.len() / 2` bytes; `bias` `4 rows` bytes; `acc` four
-    /// words at each `o * out_stride`; `quad.len()` is a positive multiple of 8.
-    // One copy of the loop (about 1.3 KB) serves every caller; a call is a few instructions.
-    #[inline(never)]
+    /// words at each `o * out_stride`; `quad.len()` is a positive multiple of 8. Checks them
+    /// again and fills in the [`RowJob`] at the caller, whose parameter structs thus never
+    /// cross a call: the loop itself is [`run_rows`], which takes the job's address only.
+    #[inline(always)]
     pub fn rows_x4(w: WeightRows<'_>, groups: usize, quad: &[i32], out: OutputRows<'_>) {
         let WeightRows {
             w,
@@ -410,12 +411,31 @@ mod arm {
             quad_end: quad.as_ptr_range().end,
             rest: groups % 8,
         };
+        // SAFETY: `job` is the one `run_rows` asks for: its pointers come from `w`, `bias`,
+        // `quad` and `acc`, which the assertions above show hold every row, bias, quad word and
+        // output it names, `acc`'s `&mut` makes the outputs exclusive, and all four outlive the
+        // call.
+        unsafe { run_rows(&mut job) }
+    }
+
+    /// [`rows_x4`]'s loop over `job.rows` rows.
+    ///
+    /// # Safety
+    ///
+    /// For every `o < job.rows`: `job.bias + 4 o` holds 4 readable bytes, `job.w + o
+    /// job.row_step` `4 (quad_end - quad) / 8` readable bytes, `job.out + o job.out_step / 4`
+    /// four writable `i32` that nothing else accesses during the call; `job.quad .. quad_end`
+    /// is a readable `[i32]` of a positive multiple of 8 words, `job.rest` its group count
+    /// modulo 8.
+    // One copy of the loop (about 1.3 KB) serves every caller; a call is a few instructions.
+    #[inline(never)]
+    unsafe fn run_rows(job: &mut RowJob) {
         // SAFETY: per row the loop reads 4 bias bytes (LDR, unaligned allowed), `4 groups`
         // bytes of the row from `w + o row_step` (LDR) and the whole quad (LDRD, word-aligned
-        // `[i32]`), then writes four words at `acc + o out_stride` (STR, word-aligned), for
-        // `o < rows`; the assertions keep all of these inside `w`, `bias`, `quad` and `acc`,
-        // which `acc`'s `&mut` makes exclusive. `job` is only read and written through `jp`.
-        // Registers and flags only besides those; no stack.
+        // `[i32]`), then writes four words at `out + o out_step` bytes (STR, word-aligned),
+        // for `o < rows`; the function's contract keeps all of these inside memory it may
+        // read and write. `job` is only read and written through `jp`. Registers and flags
+        // only besides those; no stack.
         unsafe {
             asm!(
                 "3:",
@@ -480,7 +500,7 @@ mod arm {
                 "subs {w}, {w}, #1",
                 "str {w}, [{jp}, #20]",
                 "bne 3b",
-                jp = in(reg) core::ptr::addr_of_mut!(job),
+                jp = in(reg) core::ptr::addr_of_mut!(*job),
                 wp = out(reg) _,
                 cp = out(reg) _,
                 end = out(reg) _,
