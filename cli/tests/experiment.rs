@@ -15,13 +15,9 @@ fn fixture(seed: u64) -> (tempfile::TempDir, Config) {
     (dir, cfg)
 }
 
+/// Trains `cfg` on a pool of `threads`, as `RAYON_NUM_THREADS` would.
 fn train_on(threads: usize, cfg: &Config, opts: TrainOptions) {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .unwrap()
-        .install(|| train::train(cfg, &opts))
-        .unwrap();
+    support::on_threads(threads, || train::train(cfg, &opts)).unwrap();
 }
 
 fn assert_same_export(a: &std::path::Path, b: &std::path::Path, what: &str) {

@@ -55,6 +55,16 @@ pub fn parallel_image_run(data: &Path, steps: usize) -> Vec<String> {
     o
 }
 
+/// Runs `f` on a fresh rayon pool of `threads` threads, as `RAYON_NUM_THREADS` would run a
+/// whole program: the reproducibility tests train the same run on several pool sizes.
+pub fn on_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("a rayon pool")
+        .install(f)
+}
+
 /// Frame size of [`write_dataset`]'s images.
 pub const FRAME: usize = 32;
 

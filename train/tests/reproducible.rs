@@ -13,14 +13,9 @@ fn config(data: &Path, steps: usize) -> Config {
     Config::load(None, &support::parallel_image_run(data, steps)).unwrap()
 }
 
-/// Trains `cfg` into `out` on a pool of `threads`, as `RAYON_NUM_THREADS` would.
+/// Trains `cfg` on a pool of `threads`, as `RAYON_NUM_THREADS` would.
 fn train_on(threads: usize, cfg: &Config, opts: TrainOptions) {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .unwrap()
-        .install(|| train::train(cfg, &opts))
-        .unwrap();
+    support::on_threads(threads, || train::train(cfg, &opts)).unwrap();
 }
 
 fn assert_same(a: &Path, b: &Path, what: &str) {
