@@ -424,3 +424,63 @@ fn quickstart_runs_every_stage_and_resumes() {
     assert!(!ok && stderr.contains("other settings"), "{stderr}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `bench --train --whole-run` trains its two runs on the data it is given and reports the
+/// loop's time per step beside the bare step, with the loop's parts (the figures themselves
+/// are measurements, not checked here).
+#[test]
+fn bench_whole_run_reports_the_loop_beside_the_bare_step() {
+    let data = fixtures().join("replay/pusht_like.zarr");
+    let mut args = vec![
+        "bench",
+        "--train",
+        "edge",
+        "--backend",
+        "flex",
+        "--design",
+        "baseline",
+        "--batch",
+        "4",
+        "--seconds",
+        "0.01",
+        "--whole-run",
+        "--measure-steps",
+        "2",
+        "--data",
+        data.to_str().unwrap(),
+    ];
+    let sets = [
+        "model.down_dims=[16, 32]",
+        "model.step_embed_dim=16",
+        "model.trunk_widths=[16]",
+        "model.trunk_strides=[4]",
+        "train.val_batches=1",
+    ];
+    for s in &sets {
+        args.extend(["--set", s]);
+    }
+    let (ok, out, err) = crossway(&args);
+    assert!(ok, "{err}");
+    let line = out
+        .lines()
+        .find(|l| l.starts_with("whole run edge   baseline flex     batch   4:"))
+        .unwrap_or_else(|| panic!("no whole-run line in\n{out}"));
+    assert!(
+        line.contains("s/step") && line.contains("the bare step"),
+        "{line}"
+    );
+    let parts = out
+        .lines()
+        .find(|l| l.trim_start().starts_with("per step:"))
+        .unwrap_or_else(|| panic!("no per-step parts in\n{out}"));
+    for part in [
+        "batch wait",
+        "forward",
+        "backward",
+        "optimizer",
+        "ema",
+        "checkpoints",
+    ] {
+        assert!(parts.contains(part), "{part} missing from {parts}");
+    }
+}

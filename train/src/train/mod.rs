@@ -20,7 +20,7 @@ use crate::model::{Crossway, Inputs, ModelShape};
 pub use config::Config;
 use crossway_datasets::{Dataset, HostBatch, Window};
 use crossway_host_common::rng::SplitRng;
-pub use run::{train, CoreConfigs, RunDir, TrainOptions, TrainSummary};
+pub use run::{train, CoreConfigs, LoopTimes, RunDir, TrainOptions, TrainSummary};
 
 /// The device of a backend name.
 pub fn device_of(backend: &str) -> Result<Device> {

@@ -3,6 +3,7 @@
 
 use std::io::Write as _;
 use std::path::PathBuf;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use burn::module::Module;
@@ -92,6 +93,63 @@ pub struct TrainSummary {
     pub val: Vec<Metric>,
     /// Seconds of training, over every invocation, as of the last checkpoint.
     pub wall_s: f64,
+    /// Where this invocation's time went, part by part.
+    pub times: LoopTimes,
+}
+
+/// Wall time of each part of the training loop, summed over the steps of one invocation (the
+/// profile `crossway bench --train --whole-run` reports). Reading the clock is all it costs;
+/// the run's numbers do not depend on it.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct LoopTimes {
+    /// Waiting for the batch thread's next batch (windows, crops, normalization, noise).
+    pub batch_wait: Duration,
+    /// The batch and its noise made tensors on the device.
+    pub upload: Duration,
+    /// The forward pass and the losses, read back.
+    pub forward: Duration,
+    /// Backpropagation.
+    pub backward: Duration,
+    /// The global gradient-norm clip.
+    pub clip: Duration,
+    /// The AdamW step.
+    pub optimizer: Duration,
+    /// The EMA update.
+    pub ema: Duration,
+    /// Metrics lines and the progress bar.
+    pub metrics: Duration,
+    /// Validation batches and the reconstruction grid.
+    pub validation: Duration,
+    /// Checkpoints.
+    pub checkpoints: Duration,
+    /// The loss figure.
+    pub figures: Duration,
+}
+
+impl LoopTimes {
+    /// The parts, named, in loop order.
+    pub fn parts(&self) -> [(&'static str, Duration); 11] {
+        [
+            ("batch wait", self.batch_wait),
+            ("upload", self.upload),
+            ("forward", self.forward),
+            ("backward", self.backward),
+            ("clip", self.clip),
+            ("optimizer", self.optimizer),
+            ("ema", self.ema),
+            ("metrics", self.metrics),
+            ("validation", self.validation),
+            ("checkpoints", self.checkpoints),
+            ("figures", self.figures),
+        ]
+    }
+}
+
+/// Adds the time since `*mark` to `part` and moves the mark to now.
+fn lap(mark: &mut Instant, part: &mut Duration) {
+    let now = Instant::now();
+    *part += now - *mark;
+    *mark = now;
 }
 
 /// What a run resolved before its first step: the data, the model's shape and the schedule,
@@ -302,7 +360,9 @@ fn step(
     prep: Prepared,
     plan: &RunPlan,
     cfg: &Config,
+    times: &mut LoopTimes,
 ) -> Result<(Loaded, Metric)> {
+    let mut mark = Instant::now();
     let tc = &cfg.train;
     let state = &mut live.state;
     let epoch = state.step / plan.per_epoch;
@@ -315,6 +375,7 @@ fn step(
         &plan.device,
     );
     let nb = prep.noised.to_tensors(plan.action_shape(), &plan.device);
+    lap(&mut mark, &mut times.upload);
     let losses = live.model.losses(
         &db.inputs,
         nb.noisy,
@@ -341,14 +402,19 @@ fn step(
         lr: None,
         grad_norm: None,
     };
+    lap(&mut mark, &mut times.forward);
     let grads = GradientsParams::from_grads(losses.total.backward(), &live.model);
+    lap(&mut mark, &mut times.backward);
     let (grads, norm) = clip_global(&live.model, grads, tc.grad_clip);
+    lap(&mut mark, &mut times.clip);
     let lr = learning_rate(tc.lr, state.step, tc.warmup_steps, plan.total);
     live.model = live.optimizer.step(lr, live.model, grads);
+    lap(&mut mark, &mut times.optimizer);
     let decay = ema_decay(state.step, tc.ema_power, tc.ema_max);
     for (e, p) in live.ema.iter_mut().zip(&live.model.core.tensors) {
         *e = e.clone() * decay + p.val().inner() * (1.0 - decay);
     }
+    lap(&mut mark, &mut times.ema);
     state.step += 1;
     m.lr = Some(lr);
     m.grad_norm = Some(norm);
@@ -376,7 +442,8 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
     // A resumed run picks up the sums of the epoch it was stopped in.
     let mut epoch_sums = plan.epoch_sums(live.state.step)?;
     let (mut first, mut last, mut vals) = (None, Metric::default(), Vec::new());
-    let mut clock = std::time::Instant::now();
+    let mut clock = Instant::now();
+    let mut times = LoopTimes::default();
     // Batches (crops, normalization, noise) are assembled on another thread, two steps ahead,
     // drawing from the run's generator in the order the serial loop did: the same run, with
     // the step's thread left to the model.
@@ -399,11 +466,14 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
             }
         });
         while live.state.step < total {
+            let mut mark = Instant::now();
             let Ok(prep) = rx.recv() else {
                 anyhow::bail!("the batch thread stopped before step {}", live.state.step)
             };
+            lap(&mut mark, &mut times.batch_wait);
             let m;
-            (live, m) = step(live, prep, &plan, cfg)?;
+            (live, m) = step(live, prep, &plan, cfg, &mut times)?;
+            mark = Instant::now();
             let (epoch, done) = (m.epoch, live.state.step);
             writeln!(metrics, "{}", serde_json::to_string(&m)?)?;
             epoch_sums.add(&m);
@@ -424,19 +494,24 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
                 let e = std::mem::take(&mut epoch_sums).mean(done, epoch);
                 writeln!(metrics, "{}", serde_json::to_string(&e)?)?;
             }
+            lap(&mut mark, &mut times.metrics);
             // Validation after every epoch and after the last step (the figures show the end).
             if (epoch_end || done == total) && !plan.ds.val.is_empty() && tc.val_batches > 0 {
                 let v = validate(&live.model, &plan, cfg, epoch, done)?;
                 writeln!(metrics, "{}", serde_json::to_string(&v)?)?;
                 vals.push(v);
+                lap(&mut mark, &mut times.validation);
             }
             let stop = opts.stop_after == Some(done);
             if done % tc.checkpoint_every.max(1) == 0 || done == total || stop {
                 metrics.flush()?;
                 live.state.wall_s += clock.elapsed().as_secs_f64();
                 clock = std::time::Instant::now();
+                lap(&mut mark, &mut times.metrics);
                 checkpoint::save(run, &live.model, &live.optimizer, &live.ema, &live.state)?;
+                lap(&mut mark, &mut times.checkpoints);
                 figures::loss_curves(&run.metrics(), &run.0.join("loss.png"))?;
+                lap(&mut mark, &mut times.figures);
             }
             if stop {
                 break;
@@ -452,6 +527,7 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
         last,
         val: vals,
         wall_s: live.state.wall_s,
+        times,
     })
 }
 

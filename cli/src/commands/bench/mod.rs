@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::ValueEnum;
 use crossway_core::config::{PolicyConfig, ScheduleConfig, UnetConfig};
 use crossway_core::model_file::Model;
@@ -13,6 +13,9 @@ use crossway_core::schedule::SchedulerKind;
 
 use crossway_host_common::files::{parse_model, read_model};
 use crossway_host_common::model_io::{encode, random_tensors};
+
+mod whole_run;
+use whole_run::{measure_whole_run, print_whole_run, whole_run_data, WholeRun};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum Preset {
@@ -263,6 +266,17 @@ pub struct Args {
     /// (PyTorch, with CROSSWAY_BENCH_TORCH, is timed beside `decoder.image_size` alone).
     #[arg(long = "set", value_name = "KEY=VALUE", requires = "train")]
     overrides: Vec<String>,
+    /// With --train: also time whole `crossway train` runs (the loop around the step
+    /// included), as (run of 20 + N steps - run of 20 steps) / N, beside the bare step.
+    #[arg(long, requires = "train")]
+    whole_run: bool,
+    /// Steps N the whole-run measurement spans (1 to 100000).
+    #[arg(long, default_value_t = 100, value_parser = super::in_range::<1, 100000>, requires = "whole_run")]
+    measure_steps: usize,
+    /// The replay buffer the whole runs train on (default: 200 expert demonstrations,
+    /// generated first).
+    #[arg(long, requires = "whole_run")]
+    data: Option<PathBuf>,
     /// Benchmark the Push-T simulator, renderer and expert instead.
     #[arg(long)]
     pusht: bool,
@@ -290,12 +304,53 @@ pub fn run(a: Args) -> Result<()> {
         "both" => vec!["flex", "ndarray"],
         b => vec![b],
     };
+    let scratch = if a.whole_run {
+        Some(whole_run::scratch_dir()?)
+    } else {
+        None
+    };
+    let data = match &scratch {
+        Some(dir) => Some(whole_run_data(a.data.as_deref(), dir)?),
+        None => None,
+    };
     for d in a.design.split(',') {
         for b in &backends {
-            train_throughput(preset, &a.overrides, b, d.trim(), a.batch, a.seconds)?;
+            let t = TrainCase {
+                preset,
+                overrides: &a.overrides,
+                backend: b,
+                design: d.trim(),
+                batch: a.batch,
+            };
+            let (cfg, bare_s, torch_s) = train_throughput(&t, a.seconds)?;
+            if let (Some(data), Some(scratch)) = (&data, &scratch) {
+                let mut cfg = cfg;
+                cfg.data.path = data.clone();
+                cfg.train.batch_size = a.batch;
+                let w = WholeRun {
+                    cfg,
+                    measured: a.measure_steps,
+                    scratch,
+                };
+                let label = format!("{preset:<6} {:<8} {b:<8} batch {:>3}", t.design, a.batch);
+                print_whole_run(&label, &measure_whole_run(&w)?, bare_s, torch_s);
+            }
         }
     }
+    if let Some(dir) = scratch {
+        std::fs::remove_dir_all(&dir)
+            .with_context(|| format!("removing the benchmark's {}", dir.display()))?;
+    }
     Ok(())
+}
+
+/// The training configuration a training benchmark times.
+struct TrainCase<'a> {
+    preset: &'a str,
+    overrides: &'a [String],
+    backend: &'a str,
+    design: &'a str,
+    batch: usize,
 }
 
 fn inference(preset: Preset, model: Option<&Path>, seconds: f64, steps: u32) -> Result<()> {
@@ -346,14 +401,18 @@ fn inference(preset: Preset, model: Option<&Path>, seconds: f64, steps: u32) -> 
 /// Seconds per optimizer step (forward, backward, AdamW) of a training preset, with
 /// `overrides` (`key=value`, as `train --set`), on `backend`, on synthetic batches of the
 /// preset's shapes (96x96 frames, 2-D actions, agent_pos).
+/// Returns the configuration, our seconds per step and PyTorch's (when measured).
 fn train_throughput(
-    preset: &str,
-    overrides: &[String],
-    backend: &str,
-    design: &str,
-    batch: usize,
+    case: &TrainCase<'_>,
     seconds: f64,
-) -> Result<()> {
+) -> Result<(crossway_train::train::Config, f64, Option<f64>)> {
+    let TrainCase {
+        preset,
+        overrides,
+        backend,
+        design,
+        batch,
+    } = *case;
     use burn::optim::GradientsParams;
     use burn::tensor::{Distribution, Tensor};
 
@@ -426,10 +485,18 @@ fn train_throughput(
     let torch_comparable = overrides
         .iter()
         .all(|o| o.split_once('=').map(|(k, _)| k.trim()) == Some("decoder.image_size"));
-    if let (Ok(spec), "edge", true) = (std::env::var(TORCH_ENV), preset, torch_comparable) {
-        compare_train_with_torch(dt.as_secs_f64(), &spec, &design, batch, r, seconds)?;
-    }
-    Ok(())
+    let torch_s = match (std::env::var(TORCH_ENV), preset, torch_comparable) {
+        (Ok(spec), "edge", true) => Some(compare_train_with_torch(
+            dt.as_secs_f64(),
+            &spec,
+            &design,
+            batch,
+            r,
+            seconds,
+        )?),
+        _ => None,
+    };
+    Ok((cfg, dt.as_secs_f64(), torch_s))
 }
 
 /// Runs `tests/golden/bench_train_torch.py` (the same model, batch and step in PyTorch eager,
@@ -441,8 +508,7 @@ fn compare_train_with_torch(
     batch: usize,
     image_size: usize,
     seconds: f64,
-) -> Result<()> {
-    use anyhow::Context;
+) -> Result<f64> {
     let args = [
         "--json",
         "--design",
@@ -468,7 +534,7 @@ fn compare_train_with_torch(
         "ratio        {design:<8} pytorch / crossway: {:.2}x (above 1: crossway is faster)",
         torch_s / ours_s
     );
-    Ok(())
+    Ok(torch_s)
 }
 
 /// The Push-T simulator, renderer and expert on this host: one action (10 physics sub-steps)
