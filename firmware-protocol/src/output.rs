@@ -4,6 +4,9 @@
 //! CROSSWAY-FW 1 part=stm32h743 flash=B ram=B precision=f32   (first; 1 = VERSION)
 //! calib loop_instructions=N ticks=T
 //! selftest dsp cases=N             (the Arm DSP assembly matched its portable twin)
+//! clock hz=F counter=NAME          (a board: ticks below are cycles of this counter)
+//! check actions=N                  (a board: its actions on the test observation equal the
+//!                                   host core's, bit for bit; `pattern`)
 //! meas I encode=T act=T step0=T steps_rest=T steps_rest_n=N
 //! out I HEX HEX ...                (action values as f32 bit patterns, row-major)
 //! prof PART total=T                (int8: one encoder frame / one U-Net forward, profiled)
@@ -72,6 +75,17 @@ pub fn write_calib(w: &mut impl Write, loop_instructions: u64, ticks: u64) -> fm
 
 pub fn write_selftest(w: &mut impl Write, cases: u64) -> fmt::Result {
     writeln!(w, "selftest dsp cases={cases}")
+}
+
+/// A board's tick source: `counter` (`dwt`) counts the core clock at `hz`.
+pub fn write_clock(w: &mut impl Write, hz: u64, counter: &str) -> fmt::Result {
+    writeln!(w, "clock hz={hz} counter={counter}")
+}
+
+/// A board's self-check passed: its `actions` values on the test observation were the host
+/// core's bits.
+pub fn write_check(w: &mut impl Write, actions: usize) -> fmt::Result {
+    writeln!(w, "check actions={actions}")
 }
 
 pub fn write_meas(w: &mut impl Write, m: &Meas) -> fmt::Result {
@@ -157,6 +171,13 @@ pub enum Line<'a> {
     Selftest {
         cases: u64,
     },
+    Clock {
+        hz: u64,
+        counter: &'a str,
+    },
+    Check {
+        actions: u64,
+    },
     Meas(Meas),
     Out {
         index: usize,
@@ -224,6 +245,13 @@ impl<'a> Line<'a> {
             },
             "selftest" => Line::Selftest {
                 cases: num("cases", "no number at cases=")?,
+            },
+            "clock" => Line::Clock {
+                hz: num("hz", "no number at hz=")?,
+                counter: text("counter", "no counter=")?,
+            },
+            "check" => Line::Check {
+                actions: num("actions", "no number at actions=")?,
             },
             "meas" => Line::Meas(Meas {
                 index: word("no input index")?
@@ -310,6 +338,19 @@ mod tests {
         assert!(matches!(
             Line::parse(&s).unwrap(),
             Line::Selftest { cases: 1000 }
+        ));
+        let s = one(|w| write_clock(w, 480_000_000, "dwt"));
+        assert!(matches!(
+            Line::parse(&s).unwrap(),
+            Line::Clock {
+                hz: 480_000_000,
+                counter: "dwt"
+            }
+        ));
+        let s = one(|w| write_check(w, 32));
+        assert!(matches!(
+            Line::parse(&s).unwrap(),
+            Line::Check { actions: 32 }
         ));
         for encode in [Some(5), None] {
             let m = Meas {

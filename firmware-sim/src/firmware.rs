@@ -12,13 +12,15 @@ use crossway_core::schedule::SchedulerKind;
 
 use crate::elf::{elf_sizes, Sizes};
 use crate::inputs::{self, Precision, TestInput};
-use crate::parts::Part;
-use crate::{MIN_STACK, TARGET};
+use crate::parts::{Arch, Part};
+use crate::MIN_STACK;
 
 /// What to build.
 #[derive(Clone, Debug)]
 pub struct BuildOptions {
     pub model: PathBuf,
+    /// The instruction set (target triple) to build for; [`Arch::machines`] run it.
+    pub arch: Arch,
     pub part: Part,
     pub inputs: usize,
     pub steps: u32,
@@ -26,6 +28,10 @@ pub struct BuildOptions {
     /// For an int8 model: the f32 model it was quantized from, run on the host for the
     /// int8-vs-f32 accuracy figure (optional; ignored for an f32 model).
     pub f32_reference: Option<PathBuf>,
+    /// Also run a board's boot self-check after the test inputs: the build script runs the
+    /// model on the host core on the test observation (`crossway_firmware_protocol::pattern`,
+    /// noise seed 0, this sampler) and the firmware must reproduce those bits.
+    pub self_check: bool,
     /// Target directory of the firmware build (default: the workspace's `target/firmware`).
     pub target_dir: Option<PathBuf>,
 }
@@ -34,11 +40,13 @@ impl BuildOptions {
     pub fn new(model: impl Into<PathBuf>) -> Self {
         BuildOptions {
             model: model.into(),
+            arch: Arch::default(),
             part: Part::default(),
             inputs: 2,
             steps: 10,
             kind: SchedulerKind::Ddim,
             f32_reference: None,
+            self_check: false,
             target_dir: None,
         }
     }
@@ -204,10 +212,15 @@ fn explain_link_error(stderr: &str, facts: &ModelFacts, part: &Part) -> Option<S
     ))
 }
 
-/// Installs the [`TARGET`] standard library with rustup when it is missing (the firmware's
-/// only toolchain requirement beyond a rustup toolchain). Without rustup, the build's own
-/// error says what is missing.
-pub fn ensure_target() -> Result<()> {
+/// Installs `arch`'s standard library with rustup when it is missing (the firmware's only
+/// toolchain requirement beyond a rustup toolchain). Without rustup, the build's own error says
+/// what is missing.
+pub fn ensure_target(arch: Arch) -> Result<()> {
+    ensure_target_triple(arch.target())
+}
+
+/// [`ensure_target`] for a target triple.
+pub fn ensure_target_triple(target: &str) -> Result<()> {
     let Ok(list) = Command::new("rustup")
         .args(["target", "list", "--installed"])
         .output()
@@ -216,16 +229,16 @@ pub fn ensure_target() -> Result<()> {
     };
     if String::from_utf8_lossy(&list.stdout)
         .lines()
-        .any(|l| l.trim() == TARGET)
+        .any(|l| l.trim() == target)
     {
         return Ok(());
     }
-    eprintln!("installing the {TARGET} target: rustup target add {TARGET}");
+    eprintln!("installing the {target} target: rustup target add {target}");
     let st = Command::new("rustup")
-        .args(["target", "add", TARGET])
+        .args(["target", "add", target])
         .status()
         .context("running rustup target add")?;
-    ensure!(st.success(), "rustup target add {TARGET} failed ({st})");
+    ensure!(st.success(), "rustup target add {target} failed ({st})");
     Ok(())
 }
 
@@ -275,21 +288,23 @@ pub fn build(opts: &BuildOptions) -> Result<Firmware> {
     write_if_changed(&model_path, &bytes)?;
     write_if_changed(&inputs_path, &blob)?;
 
-    ensure_target()?;
+    ensure_target(opts.arch)?;
     cargo_build(
         &root,
         &target_dir,
         [&model_path, &inputs_path],
         &facts,
-        &opts.part,
+        opts,
     )?;
     let built = target_dir
-        .join(TARGET)
+        .join(opts.arch.target())
         .join("release")
-        .join("crossway-firmware");
+        .join("crossway-firmware-qemu");
     let key = fnv1a(&[
         &bytes,
         &blob,
+        opts.arch.target().as_bytes(),
+        &[u8::from(opts.self_check)],
         opts.part.name.as_bytes(),
         &opts.part.flash.to_le_bytes(),
         &opts.part.ram.to_le_bytes(),
@@ -307,41 +322,34 @@ pub fn build(opts: &BuildOptions) -> Result<Firmware> {
     })
 }
 
-/// The nested `cargo build` of the firmware crate for `part`, embedding the model and the test
-/// inputs at `embedded` and sizing its static buffers from `facts`.
+/// The nested `cargo build` of the QEMU firmware (`firmware/qemu`) for `opts`' architecture
+/// and part, embedding the model and the test inputs at `embedded` (its build script sizes the
+/// static buffers from the model).
 fn cargo_build(
     root: &Path,
     target_dir: &Path,
     embedded: [&Path; 2],
     facts: &ModelFacts,
-    part: &Part,
+    opts: &BuildOptions,
 ) -> Result<()> {
     let [model_path, inputs_path] = embedded;
+    let (target, part) = (opts.arch.target(), &opts.part);
+    let kind = match opts.kind {
+        SchedulerKind::Ddim => "ddim",
+        SchedulerKind::Ddpm => "ddpm",
+    };
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let mut cmd = Command::new(cargo);
-    cmd.current_dir(root.join("firmware-sim").join("firmware"))
-        .args(["build", "--release", "--target", TARGET, "--target-dir"])
+    cmd.current_dir(root.join("firmware").join("qemu"))
+        .args(["build", "--release", "--target", target, "--target-dir"])
         .arg(target_dir);
-    // The outer cargo's environment (target dir, flags, jobserver) must not leak in.
-    for (k, _) in std::env::vars_os() {
-        let k = k.to_string_lossy().to_string();
-        if (k.starts_with("CARGO_") && k != "CARGO_HOME")
-            || matches!(
-                k.as_str(),
-                "RUSTFLAGS" | "RUSTDOCFLAGS" | "RUSTC" | "MAKEFLAGS" | "MFLAGS" | "DEBUG"
-            )
-        {
-            cmd.env_remove(&k);
-        }
+    if opts.self_check {
+        cmd.args(["--features", "self-check"]);
     }
+    clear_outer_cargo_env(&mut cmd);
     cmd.env("CROSSWAY_FW_MODEL", model_path)
         .env("CROSSWAY_FW_INPUTS", inputs_path)
-        .env("CROSSWAY_FW_SCRATCH_LEN", facts.scratch.f32.to_string())
-        .env("CROSSWAY_FW_SCRATCH_I8_LEN", facts.scratch.i8.to_string())
-        .env("CROSSWAY_FW_SCRATCH_I32_LEN", facts.scratch.i32.to_string())
-        .env("CROSSWAY_FW_ACTION_LEN", facts.action_len.to_string())
-        .env("CROSSWAY_FW_COND_LEN", facts.cond_len.to_string())
-        .env("CROSSWAY_FW_LOW_DIM_LEN", facts.low_dim_len.to_string())
+        .env("CROSSWAY_FW_SAMPLER", format!("{kind}:{}", opts.steps))
         .env("CROSSWAY_FW_PART", part.name)
         .env("CROSSWAY_FW_FLASH", part.flash.to_string())
         .env("CROSSWAY_FW_RAM", part.ram.to_string());
@@ -355,11 +363,27 @@ fn cargo_build(
         }
         if stderr.contains("may not be installed") || stderr.contains("can't find crate for `core`")
         {
-            bail!("the {TARGET} target is missing: rustup target add {TARGET}\n{stderr}");
+            bail!("the {target} target is missing: rustup target add {target}\n{stderr}");
         }
         bail!("building the firmware failed:\n{stderr}");
     }
     Ok(())
+}
+
+/// Removes the outer cargo's environment (target dir, flags, jobserver) from a nested cargo
+/// command, so that the firmware builds as it would on its own.
+pub(crate) fn clear_outer_cargo_env(cmd: &mut Command) {
+    for (k, _) in std::env::vars_os() {
+        let k = k.to_string_lossy().to_string();
+        if (k.starts_with("CARGO_") && k != "CARGO_HOME")
+            || matches!(
+                k.as_str(),
+                "RUSTFLAGS" | "RUSTDOCFLAGS" | "RUSTC" | "MAKEFLAGS" | "MFLAGS" | "DEBUG"
+            )
+        {
+            cmd.env_remove(&k);
+        }
+    }
 }
 
 /// The ELF's sizes with the scratch buffers `facts` asks for, refused when the statics leave

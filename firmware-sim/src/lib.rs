@@ -10,6 +10,7 @@
 //! SysTick counts the 25 MHz core clock, one tick per 40 instructions): they are instructions
 //! retired, not cycles. Milliseconds are an estimate at a stated clock and CPI.
 
+pub mod boards;
 pub mod inputs;
 pub mod parts;
 
@@ -26,11 +27,12 @@ use std::time::Duration;
 use anyhow::{bail, Result};
 
 pub use inputs::{Precision, TestInput};
-pub use parts::{Machine, Part};
+pub use parts::{Arch, Machine, Part};
 
 pub use elf::{elf_sizes, Sizes};
 pub use firmware::{
-    build, check_fits, ensure_target, model_facts, BuildOptions, Firmware, ModelFacts, ScratchLen,
+    build, check_fits, ensure_target, ensure_target_triple, model_facts, BuildOptions, Firmware,
+    ModelFacts, ScratchLen,
 };
 pub use host::{host_outputs, int8_accuracy, Accuracy};
 pub use output::{parse_output, FirmwareOutput, InputTicks, OpTicks, Profile};
@@ -40,8 +42,6 @@ pub use synthetic::synthetic_model;
 
 /// The f32 parity bound between firmware and host outputs (the int8 path must be bit-identical).
 pub const PARITY_BOUND: f32 = 1e-5;
-/// The firmware's target triple.
-pub const TARGET: &str = "thumbv7em-none-eabihf";
 /// Stack the firmware must have left after its statics.
 pub const MIN_STACK: usize = 8 * 1024;
 
@@ -54,17 +54,35 @@ pub fn run(
     clock_mhz: Option<f64>,
     cpi: f64,
 ) -> Result<Report> {
+    if machine.arch() != fw.options.arch {
+        bail!(
+            "{} ({}) runs {} firmware; this one was built for {} ({})",
+            machine.name(),
+            machine.cpu(),
+            machine.arch().name(),
+            fw.options.arch.name(),
+            fw.options.arch.target()
+        );
+    }
     let raw = run_qemu(&fw.elf, machine, timeout)?;
     let output = parse_output(&raw)?;
     let ipt = output.calib_instructions as f64 / output.calib_ticks.max(1) as f64;
-    if (ipt / Machine::NOMINAL_INSTRUCTIONS_PER_TICK - 1.0).abs() > 0.01 {
+    if (ipt / machine.instructions_per_tick() - 1.0).abs() > 0.01 {
         bail!(
             "SysTick calibration on {}: {} instructions took {} ticks ({ipt:.3} per tick, \
              expected {}): is QEMU running with -icount shift=0?",
             machine.name(),
             output.calib_instructions,
             output.calib_ticks,
-            Machine::NOMINAL_INSTRUCTIONS_PER_TICK
+            machine.instructions_per_tick()
+        );
+    }
+    if fw.options.self_check && output.self_check != Some(fw.facts.action_len as u64) {
+        bail!(
+            "the firmware was built with the self-check but reported {:?} checked action values, \
+             expected {}\n{raw}",
+            output.self_check,
+            fw.facts.action_len
         );
     }
     let host = host_outputs(fw)?;
@@ -223,6 +241,10 @@ mod tests {
         assert_eq!(Part::by_name("STM32F407").unwrap().ram, 128 * 1024);
         assert!(Part::by_name("z80").is_err());
         assert_eq!(Machine::by_name("mps2-an386").unwrap().cpu(), "Cortex-M4");
-        assert_eq!(Machine::NOMINAL_INSTRUCTIONS_PER_TICK, 40.0);
+        assert_eq!(Machine::Mps2An500.instructions_per_tick(), 40.0);
+        assert_eq!(Machine::Mps2An505.arch(), Arch::Armv8mMain);
+        let v7: Vec<Machine> = Arch::Armv7em.machines().collect();
+        assert_eq!(v7, [Machine::Mps2An500, Machine::Mps2An386]);
+        assert_eq!(Part::by_name("rp2350").unwrap().core, "Cortex-M33");
     }
 }

@@ -12,7 +12,7 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use clap::Parser;
 use crossway_core::schedule::SchedulerKind;
-use crossway_firmware_sim::{build, run, BuildOptions, Machine, Part, Precision};
+use crossway_firmware_sim::{build, run, Arch, BuildOptions, Machine, Part, Precision};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -28,7 +28,8 @@ struct Args {
     /// int8-vs-f32 action error (normalized units).
     #[arg(long)]
     f32_model: Option<PathBuf>,
-    /// QEMU machine: mps2-an500 (Cortex-M7) or mps2-an386 (Cortex-M4).
+    /// QEMU machine: mps2-an500 (Cortex-M7), mps2-an386 (Cortex-M4) or mps2-an505
+    /// (Cortex-M33; built for thumbv8m.main-none-eabihf).
     #[arg(long, default_value = "mps2-an500", value_parser = |s: &str| Machine::by_name(s))]
     machine: Machine,
     /// Number of test observations (synthetic, noise seeds 0..N), 1 to 64.
@@ -41,9 +42,10 @@ struct Args {
     #[arg(long, default_value = "ddim", value_parser = parse_scheduler)]
     scheduler: SchedulerKind,
     /// Part whose flash and RAM the linker regions are sized to (stm32h743, stm32f746,
-    /// stm32f407, nrf52840, mps2).
-    #[arg(long, default_value = "stm32h743", value_parser = |s: &str| Part::by_name(s))]
-    part: Part,
+    /// stm32f407, nrf52840, rp2350, stm32u585, mps2); default stm32h743, or rp2350 on the
+    /// Cortex-M33.
+    #[arg(long, value_parser = |s: &str| Part::by_name(s))]
+    part: Option<Part>,
     /// Clock for the millisecond estimate (default: the part's maximum).
     #[arg(long, value_parser = parse_positive)]
     clock_mhz: Option<f64>,
@@ -53,6 +55,10 @@ struct Args {
     /// Wall-clock limit for the QEMU run, seconds (1 to 86400).
     #[arg(long, default_value_t = 600, value_parser = clap::value_parser!(u64).range(1..=86400))]
     timeout: u64,
+    /// Also run a board's boot self-check: the test observation's actions, computed by the
+    /// host core at build time, reproduced bit for bit by the firmware.
+    #[arg(long)]
+    self_check: bool,
     /// Write the report as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -103,12 +109,21 @@ fn real_main(args: Args) -> Result<bool> {
         anyhow::ensure!(f.is_file(), "{}: no such model file", f.display());
     }
     let mut opts = BuildOptions::new(&args.model);
-    opts.part = args.part;
+    opts.arch = machine.arch();
+    opts.part = args.part.unwrap_or(match machine.arch() {
+        Arch::Armv7em => Part::default(),
+        Arch::Armv8mMain => Part::by_name("rp2350")?,
+    });
     opts.inputs = usize::from(args.inputs);
     opts.steps = args.steps;
     opts.f32_reference = args.f32_model.clone();
     opts.kind = args.scheduler;
-    eprintln!("building the firmware for {} ...", opts.part.name);
+    opts.self_check = args.self_check;
+    eprintln!(
+        "building the firmware for {} ({}) ...",
+        opts.part.name,
+        opts.arch.target()
+    );
     let fw = build(&opts)?;
     if args.f32_model.is_some() && fw.facts.precision == Precision::F32 {
         eprintln!("note: --f32-model is for an int8 --model; ignored");

@@ -46,6 +46,9 @@ pub struct FirmwareOutput {
     /// Random cases on which the firmware checked the core's Arm DSP assembly against its
     /// portable twin at boot (it stops with a `PANIC` line on a difference).
     pub dsp_selftest: Option<u64>,
+    /// Action values of a board's self-check that matched the host core's bits (the test
+    /// observation, `crossway_firmware_protocol::pattern`; built with `self_check`).
+    pub self_check: Option<u64>,
     pub outputs: Vec<Vec<f32>>,
     pub stack_used: u64,
     pub stack_total: u64,
@@ -130,7 +133,9 @@ pub fn parse_output(raw: &str) -> Result<FirmwareOutput> {
                 o.stack_total = stack_total;
             }
             Line::Done => done = true,
-            Line::Other(_) => {}
+            Line::Check { actions } => o.self_check = Some(actions),
+            // A board's counter; the QEMU firmware times with SysTick.
+            Line::Clock { .. } | Line::Other(_) => {}
         }
     }
     if !done {

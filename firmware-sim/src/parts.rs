@@ -52,6 +52,22 @@ pub const PARTS: &[Part] = &[
         clock_mhz: 64,
     },
     Part {
+        name: "rp2350",
+        core: "Cortex-M33",
+        flash: 4096 * KIB,
+        ram: 512 * KIB,
+        ram_note: "SRAM0-7 (striped; the Pico 2's 4 MiB flash)",
+        clock_mhz: 150,
+    },
+    Part {
+        name: "stm32u585",
+        core: "Cortex-M33",
+        flash: 2048 * KIB,
+        ram: 768 * KIB,
+        ram_note: "SRAM1 + SRAM2 + SRAM3",
+        clock_mhz: 160,
+    },
+    Part {
         name: "mps2",
         core: "Cortex-M4/M7",
         flash: 4096 * KIB,
@@ -79,6 +95,40 @@ impl Default for Part {
     }
 }
 
+/// An instruction set the firmware is built for: one target triple, one build, run on every
+/// machine of that architecture.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Arch {
+    /// Armv7E-M with the single-precision FPU: Cortex-M4F and Cortex-M7.
+    #[default]
+    Armv7em,
+    /// Armv8-M mainline with the DSP extension and the FPU: Cortex-M33 (RP2350, STM32U5,
+    /// nRF54); built with `target-cpu=cortex-m33` (firmware/.cargo/config.toml).
+    Armv8mMain,
+}
+
+impl Arch {
+    pub const ALL: [Arch; 2] = [Arch::Armv7em, Arch::Armv8mMain];
+
+    /// The Rust target triple.
+    pub fn target(self) -> &'static str {
+        match self {
+            Arch::Armv7em => "thumbv7em-none-eabihf",
+            Arch::Armv8mMain => "thumbv8m.main-none-eabihf",
+        }
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            Arch::Armv7em => "Armv7E-M",
+            Arch::Armv8mMain => "Armv8-M mainline",
+        }
+    }
+    /// The QEMU machines that run this architecture's build.
+    pub fn machines(self) -> impl Iterator<Item = Machine> {
+        Machine::ALL.into_iter().filter(move |m| m.arch() == self)
+    }
+}
+
 /// A QEMU machine (`-machine NAME`; its default CPU).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Machine {
@@ -86,27 +136,44 @@ pub enum Machine {
     Mps2An500,
     /// MPS2 AN386: Cortex-M4.
     Mps2An386,
+    /// MPS2 AN505: Cortex-M33 (with the DSP extension and the FPU; boots in the secure state).
+    Mps2An505,
 }
 
 impl Machine {
-    pub const ALL: [Machine; 2] = [Machine::Mps2An500, Machine::Mps2An386];
+    pub const ALL: [Machine; 3] = [Machine::Mps2An500, Machine::Mps2An386, Machine::Mps2An505];
 
     pub fn name(self) -> &'static str {
         match self {
             Machine::Mps2An500 => "mps2-an500",
             Machine::Mps2An386 => "mps2-an386",
+            Machine::Mps2An505 => "mps2-an505",
         }
     }
     pub fn cpu(self) -> &'static str {
         match self {
             Machine::Mps2An500 => "Cortex-M7",
             Machine::Mps2An386 => "Cortex-M4",
+            Machine::Mps2An505 => "Cortex-M33",
         }
     }
-    /// SysTick's core clock on QEMU's mps2 boards.
-    pub const CLOCK_HZ: u64 = 25_000_000;
+    pub fn arch(self) -> Arch {
+        match self {
+            Machine::Mps2An500 | Machine::Mps2An386 => Arch::Armv7em,
+            Machine::Mps2An505 => Arch::Armv8mMain,
+        }
+    }
+    /// The core clock SysTick counts on this machine in QEMU (the board's FPGA clock).
+    pub fn clock_hz(self) -> u64 {
+        match self {
+            Machine::Mps2An500 | Machine::Mps2An386 => 25_000_000,
+            Machine::Mps2An505 => 20_000_000,
+        }
+    }
     /// Instructions per SysTick tick under `-icount shift=0` (1 ns per instruction).
-    pub const NOMINAL_INSTRUCTIONS_PER_TICK: f64 = 1e9 / Self::CLOCK_HZ as f64;
+    pub fn instructions_per_tick(self) -> f64 {
+        1e9 / self.clock_hz() as f64
+    }
 
     pub fn by_name(name: &str) -> Result<Machine> {
         match Machine::ALL
@@ -115,7 +182,8 @@ impl Machine {
         {
             Some(m) => Ok(*m),
             None => bail!(
-                "unknown machine {name:?}; use mps2-an500 (Cortex-M7) or mps2-an386 (Cortex-M4)"
+                "unknown machine {name:?}; use mps2-an500 (Cortex-M7), mps2-an386 (Cortex-M4) \
+                 or mps2-an505 (Cortex-M33)"
             ),
         }
     }

@@ -40,7 +40,8 @@ impl Report {
     }
 
     /// Instructions per SysTick tick, measured by the calibration loop (the conversion uses the
-    /// nominal 40; [`run`] fails when the measurement is more than 1% off).
+    /// machine's nominal figure, 40 on the 25 MHz mps2 boards; [`run`] fails when the
+    /// measurement is more than 1% off).
     pub fn instructions_per_tick(&self) -> f64 {
         self.output.calib_instructions as f64 / self.output.calib_ticks.max(1) as f64
     }
@@ -48,8 +49,7 @@ impl Report {
     /// Mean over inputs of `f` (ticks), in instructions.
     fn mean(&self, f: impl Fn(&InputTicks) -> f64) -> f64 {
         let t = &self.output.ticks;
-        t.iter().map(f).sum::<f64>() / t.len().max(1) as f64
-            * Machine::NOMINAL_INSTRUCTIONS_PER_TICK
+        t.iter().map(f).sum::<f64>() / t.len().max(1) as f64 * self.machine.instructions_per_tick()
     }
 
     /// Ticks of one U-Net step of input `t`: the mean observer interval after the first step.
@@ -112,7 +112,7 @@ impl Report {
         let Some(p) = &self.output.profile else {
             return Vec::new();
         };
-        let ipt = Machine::NOMINAL_INSTRUCTIONS_PER_TICK;
+        let ipt = self.machine.instructions_per_tick();
         let steps = u64::from(self.firmware.options.steps);
         let mut rows = Vec::new();
         for (part, total) in [("encoder", p.encoder_total), ("unet", p.unet_total)] {
@@ -237,16 +237,23 @@ impl Report {
         );
         let _ = writeln!(
             t,
-            "calib    {}-instruction loop = {} SysTick ticks: {:.4} instructions per tick (nominal {:.0}: 25 MHz SysTick, 1 ns per instruction; counts below use 40)",
+            "calib    {}-instruction loop = {} SysTick ticks: {:.4} instructions per tick (nominal {ipt}: {} MHz SysTick, 1 ns per instruction; counts below use {ipt})",
             self.output.calib_instructions,
             self.output.calib_ticks,
             self.instructions_per_tick(),
-            Machine::NOMINAL_INSTRUCTIONS_PER_TICK
+            self.machine.clock_hz() / 1_000_000,
+            ipt = self.machine.instructions_per_tick()
         );
         if let Some(n) = self.output.dsp_selftest {
             let _ = writeln!(
                 t,
                 "selftest the core's Arm DSP assembly (SXTB16, SMLAD, the conv and Linear loops) equals its portable twin on {n} random cases"
+            );
+        }
+        if let Some(n) = self.output.self_check {
+            let _ = writeln!(
+                t,
+                "check    a board's boot self-check: the test observation's {n} action values equal the host core's (computed at build time), bit for bit"
             );
         }
     }
@@ -461,6 +468,7 @@ impl Report {
                 "mean_abs_normalized": a.mean_abs,
             })),
             "dsp_selftest_cases": self.output.dsp_selftest,
+            "self_check_values": self.output.self_check,
             "ops": self.op_rows().into_iter().map(|(part, op, ins, macs, calls)| serde_json::json!({
                 "part": part, "op": op, "instructions": ins, "macs": macs, "calls": calls,
                 "instructions_per_mac": if macs > 0 { Some(ins / macs as f64) } else { None },

@@ -1,11 +1,12 @@
 //! The firmware under QEMU against the host core: a small image-encoder model is built into the
-//! Cortex-M firmware (`firmware-sim/firmware`), run on mps2-an500 (Cortex-M7) and mps2-an386
-//! (Cortex-M4) with `-icount shift=0`, and its f32 outputs compared with the host's; the same
-//! model quantized (`crossway_quantize::quantize_model`) runs the core's `Policy` over its int8
-//! U-Net and must match the host's `Policy` bit for bit.
+//! Cortex-M firmware (`firmware/qemu` over the runtime `firmware/runtime`), run on mps2-an500
+//! (Cortex-M7) and mps2-an386 (Cortex-M4) with `-icount shift=0`, and its f32 outputs compared
+//! with the host's; the same model quantized (`crossway_quantize::quantize_model`) runs the
+//! core's `Policy` over its int8 U-Net and must match the host's `Policy` bit for bit. The
+//! Armv8-M build runs on mps2-an505 (Cortex-M33) the same way, with a board's boot self-check.
 //!
-//! Needs `qemu-system-arm` and the `thumbv7em-none-eabihf` target (`.ci/run` installs both);
-//! without them the test fails, it is not skipped.
+//! Needs `qemu-system-arm` and the `thumbv7em-none-eabihf` and `thumbv8m.main-none-eabihf`
+//! targets (`.ci/run` installs them); without them the test fails, it is not skipped.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -14,7 +15,7 @@ use std::time::Duration;
 use crossway_core::config::{EncoderConfig, PolicyConfig, UnetConfig};
 use crossway_core::model_file::Model;
 use crossway_core::policy::{Observation, Policy};
-use crossway_firmware_sim::parts::Machine;
+use crossway_firmware_sim::parts::{Arch, Machine};
 use crossway_firmware_sim::{
     build, check_fits, model_facts, run, BuildOptions, Part, Precision, Report,
 };
@@ -154,7 +155,7 @@ fn firmware_matches_host_on_both_machines() {
     assert!(model >= fw.facts.file_len && model < fw.facts.file_len + 16);
     assert!(fw.sizes.test_inputs > 0);
     assert!(fw.sizes.flash_code() > 0 && fw.sizes.static_ram() >= fw.sizes.scratch);
-    for machine in Machine::ALL {
+    for machine in fw.options.arch.machines() {
         let report = run(&fw, machine, Duration::from_secs(300), None, 1.0)
             .unwrap_or_else(|e| panic!("{}: {e:#}", machine.name()));
         let table = report.table();
@@ -185,6 +186,7 @@ fn firmware_matches_host_on_both_machines() {
         );
         // Under -icount shift=0 the 25 MHz SysTick ticks once per 40 instructions.
         let ipt = report.instructions_per_tick();
+        assert_eq!(machine.instructions_per_tick(), 40.0);
         assert!(
             (ipt - 40.0).abs() < 0.1,
             "{}: {ipt} instructions per tick",
@@ -222,10 +224,13 @@ fn check_int8(report: &Report, steps: u32) {
         "{name}: int8 firmware vs host Policy differ (max |diff| {})",
         report.max_abs_diff
     );
-    let ipt = report.instructions_per_tick();
+    let (ipt, nominal) = (
+        report.instructions_per_tick(),
+        report.machine.instructions_per_tick(),
+    );
     assert!(
-        (ipt - 40.0).abs() < 0.1,
-        "{name}: {ipt} instructions per tick"
+        (ipt - nominal).abs() < 0.1,
+        "{name}: {ipt} instructions per tick, {nominal} nominal"
     );
     for t in &report.output.ticks {
         let e = t.encode.expect("the int8 firmware times the encoder");
@@ -292,7 +297,7 @@ fn int8_firmware_is_bit_exact_on_both_machines() {
     let fw32 = build(&opts32).unwrap_or_else(|e| panic!("{e:#}"));
     assert_eq!(fw32.facts.precision, Precision::F32);
     assert_eq!(fw32.test_inputs, fw8.test_inputs);
-    for machine in Machine::ALL {
+    for machine in fw8.options.arch.machines() {
         let r8 = run(&fw8, machine, Duration::from_secs(300), None, 1.0)
             .unwrap_or_else(|e| panic!("{}: {e:#}", machine.name()));
         println!("{}", r8.table());
@@ -355,7 +360,7 @@ fn int8_encoder_firmware_is_bit_exact_on_both_machines() {
     opts32.inputs = 2;
     opts32.steps = 3;
     let fw32 = build(&opts32).unwrap_or_else(|e| panic!("{e:#}"));
-    for machine in Machine::ALL {
+    for machine in fw8.options.arch.machines() {
         let r8 = run(&fw8, machine, Duration::from_secs(300), None, 1.0)
             .unwrap_or_else(|e| panic!("{}: {e:#}", machine.name()));
         println!("{}", r8.table());
@@ -365,6 +370,48 @@ fn int8_encoder_firmware_is_bit_exact_on_both_machines() {
         let acc = r8.accuracy.as_ref().expect("an f32 reference was given");
         assert!(acc.max_abs.is_finite() && acc.mean_abs < 0.2, "{acc:?}");
         print_comparison(&r32, &r8);
+    }
+}
+
+/// The Armv8-M mainline build (`thumbv8m.main-none-eabihf`, `target-cpu=cortex-m33`, so the
+/// DSP extension and the core's SMLAD/SXTB16 kernels) on mps2-an505 (Cortex-M33): the f32
+/// model within the parity bound, the int8 one (encoder too) bit for bit, and a board's boot
+/// self-check (the test observation's actions, computed by the host core at build time).
+#[test]
+fn armv8m_firmware_is_bit_exact_on_the_cortex_m33() {
+    require_qemu();
+    let f32_path = small_model();
+    let int8_path = quantized_with_int8_encoder(&f32_path, "small_int8_enc_m33.crwy", 8);
+    for (path, self_check) in [(&f32_path, false), (&int8_path, true)] {
+        let mut opts = BuildOptions::new(path);
+        opts.arch = Arch::Armv8mMain;
+        opts.part = Part::by_name("rp2350").unwrap();
+        opts.inputs = 2;
+        opts.steps = 3;
+        opts.self_check = self_check;
+        opts.f32_reference = self_check.then(|| f32_path.clone());
+        opts.target_dir = Some(PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware-m33"));
+        let fw = build(&opts).unwrap_or_else(|e| panic!("{e:#}"));
+        let machines: Vec<Machine> = fw.options.arch.machines().collect();
+        assert_eq!(machines, [Machine::Mps2An505]);
+        // An Armv7E-M machine refuses this build.
+        let e = run(&fw, Machine::Mps2An500, Duration::from_secs(60), None, 1.0).unwrap_err();
+        assert!(e.to_string().contains("thumbv8m.main-none-eabihf"), "{e}");
+        let report = run(&fw, Machine::Mps2An505, Duration::from_secs(300), None, 1.0)
+            .unwrap_or_else(|e| panic!("{e:#}"));
+        println!("{}", report.table());
+        // Under -icount shift=0 the AN505's 20 MHz SysTick ticks once per 50 instructions.
+        assert!((report.instructions_per_tick() - 50.0).abs() < 0.1);
+        assert_eq!(report.output.dsp_selftest, Some(1000));
+        match fw.facts.precision {
+            Precision::F32 => assert!(report.parity_ok(), "{}", report.max_abs_diff),
+            Precision::Int8 => {
+                check_int8(&report, opts.steps);
+                let n = fw.facts.action_len as u64;
+                assert_eq!(report.output.self_check, Some(n));
+                assert!(report.table().contains("boot self-check"));
+            }
+        }
     }
 }
 
@@ -432,7 +479,7 @@ fn edge_sized_model_on_both_machines() {
     opts8.f32_reference = Some(path.clone());
     opts8.target_dir = Some(PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware-int8"));
     let fw8 = build(&opts8).unwrap_or_else(|e| panic!("{e:#}"));
-    for machine in Machine::ALL {
+    for machine in fw.options.arch.machines() {
         let report = run(&fw, machine, Duration::from_secs(600), None, 1.0)
             .unwrap_or_else(|e| panic!("{}: {e:#}", machine.name()));
         println!("{}", report.table());
@@ -470,7 +517,7 @@ fn edge_preset_int8_on_both_machines() {
         opts.f32_reference = Some(f32_path.clone());
         opts.target_dir = Some(PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware-int8"));
         let fw = build(&opts).unwrap_or_else(|e| panic!("{e:#}"));
-        for machine in Machine::ALL {
+        for machine in fw.options.arch.machines() {
             let report = run(&fw, machine, Duration::from_secs(600), None, 1.0)
                 .unwrap_or_else(|e| panic!("{}: {e:#}", machine.name()));
             println!("{}", report.table());

@@ -218,7 +218,7 @@ pub fn run(o: &QuickstartOptions) -> Result<QuickstartResults> {
         )?);
     }
     if o.firmware {
-        for m in crossway_firmware_sim::Machine::ALL {
+        for m in crossway_firmware_sim::Arch::Armv7em.machines() {
             let name = format!("firmware-{}", m.name());
             let what = format!("int8 firmware on QEMU {} ({})", m.name(), m.cpu());
             match st.run(&name, &what, || {

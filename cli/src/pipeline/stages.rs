@@ -384,7 +384,7 @@ pub fn action_error_stage(
 /// Whether the firmware can be built and run here (installing the Rust target if needed);
 /// `Err` says what is missing.
 pub fn firmware_prerequisites() -> Result<()> {
-    crossway_firmware_sim::ensure_target()?;
+    crossway_firmware_sim::ensure_target(crossway_firmware_sim::Arch::Armv7em)?;
     let qemu = std::process::Command::new("qemu-system-arm")
         .arg("--version")
         .output();
@@ -403,6 +403,7 @@ pub fn firmware_stage(
 ) -> Result<FirmwareFigures> {
     firmware_prerequisites()?;
     let mut opts = crossway_firmware_sim::BuildOptions::new(int8_path);
+    opts.arch = machine.arch();
     opts.inputs = 1;
     opts.steps = EVAL_STEPS;
     opts.f32_reference = Some(f32_path.to_path_buf());

@@ -288,21 +288,34 @@ pub enum UnetStep {
 }
 
 impl UnetStep {
+    /// The shape `(channels, len)` of `x` after this step (a marker leaves it as it was).
+    /// The one statement of how each step changes the activation's shape.
+    pub fn output(&self) -> (usize, usize) {
+        match *self {
+            UnetStep::ResBlock { c_out, len, .. } => (c_out, len),
+            UnetStep::PushSkip { channels, len, .. }
+            | UnetStep::Intersection { channels, len }
+            | UnetStep::FinalBlock { channels, len } => (channels, len),
+            UnetStep::Downsample { channels, len, .. } => (channels, len / 2),
+            UnetStep::PopSkip { channels, len, .. } => (channels.saturating_mul(2), len),
+            UnetStep::Upsample { channels, len, .. } => (channels, len.saturating_mul(2)),
+            UnetStep::Output {
+                action_dim, len, ..
+            } => (action_dim, len),
+        }
+    }
+
     /// Elements of the activation this step writes (the concatenation for [`UnetStep::PopSkip`];
     /// 0 for a marker), in u64 so that an unchecked configuration cannot wrap it.
     pub fn output_len(&self) -> u64 {
-        let n = |c: usize, l: usize| (c as u64).saturating_mul(l as u64);
-        match *self {
-            UnetStep::ResBlock { c_out, len, .. } => n(c_out, len),
-            UnetStep::PushSkip { .. } | UnetStep::Intersection { .. } => 0,
-            UnetStep::Downsample { channels, len, .. } => n(channels, len / 2),
-            UnetStep::PopSkip { channels, len, .. } => n(channels, len).saturating_mul(2),
-            UnetStep::Upsample { channels, len, .. } => n(channels, len).saturating_mul(2),
-            UnetStep::FinalBlock { channels, len } => n(channels, len),
-            UnetStep::Output {
-                action_dim, len, ..
-            } => n(action_dim, len),
+        if matches!(
+            self,
+            UnetStep::PushSkip { .. } | UnetStep::Intersection { .. }
+        ) {
+            return 0;
         }
+        let (channels, len) = self.output();
+        (channels as u64).saturating_mul(len as u64)
     }
 }
 
@@ -457,24 +470,9 @@ impl Iterator for UnetSteps<'_> {
             };
             self.at = next;
             if let Some(step) = step {
-                self.advance(&step);
+                (self.channels, self.len) = step.output();
                 return Some(step);
             }
-        }
-    }
-}
-
-impl UnetSteps<'_> {
-    /// Moves the tracked shape of `x` past `step`.
-    fn advance(&mut self, step: &UnetStep) {
-        match *step {
-            UnetStep::ResBlock { c_out, .. } => self.channels = c_out,
-            UnetStep::Downsample { len, .. } => self.len = len / 2,
-            UnetStep::PopSkip { channels, .. } => self.channels = channels.saturating_mul(2),
-            UnetStep::Upsample { len, .. } => self.len = len.saturating_mul(2),
-            UnetStep::Output { action_dim, .. } => self.channels = action_dim,
-            UnetStep::PushSkip { .. } | UnetStep::Intersection { .. } => {}
-            UnetStep::FinalBlock { .. } => {}
         }
     }
 }

@@ -304,14 +304,13 @@ pub fn run(a: Args) -> Result<()> {
         "both" => vec!["flex", "ndarray"],
         b => vec![b],
     };
-    let scratch = if a.whole_run {
-        Some(whole_run::scratch_dir()?)
+    // The whole-run mode's scratch directory and the demonstrations it trains on, together.
+    let whole = if a.whole_run {
+        let dir = whole_run::scratch_dir()?;
+        let data = whole_run_data(a.data.as_deref(), &dir)?;
+        Some((dir, data))
     } else {
         None
-    };
-    let data = match &scratch {
-        Some(dir) => Some(whole_run_data(a.data.as_deref(), dir)?),
-        None => None,
     };
     for d in a.design.split(',') {
         for b in &backends {
@@ -323,7 +322,7 @@ pub fn run(a: Args) -> Result<()> {
                 batch: a.batch,
             };
             let (cfg, bare_s, torch_s) = train_throughput(&t, a.seconds)?;
-            if let (Some(data), Some(scratch)) = (&data, &scratch) {
+            if let Some((scratch, data)) = &whole {
                 let mut cfg = cfg;
                 cfg.data.path = data.clone();
                 cfg.train.batch_size = a.batch;
@@ -337,7 +336,7 @@ pub fn run(a: Args) -> Result<()> {
             }
         }
     }
-    if let Some(dir) = scratch {
+    if let Some((dir, _)) = whole {
         std::fs::remove_dir_all(&dir)
             .with_context(|| format!("removing the benchmark's {}", dir.display()))?;
     }

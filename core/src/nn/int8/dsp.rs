@@ -4,7 +4,8 @@
 //! - `sxtb16_ror8(x)`: the same for bytes 1 and 3 (`SXTB16 Rd, Rm, ROR #8`);
 //! - `smlad(a, b, acc)`: `acc + a.lo * b.lo + a.hi * b.hi` on signed halfwords, wrapping.
 //!
-//! On `thumbv7em` (the build script sets `crossway_dsp`) each is one instruction through
+//! On `thumbv7em`, and on `thumbv8m.main` for a CPU with the DSP extension such as the
+//! Cortex-M33 (the build script sets `crossway_dsp`), each is one instruction through
 //! `asm!`; LLVM does not form SXTB16 from safe code, and forms SMLAD only from pairs of 16-bit
 //! loads, which int8 weights in flash are not. Everywhere else the portable versions below run;
 //! they give the same bits for every input (the firmware's bit-exact test runs the Arm ones,
@@ -521,7 +522,7 @@ mod arm {
     pub fn sxtb16(x: u32) -> u32 {
         let r: u32;
         // SAFETY: SXTB16 reads and writes only the named registers; no memory, no flags, no
-        // stack. The crate builds this module only for thumbv7em, which has the DSP extension.
+        // stack. The crate builds this module only where the DSP extension is (crossway_dsp).
         unsafe {
             asm!("sxtb16 {r}, {x}", r = lateout(reg) r, x = in(reg) x,
                  options(pure, nomem, nostack, preserves_flags));
