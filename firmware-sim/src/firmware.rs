@@ -289,21 +289,21 @@ pub fn build(opts: &BuildOptions) -> Result<Firmware> {
     write_if_changed(&inputs_path, &blob)?;
 
     ensure_target(opts.arch)?;
-    cargo_build(
-        &root,
-        &target_dir,
-        [&model_path, &inputs_path],
-        &facts,
-        opts,
-    )?;
-    let built = target_dir
+    // A CPU of its own builds in a directory of its own (its rustflags would invalidate the
+    // triple's other build at every switch).
+    let arch_dir = match opts.arch.target_cpu() {
+        Some(cpu) => target_dir.join(cpu),
+        None => target_dir.clone(),
+    };
+    cargo_build(&root, &arch_dir, [&model_path, &inputs_path], &facts, opts)?;
+    let built = arch_dir
         .join(opts.arch.target())
         .join("release")
         .join("crossway-firmware-qemu");
     let key = fnv1a(&[
         &bytes,
         &blob,
-        opts.arch.target().as_bytes(),
+        opts.arch.name().as_bytes(),
         &[u8::from(opts.self_check)],
         opts.part.name.as_bytes(),
         &opts.part.flash.to_le_bytes(),
@@ -347,6 +347,10 @@ fn cargo_build(
         cmd.args(["--features", "self-check"]);
     }
     clear_outer_cargo_env(&mut cmd);
+    if let Some(cpu) = opts.arch.target_cpu() {
+        // Overrides firmware/.cargo/config.toml's rustflags for the triple.
+        cmd.env("CARGO_ENCODED_RUSTFLAGS", format!("-Ctarget-cpu={cpu}"));
+    }
     cmd.env("CROSSWAY_FW_MODEL", model_path)
         .env("CROSSWAY_FW_INPUTS", inputs_path)
         .env("CROSSWAY_FW_SAMPLER", format!("{kind}:{}", opts.steps))

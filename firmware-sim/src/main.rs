@@ -28,8 +28,9 @@ struct Args {
     /// int8-vs-f32 action error (normalized units).
     #[arg(long)]
     f32_model: Option<PathBuf>,
-    /// QEMU machine: mps2-an500 (Cortex-M7), mps2-an386 (Cortex-M4) or mps2-an505
-    /// (Cortex-M33; built for thumbv8m.main-none-eabihf).
+    /// QEMU machine: mps2-an500 (Cortex-M7), mps2-an386 (Cortex-M4), mps2-an505 (Cortex-M33;
+    /// built for thumbv8m.main-none-eabihf) or mps3-an547 (Cortex-M55; the same triple with
+    /// target-cpu=cortex-m55).
     #[arg(long, default_value = "mps2-an500", value_parser = |s: &str| Machine::by_name(s))]
     machine: Machine,
     /// Number of test observations (synthetic, noise seeds 0..N), 1 to 64.
@@ -42,8 +43,8 @@ struct Args {
     #[arg(long, default_value = "ddim", value_parser = parse_scheduler)]
     scheduler: SchedulerKind,
     /// Part whose flash and RAM the linker regions are sized to (stm32h743, stm32f746,
-    /// stm32f407, nrf52840, rp2350, stm32u585, mps2); default stm32h743, or rp2350 on the
-    /// Cortex-M33.
+    /// stm32f407, nrf52840, rp2350, stm32u585, mps3-an547, mps2); default stm32h743, rp2350 on
+    /// the Cortex-M33, mps3-an547 on the Cortex-M55.
     #[arg(long, value_parser = |s: &str| Part::by_name(s))]
     part: Option<Part>,
     /// Clock for the millisecond estimate (default: the part's maximum).
@@ -113,6 +114,7 @@ fn real_main(args: Args) -> Result<bool> {
     opts.part = args.part.unwrap_or(match machine.arch() {
         Arch::Armv7em => Part::default(),
         Arch::Armv8mMain => Part::by_name("rp2350")?,
+        Arch::Armv81mMain => Part::by_name("mps3-an547")?,
     });
     opts.inputs = usize::from(args.inputs);
     opts.steps = args.steps;

@@ -68,6 +68,14 @@ pub const PARTS: &[Part] = &[
         clock_mhz: 160,
     },
     Part {
+        name: "mps3-an547",
+        core: "Cortex-M55",
+        flash: 2048 * KIB,
+        ram: 512 * KIB,
+        ram_note: "DTCM; the model in the board's 2 MiB SRAM, the code in its ITCM (an FPGA board, not a part)",
+        clock_mhz: 32,
+    },
+    Part {
         name: "mps2",
         core: "Cortex-M4/M7",
         flash: 4096 * KIB,
@@ -105,22 +113,35 @@ pub enum Arch {
     /// Armv8-M mainline with the DSP extension and the FPU: Cortex-M33 (RP2350, STM32U5,
     /// nRF54); built with `target-cpu=cortex-m33` (firmware/.cargo/config.toml).
     Armv8mMain,
+    /// Armv8.1-M mainline: the Cortex-M55 (DSP, FPU, Helium); the same target triple, built
+    /// with `target-cpu=cortex-m55` (the runner sets the rustflags). The int8 kernels are the
+    /// DSP ones; Helium (MVE) kernels are not written yet.
+    Armv81mMain,
 }
 
 impl Arch {
-    pub const ALL: [Arch; 2] = [Arch::Armv7em, Arch::Armv8mMain];
+    pub const ALL: [Arch; 3] = [Arch::Armv7em, Arch::Armv8mMain, Arch::Armv81mMain];
 
     /// The Rust target triple.
     pub fn target(self) -> &'static str {
         match self {
             Arch::Armv7em => "thumbv7em-none-eabihf",
-            Arch::Armv8mMain => "thumbv8m.main-none-eabihf",
+            Arch::Armv8mMain | Arch::Armv81mMain => "thumbv8m.main-none-eabihf",
+        }
+    }
+    /// The CPU the build is tuned for, when the target's default is not it (passed as
+    /// `-C target-cpu`, overriding firmware/.cargo/config.toml's).
+    pub fn target_cpu(self) -> Option<&'static str> {
+        match self {
+            Arch::Armv81mMain => Some("cortex-m55"),
+            Arch::Armv7em | Arch::Armv8mMain => None,
         }
     }
     pub fn name(self) -> &'static str {
         match self {
             Arch::Armv7em => "Armv7E-M",
             Arch::Armv8mMain => "Armv8-M mainline",
+            Arch::Armv81mMain => "Armv8.1-M mainline",
         }
     }
     /// The QEMU machines that run this architecture's build.
@@ -138,16 +159,24 @@ pub enum Machine {
     Mps2An386,
     /// MPS2 AN505: Cortex-M33 (with the DSP extension and the FPU; boots in the secure state).
     Mps2An505,
+    /// MPS3 AN547: Cortex-M55 (SSE-300; boots in the secure state from its ITCM).
+    Mps3An547,
 }
 
 impl Machine {
-    pub const ALL: [Machine; 3] = [Machine::Mps2An500, Machine::Mps2An386, Machine::Mps2An505];
+    pub const ALL: [Machine; 4] = [
+        Machine::Mps2An500,
+        Machine::Mps2An386,
+        Machine::Mps2An505,
+        Machine::Mps3An547,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
             Machine::Mps2An500 => "mps2-an500",
             Machine::Mps2An386 => "mps2-an386",
             Machine::Mps2An505 => "mps2-an505",
+            Machine::Mps3An547 => "mps3-an547",
         }
     }
     pub fn cpu(self) -> &'static str {
@@ -155,12 +184,14 @@ impl Machine {
             Machine::Mps2An500 => "Cortex-M7",
             Machine::Mps2An386 => "Cortex-M4",
             Machine::Mps2An505 => "Cortex-M33",
+            Machine::Mps3An547 => "Cortex-M55",
         }
     }
     pub fn arch(self) -> Arch {
         match self {
             Machine::Mps2An500 | Machine::Mps2An386 => Arch::Armv7em,
             Machine::Mps2An505 => Arch::Armv8mMain,
+            Machine::Mps3An547 => Arch::Armv81mMain,
         }
     }
     /// The core clock SysTick counts on this machine in QEMU (the board's FPGA clock).
@@ -168,6 +199,7 @@ impl Machine {
         match self {
             Machine::Mps2An500 | Machine::Mps2An386 => 25_000_000,
             Machine::Mps2An505 => 20_000_000,
+            Machine::Mps3An547 => 32_000_000,
         }
     }
     /// Instructions per SysTick tick under `-icount shift=0` (1 ns per instruction).
@@ -182,8 +214,8 @@ impl Machine {
         {
             Some(m) => Ok(*m),
             None => bail!(
-                "unknown machine {name:?}; use mps2-an500 (Cortex-M7), mps2-an386 (Cortex-M4) \
-                 or mps2-an505 (Cortex-M33)"
+                "unknown machine {name:?}; use mps2-an500 (Cortex-M7), mps2-an386 (Cortex-M4), \
+                 mps2-an505 (Cortex-M33) or mps3-an547 (Cortex-M55)"
             ),
         }
     }

@@ -415,6 +415,35 @@ fn armv8m_firmware_is_bit_exact_on_the_cortex_m33() {
     }
 }
 
+/// The Armv8.1-M build (`target-cpu=cortex-m55`: the same triple, its own target directory) on
+/// mps3-an547 (Cortex-M55): code in the ITCM, the model in the board's SRAM, data in the DTCM;
+/// the int8 model (encoder too) bit for bit with the host, and a board's boot self-check. The
+/// kernels are the DSP ones (Helium kernels are not written yet).
+#[test]
+fn armv81m_firmware_is_bit_exact_on_the_cortex_m55() {
+    require_qemu();
+    let f32_path = small_model();
+    let int8_path = quantized_with_int8_encoder(&f32_path, "small_int8_enc_m55.crwy", 8);
+    let mut opts = BuildOptions::new(&int8_path);
+    opts.arch = Arch::Armv81mMain;
+    opts.part = Part::by_name("mps3-an547").unwrap();
+    opts.inputs = 2;
+    opts.steps = 3;
+    opts.self_check = true;
+    opts.f32_reference = Some(f32_path.clone());
+    opts.target_dir = Some(PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware-m33"));
+    let fw = build(&opts).unwrap_or_else(|e| panic!("{e:#}"));
+    let machines: Vec<Machine> = fw.options.arch.machines().collect();
+    assert_eq!(machines, [Machine::Mps3An547]);
+    let report = run(&fw, Machine::Mps3An547, Duration::from_secs(300), None, 1.0)
+        .unwrap_or_else(|e| panic!("{e:#}"));
+    println!("{}", report.table());
+    // Under -icount shift=0 the AN547's 32 MHz SysTick ticks once per 31.25 instructions.
+    assert!((report.instructions_per_tick() - 31.25).abs() < 0.1);
+    check_int8(&report, opts.steps);
+    assert_eq!(report.output.self_check, Some(fw.facts.action_len as u64));
+}
+
 #[test]
 fn a_model_too_large_for_the_part_is_refused() {
     let path = small_model();

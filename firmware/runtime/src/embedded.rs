@@ -24,9 +24,12 @@ use config::*;
 #[repr(C, align(16))]
 pub struct Aligned<T: ?Sized>(pub T);
 
-/// The model file, read in place (weights stay in flash).
+/// The model file, read in place (weights stay in flash). In its own section, which cortex-m-rt
+/// places in `.rodata` unless a target's `memory.x` names a memory for it (the Cortex-M55's
+/// QEMU machine, whose code memory is too small for a model).
 #[no_mangle]
 #[used]
+#[link_section = ".rodata.crossway.model"]
 pub static CROSSWAY_MODEL: Aligned<[u8; MODEL_LEN]> =
     Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/model.crwy")));
 

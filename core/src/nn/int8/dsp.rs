@@ -99,6 +99,16 @@ pub fn dot_2x1_groups(r0: &[u8], r1: &[u8], col: &[i32], groups: usize, acc: [i3
     if groups == 0 {
         return acc;
     }
+    // Helium takes the groups in fours, the DSP kernel the rest.
+    #[cfg(crossway_mve)]
+    let (r0, r1, col, acc) = {
+        let full = groups / 4 * 4;
+        let acc = super::mve::dot_2x1(r0, r1, &col[..2 * full], acc);
+        if full == groups {
+            return acc;
+        }
+        (&r0[4 * full..], &r1[4 * full..], &col[2 * full..], acc)
+    };
     #[cfg(crossway_dsp)]
     {
         arm::dot_2x1(r0, r1, col, acc)
@@ -153,6 +163,11 @@ pub fn rows_x4(w: WeightRows<'_>, groups: usize, quad: &[i32], out: OutputRows<'
     let _ = &w.w[(rows - 1) * row_step..(rows - 1) * row_step + 4 * groups];
     let _ = &w.bias.as_bytes()[..4 * rows];
     let _ = &out.acc[(rows - 1) * out_stride..(rows - 1) * out_stride + 4];
+    #[cfg(crossway_mve)]
+    if groups > 0 {
+        super::mve::rows_x4(w, groups, quad, out);
+        return;
+    }
     #[cfg(crossway_dsp)]
     if groups > 0 {
         arm::rows_x4(w, groups, quad, out);
@@ -199,7 +214,12 @@ pub fn arm_matches_portable(cases: u32) -> Result<(), u32> {
             return Err(case);
         }
         let (r1, col) = (&w[4 * g..8 * g], &quad[..2 * g]);
-        if arm::dot_2x1(row, r1, col, [c, !c]) != portable::dot_2x1(row, r1, col, [c, !c]) {
+        let want = portable::dot_2x1(row, r1, col, [c, !c]);
+        // The DSP loop alone, then the public kernel (Helium's blocks and the DSP rest, where
+        // there is Helium).
+        if arm::dot_2x1(row, r1, col, [c, !c]) != want
+            || dot_2x1_groups(row, r1, col, g, [c, !c]) != want
+        {
             return Err(case);
         }
         let bias: [u8; 20] = core::array::from_fn(|i| w[i * 7 % w.len()]);
@@ -215,6 +235,19 @@ pub fn arm_matches_portable(cases: u32) -> Result<(), u32> {
             stride: out_stride,
         };
         arm::rows_x4(weights, g, quad, out);
+        // Helium's blocked loop, where there is one, on the same case.
+        #[cfg(crossway_mve)]
+        let mut got_mve = [0i32; 5 * 8];
+        #[cfg(crossway_mve)]
+        super::mve::rows_x4(
+            weights,
+            g,
+            quad,
+            OutputRows {
+                acc: &mut got_mve,
+                stride: out_stride,
+            },
+        );
         for o in 0..rows {
             let bo = i32::from_le_bytes([
                 bias[4 * o],
@@ -225,6 +258,10 @@ pub fn arm_matches_portable(cases: u32) -> Result<(), u32> {
             let row = &w[o * step..o * step + 4 * g];
             let want = portable::dot_1x4(portable::words(row), quad, [bo; 4]);
             if got[o * out_stride..o * out_stride + 4] != want {
+                return Err(case);
+            }
+            #[cfg(crossway_mve)]
+            if got_mve[o * out_stride..o * out_stride + 4] != want {
                 return Err(case);
             }
         }

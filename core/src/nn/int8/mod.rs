@@ -16,6 +16,8 @@ mod conv_transpose1d;
 pub mod dsp;
 mod linear;
 mod mat_mult;
+#[cfg(crossway_mve)]
+mod mve;
 mod norm;
 #[cfg(test)]
 pub(crate) mod reference;
