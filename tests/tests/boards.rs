@@ -7,11 +7,12 @@
 
 use std::path::PathBuf;
 
-use crossway_firmware_sim::boards::{region_use, size_table, symbol_address, Board};
+use crossway_firmware_sim::boards::{region_use, size_table, symbol_address, Board, RegionUse};
 
-#[test]
-fn nucleo_h743zi2_firmware_with_the_committed_model_fits_the_stm32h743() {
-    let board = Board::by_name("nucleo-h743zi2").unwrap();
+/// Builds board `name`'s firmware as a user would and checks that every region fits; the ELF,
+/// the region use, the model's size and the printed table.
+fn build_and_fit(name: &str) -> (PathBuf, Vec<RegionUse>, u64, String) {
+    let board = Board::by_name(name).unwrap();
     let target = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware-board");
     let elf = board
         .build(&target, None)
@@ -24,6 +25,17 @@ fn nucleo_h743zi2_firmware_with_the_committed_model_fits_the_stm32h743() {
         "the firmware does not fit the {}:\n{table}",
         board.chip
     );
+    (elf, uses, model, table)
+}
+
+/// Bytes of `region` in `uses`.
+fn used(uses: &[RegionUse], region: &str) -> u64 {
+    uses.iter().find(|u| u.region.name == region).unwrap().used
+}
+
+#[test]
+fn nucleo_h743zi2_firmware_with_the_committed_model_fits_the_stm32h743() {
+    let (_, uses, model, table) = build_and_fit("nucleo-h743zi2");
     // The committed model is the one embedded, read in place from flash.
     let committed = std::fs::metadata(
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/edge-baseline-int8.crwy"),
@@ -34,33 +46,19 @@ fn nucleo_h743zi2_firmware_with_the_committed_model_fits_the_stm32h743() {
         model >= committed && model < committed + 16,
         "{model} vs {committed}"
     );
-    let used = |name: &str| uses.iter().find(|u| u.region.name == name).unwrap().used;
-    assert!(used("FLASH") > model);
+    assert!(used(&uses, "FLASH") > model);
     // The int32 scratch (119,616 bytes for this model) and the f32 scratch are in DTCM; the
     // int8 scratch, the frame buffer and the stack's statics in AXI SRAM.
-    assert!(used("DTCM") >= 119_616 + 4_528, "{table}");
-    assert!(used("AXI SRAM") >= 60_320 + 55_296, "{table}");
+    assert!(used(&uses, "DTCM") >= 119_616 + 4_528, "{table}");
+    assert!(used(&uses, "AXI SRAM") >= 60_320 + 55_296, "{table}");
 }
 
 #[test]
 fn pico2_firmware_with_the_committed_model_fits_the_rp2350() {
-    let board = Board::by_name("pico2").unwrap();
-    let target = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware-board");
-    let elf = board
-        .build(&target, None)
-        .unwrap_or_else(|e| panic!("{e:#}"));
-    let (uses, model) = region_use(&elf, &board).unwrap();
-    let (table, fits) = size_table(&board, &uses, model);
-    println!("{table}");
-    assert!(
-        fits,
-        "the firmware does not fit the {}:\n{table}",
-        board.chip
-    );
-    let used = |name: &str| uses.iter().find(|u| u.region.name == name).unwrap().used;
-    assert!(used("FLASH") > model && model > 1_500_000);
+    let (elf, uses, model, table) = build_and_fit("pico2");
+    assert!(used(&uses, "FLASH") > model && model > 1_500_000);
     // Every scratch buffer and the frames in SRAM.
-    assert!(used("SRAM") >= 184_464 + 55_296, "{table}");
+    assert!(used(&uses, "SRAM") >= 184_464 + 55_296, "{table}");
     // The boot ROM's IMAGE_DEF block sits in the first 4 KiB of flash.
     let at = symbol_address(&elf, "IMAGE_DEF")
         .unwrap()
@@ -75,7 +73,7 @@ fn pico2_firmware_with_the_committed_model_fits_the_rp2350() {
 fn an_unknown_board_is_named() {
     let e = Board::by_name("arduino-uno").unwrap_err().to_string();
     assert!(
-        e.contains("arduino-uno") && e.contains("nucleo-h743zi2"),
+        e.contains("arduino-uno") && e.contains("nucleo-h743zi2") && e.contains("pico2"),
         "{e}"
     );
 }
