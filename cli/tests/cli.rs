@@ -484,3 +484,81 @@ fn bench_whole_run_reports_the_loop_beside_the_bare_step() {
         assert!(parts.contains(part), "{part} missing from {parts}");
     }
 }
+
+/// `experiment --only` trains the named run alone and leaves the others pending; a later
+/// invocation trains the rest and takes the first from its records, training nothing twice.
+#[test]
+fn experiment_only_trains_the_named_runs_and_the_rest_later() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(
+        dir.path().join("train.toml"),
+        "preset = \"edge\"\n[data]\npath = \"demos.zarr\"\n\
+         [train]\nbatch_size = 4\nsteps = 2\ncheckpoint_every = 1\nval_batches = 1\n",
+    )
+    .unwrap();
+    let config = dir.path().join("experiment.toml");
+    std::fs::write(
+        &config,
+        "name = \"only\"\ntrain_config = \"train.toml\"\nseeds = [0]\n\
+         [demos]\nepisodes = 3\nseed = 0\n\
+         [[variant]]\nname = \"baseline\"\nset = ['decoder.design = \"baseline\"']\n\
+         [[variant]]\nname = \"crossway\"\nset = ['decoder.design = \"a\"']\n\
+         [eval]\nepisodes = 1\nseed = 100000\nscheduler = \"ddim\"\nsteps = 2\n",
+    )
+    .unwrap();
+    let out = dir.path().join("out");
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "experiment",
+            "--config",
+            config.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend(extra);
+        crossway(&args)
+    };
+    let results = || -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(out.join("results.json")).unwrap()).unwrap()
+    };
+
+    let (ok, _, stderr) = run(&["--only", "nobody-seed0"]);
+    assert!(!ok, "{stderr}");
+    assert!(
+        stderr.contains("--only nobody-seed0") && stderr.contains("baseline-seed0, crossway-seed0"),
+        "{stderr}"
+    );
+
+    let (ok, stdout, stderr) = run(&["--only", "crossway-seed0"]);
+    assert!(ok, "{stdout}\n{stderr}");
+    let r = results();
+    assert_eq!(r["runs"].as_array().unwrap().len(), 1, "{stderr}");
+    assert_eq!(r["runs"][0]["variant"], "crossway");
+    assert_eq!(r["pending"], serde_json::json!(["baseline-seed0"]));
+    let md = std::fs::read_to_string(out.join("results.md")).unwrap();
+    assert!(md.contains("| baseline | not run yet |"), "{md}");
+    assert!(md.contains("Not run yet (1 of 2 runs"), "{md}");
+
+    // Without --only: the baseline trains, the recorded run's three stages are read back.
+    let (ok, stdout, stderr) = run(&[]);
+    assert!(ok, "{stdout}\n{stderr}");
+    assert!(
+        stderr.contains("train baseline-seed0 (2 steps) ..."),
+        "{stderr}"
+    );
+    for stage in [
+        "train crossway-seed0",
+        "export crossway-seed0",
+        "evaluate crossway-seed0",
+    ] {
+        assert!(
+            stderr
+                .lines()
+                .any(|l| l.contains(stage) && l.ends_with("skipped")),
+            "{stage} was not skipped:\n{stderr}"
+        );
+    }
+    let r = results();
+    assert_eq!(r["runs"].as_array().unwrap().len(), 2, "{stderr}");
+    assert_eq!(r["pending"], serde_json::json!([]));
+}

@@ -278,6 +278,20 @@ fn normalizer(
         }
         Ok(())
     };
+    // An inverted range would import silently as a wrong normalizer (scale 1, offset -min)
+    // and every sampled action would be off. An empty one (min == max, a constant
+    // dimension) is kept as diffusion_policy's range_eps rule keeps it (docs/import.md).
+    let check_range = |lo_key: &str, lo: &[f32], hi_key: &str, hi: &[f32]| -> Result<()> {
+        for (i, (l, h)) in lo.iter().zip(hi).enumerate() {
+            if l > h {
+                bail!(
+                    "{lo_key}[{i}] = {l} is above {hi_key}[{i}] = {h}: an inverted range \
+                     (is the minimum swapped with the maximum?)"
+                );
+            }
+        }
+        Ok(())
+    };
     let from_limits = |min: Vec<f32>, max: Vec<f32>| {
         let (mut s, mut o) = (vec![0.0; a], vec![0.0; a]);
         fit_limits(&min, &max, &mut s, &mut o);
@@ -288,6 +302,7 @@ fn normalizer(
             (Some(lo), Some(hi), None, None) => {
                 check("[normalizer] action_min", lo)?;
                 check("[normalizer] action_max", hi)?;
+                check_range("[normalizer] action_min", lo, "[normalizer] action_max", hi)?;
                 from_limits(lo.clone(), hi.clone())
             }
             (None, None, Some(s), Some(o)) => {
@@ -320,6 +335,7 @@ fn normalizer(
     ) {
         check(&format!("{lr}.min"), &lo)?;
         check(&format!("{lr}.max"), &hi)?;
+        check_range(&format!("{lr}.min"), &lo, &format!("{lr}.max"), &hi)?;
         let (s, o) = from_limits(lo, hi);
         return Ok((s, o, NormalizerSource::StateDict(lr.into())));
     }

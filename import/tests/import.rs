@@ -167,6 +167,71 @@ fn normalizer_from_config_or_state_dict() {
 }
 
 #[test]
+fn an_inverted_or_non_finite_action_range_is_refused_by_key_and_dimension() {
+    let sd = state_dict(Naming::DiffusionPolicy, "model.");
+    let with = |n: &str| -> ConfigFile {
+        toml::from_str(&format!("{CONFIG}\n[normalizer]\n{n}\n")).unwrap()
+    };
+    let err = import(
+        &serialize(&sd),
+        &with("action_min = [0.0, 500.0]\naction_max = [4.0, 10.0]"),
+        None,
+        None,
+    )
+    .unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("[normalizer] action_min[1] = 500 is above [normalizer] action_max[1] = 10"),
+        "{err}"
+    );
+    let err = import(
+        &serialize(&sd),
+        &with("action_min = [0.0, nan]\naction_max = [4.0, 10.0]"),
+        None,
+        None,
+    )
+    .unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("[normalizer] action_min contains NaN"),
+        "{err}"
+    );
+    let err = import(
+        &serialize(&sd),
+        &with("action_min = []\naction_max = []"),
+        None,
+        None,
+    )
+    .unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("[normalizer] action_min has 0 values, action_dim is 2"),
+        "{err}"
+    );
+    // LeRobot's statistics in the state dict get the same check.
+    let mut sd = state_dict(Naming::DiffusionPolicy, "model.");
+    let f = |v: [f32; 2]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+    sd.push((
+        "unnormalize_outputs.buffer_action.min".into(),
+        vec![2],
+        f([0.0, 500.0]),
+    ));
+    sd.push((
+        "unnormalize_outputs.buffer_action.max".into(),
+        vec![2],
+        f([4.0, 10.0]),
+    ));
+    let err = import(&serialize(&sd), &config(""), None, None).unwrap_err();
+    assert!(
+        err.to_string().contains(
+            "unnormalize_outputs.buffer_action.min[1] = 500 is above \
+             unnormalize_outputs.buffer_action.max[1] = 10"
+        ),
+        "{err}"
+    );
+}
+
+#[test]
 fn bad_inputs_get_clear_errors() {
     let err = import(b"not safetensors", &config(""), None, None).unwrap_err();
     assert!(err.to_string().contains("not a safetensors file"), "{err}");

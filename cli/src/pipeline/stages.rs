@@ -61,6 +61,16 @@ impl Stages {
         }
     }
 
+    /// Whether stage `name` finished (its record exists).
+    pub fn has(&self, name: &str) -> bool {
+        self.path(name).is_file()
+    }
+
+    /// Counts `n` stages as passed over, for the `[k/total]` progress lines.
+    pub fn skip(&mut self, n: usize) {
+        self.done += n;
+    }
+
     /// Runs stage `name` unless it is recorded, and returns its record.
     pub fn run<T: Serialize + DeserializeOwned>(
         &mut self,

@@ -38,6 +38,10 @@ pub fn results_markdown(r: &Results, out: &Path) -> Result<String> {
     )?;
     for v in &c.variant {
         let rs: Vec<&RunResult> = r.runs.iter().filter(|x| x.variant == v.name).collect();
+        if rs.is_empty() {
+            writeln!(t, "| {} | not run yet | | | | | |", v.name)?;
+            continue;
+        }
         let scores: Vec<f64> = rs.iter().map(|x| x.eval.result.summary.score).collect();
         let succ: Vec<f64> = rs
             .iter()
@@ -81,6 +85,15 @@ pub fn results_markdown(r: &Results, out: &Path) -> Result<String> {
             opt(&vd),
             opt(&vr),
             train_time
+        )?;
+    }
+    if !r.pending.is_empty() {
+        writeln!(
+            t,
+            "\nNot run yet ({} of {} runs; the table covers the others): `{}`.",
+            r.pending.len(),
+            r.pending.len() + r.runs.len(),
+            r.pending.join("`, `")
         )?;
     }
     writeln!(

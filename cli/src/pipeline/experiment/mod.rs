@@ -57,6 +57,10 @@ pub struct Results {
     pub runs: Vec<RunResult>,
     pub best: Option<String>,
     pub sweep: Vec<Record<EvalResult>>,
+    /// Runs of the plan neither recorded nor chosen by `--only` this time: left for a later
+    /// invocation (the table covers the others).
+    #[serde(default)]
+    pub pending: Vec<String>,
     /// Sum of the stages' wall times (training as recorded by the trainer: 0 for runs trained
     /// before it recorded time).
     pub wall_s: f64,
@@ -73,8 +77,11 @@ fn mean_std(xs: &[f64]) -> (f64, f64) {
     (m, var.sqrt())
 }
 
-/// Runs (or continues) the experiment of `config` in `out`.
-pub fn run(config: &Path, out: &Path) -> Result<Results> {
+/// Runs (or continues) the experiment of `config` in `out`. With `only` empty every run of the
+/// plan is trained; otherwise only the runs named there are, and the others enter the results
+/// if their records are in `out/stages` (copied from another host or an earlier invocation),
+/// else they are left pending. The sweep waits until no run is pending.
+pub fn run(config: &Path, out: &Path, only: &[String]) -> Result<Results> {
     let (cfg, _) = ExperimentConfig::load(config)?;
     let base = config
         .parent()
@@ -87,6 +94,15 @@ pub fn run(config: &Path, out: &Path) -> Result<Results> {
     let mut plan = Vec::new();
     for (v, seed) in cfg.plan() {
         plan.push((v, seed, cfg.run_config(&base, v, seed, &demos_path)?));
+    }
+    let names: Vec<String> = plan.iter().map(|(v, s, _)| run_name(&v.name, *s)).collect();
+    for o in only {
+        ensure!(
+            names.contains(o),
+            "--only {o}: the experiment {} has no such run (its runs: {})",
+            config.display(),
+            names.join(", ")
+        );
     }
     let sweep_samplers = cfg.sweep.as_ref().map_or(Vec::new(), sweep_samplers);
     let n_stages = 1
@@ -105,7 +121,8 @@ pub fn run(config: &Path, out: &Path) -> Result<Results> {
         || demos_stage(&demos_path, cfg.demos.episodes, cfg.demos.seed),
     )?;
     let mut runs = Vec::new();
-    for (v, seed, rc) in &plan {
+    let mut pending = Vec::new();
+    for ((v, seed, rc), name) in plan.iter().zip(&names) {
         let job = RunJob {
             cfg: &cfg,
             out,
@@ -114,12 +131,31 @@ pub fn run(config: &Path, out: &Path) -> Result<Results> {
             run_config: rc,
             sampler: eval_sampler,
         };
-        runs.push(job.run(&mut st)?);
+        if only.is_empty() || only.contains(name) || job.recorded(&st)? {
+            runs.push(job.run(&mut st)?);
+        } else {
+            eprintln!("{name}: not chosen by --only and not recorded, left for later");
+            st.skip(3 * (1 + curve_steps(&cfg, rc).len()));
+            pending.push(name.clone());
+        }
     }
     let best = best_run(&cfg, &runs);
     let mut sweep = Vec::new();
-    if let Some(b) = &best {
+    if let (Some(b), true) = (&best, pending.is_empty()) {
         let model = out.join("models").join(format!("{b}.crwy"));
+        let swept = |s: &SamplerConfig| {
+            let tag = sampler_name(*s).to_lowercase();
+            st.has(&format!("sweep-{b}-{tag}"))
+        };
+        // A run whose records were copied from another host has no model file here.
+        ensure!(
+            model.is_file() || sweep_samplers.iter().all(swept),
+            "the sweep evaluates the best run, {b}, whose model {} is not here (its records \
+             came from elsewhere): copy the model file there, or delete the run's stage records \
+             under {} and rerun with --only {b} to train it again (bit for bit)",
+            model.display(),
+            out.join("stages").display()
+        );
         for sampler in sweep_samplers {
             let tag = sampler_name(sampler).to_lowercase();
             sweep.push(st.run(
@@ -158,6 +194,7 @@ pub fn run(config: &Path, out: &Path) -> Result<Results> {
         runs,
         best,
         sweep,
+        pending,
         wall_s,
     };
     write_atomic(
@@ -225,6 +262,26 @@ struct RunJob<'a> {
 }
 
 impl RunJob<'_> {
+    /// Whether every stage of the run (each curve point and the end) is recorded, so that
+    /// [`RunJob::run`] only reads records.
+    fn recorded(&self, st: &Stages) -> Result<bool> {
+        let name = run_name(self.variant, self.seed);
+        let mut tags: Vec<String> = curve_steps(self.cfg, self.run_config)
+            .iter()
+            .map(|s| format!("{name}-step{s}"))
+            .collect();
+        tags.push(name);
+        for tag in &tags {
+            if st.get::<TrainStats>(&format!("train-{tag}"))?.is_none()
+                || !st.has(&format!("export-{tag}"))
+                || st.get::<EvalResult>(&format!("eval-{tag}"))?.is_none()
+            {
+                return Ok(false);
+            }
+        }
+        Ok(true)
+    }
+
     /// Trains, exports and evaluates at each curve step, then at the end: a stopped run
     /// continues bit for bit (docs/reproducibility.md), so the points cost only their
     /// evaluations.

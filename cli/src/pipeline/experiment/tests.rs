@@ -214,6 +214,7 @@ fn the_results_compare_every_variant_with_the_first_and_draw_the_curve() {
         runs,
         best: None,
         sweep: vec![],
+        pending: vec![],
         wall_s: 1.0,
     };
     let dir = std::env::temp_dir().join(format!("crossway-exp-md-{}", std::process::id()));
