@@ -3,7 +3,7 @@
 //! first, then the image features `ReLU(Linear(SpatialSoftmax(Conv1x1(trunk(crop)))))`.
 
 use crate::config::{
-    trunk_steps, EncoderConfig, ImageEncoderConfig, TrunkStep, TRUNK_GROUP_CHANNELS,
+    trunk_steps, EncoderConfig, ImageEncoderConfig, PixelMap, TrunkStep, TRUNK_GROUP_CHANNELS,
 };
 use crate::cursor::ParamStream;
 use crate::error::{check_len as check, check_scratch, Error};
@@ -291,6 +291,40 @@ impl EncoderObserver for () {
     fn site(&mut self, _: EncoderSite<'_, ()>) {}
 }
 
+/// The pixel map of [`PixelMap`] with its values: `p` of channel `c` becomes
+/// `(p / 255) scale[c] + offset[c]`, or exactly `2 (p / 255) - 1` when symmetric (the
+/// trainer's own expression, so models trained here keep their bits).
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum PixelAffine {
+    Symmetric,
+    PerChannel { scale: [f32; 3], offset: [f32; 3] },
+}
+
+impl PixelAffine {
+    /// Reads `normalizer.pixels.{scale,offset}` from `params` when the map needs them.
+    pub(crate) fn read(map: PixelMap, params: &mut ParamStream<'_>) -> Result<Self, Error> {
+        Ok(match map {
+            PixelMap::Symmetric => PixelAffine::Symmetric,
+            PixelMap::PerChannel => {
+                let (s, o) = (params.take(3)?, params.take(3)?);
+                PixelAffine::PerChannel {
+                    scale: core::array::from_fn(|c| s.get(c)),
+                    offset: core::array::from_fn(|c| o.get(c)),
+                }
+            }
+        })
+    }
+
+    /// The real value pixel `p` of channel `c` enters the trunk as.
+    #[inline]
+    pub(crate) fn apply(&self, c: usize, p: u8) -> f32 {
+        match self {
+            PixelAffine::Symmetric => p as f32 / 255.0 * 2.0 - 1.0,
+            PixelAffine::PerChannel { scale, offset } => p as f32 / 255.0 * scale[c] + offset[c],
+        }
+    }
+}
+
 /// The f32 encoder kernel set over weights read in place, optionally reporting its sites.
 #[derive(Debug)]
 pub struct F32EncoderKernels<'a, O: EncoderObserver = ()> {
@@ -298,6 +332,7 @@ pub struct F32EncoderKernels<'a, O: EncoderObserver = ()> {
     start: ParamStream<'a>,
     keypoints: usize,
     feature_dim: usize,
+    pixels: PixelMap,
     observer: O,
 }
 
@@ -318,6 +353,7 @@ impl<'a, O: EncoderObserver> F32EncoderKernels<'a, O> {
             start: s,
             keypoints: img.keypoints as usize,
             feature_dim: img.feature_dim as usize,
+            pixels: img.pixels,
             observer,
         }
     }
@@ -348,12 +384,13 @@ impl<O: EncoderObserver> EncoderKernels for F32EncoderKernels<'_, O> {
         left: usize,
         x: &mut [f32],
     ) -> Result<O::Q, Error> {
+        let map = PixelAffine::read(self.pixels, &mut self.params)?;
         for c in 0..3 {
             for yy in 0..crop {
                 let row = &frame[((top + yy) * frame_size + left) * 3..];
                 let dst = &mut x[(c * crop + yy) * crop..(c * crop + yy + 1) * crop];
                 for (xx, d) in dst.iter_mut().enumerate() {
-                    *d = row[xx * 3 + c] as f32 / 255.0 * 2.0 - 1.0;
+                    *d = map.apply(c, row[xx * 3 + c]);
                 }
             }
         }

@@ -17,9 +17,11 @@
 //! - the head: [`KeypointHead`].
 
 use crate::config::for_each_trunk_conv;
-use crate::config::{EncoderConfig, ImageEncoderConfig, Trunk, TRUNK_GROUP_CHANNELS};
-use crate::cursor::{record, Blob, Q_LEN, TABLE_LEN};
-use crate::encoder::{encode_image, ConvNormLayer, EncoderKernels, EncoderScratch, FeatureMap};
+use crate::config::{EncoderConfig, ImageEncoderConfig, PixelMap, Trunk, TRUNK_GROUP_CHANNELS};
+use crate::cursor::{record, Blob, ParamStream, Q_LEN, TABLE_LEN};
+use crate::encoder::{
+    encode_image, ConvNormLayer, EncoderKernels, EncoderScratch, FeatureMap, PixelAffine,
+};
 use crate::error::{check_consumed, check_len as check, Error};
 use crate::nn::Conv2dGeom;
 use crate::nn::{
@@ -116,6 +118,7 @@ fn columns_len(img: &ImageEncoderConfig) -> usize {
 /// The int8 kernel set over an encoder blob read in place.
 pub struct Int8EncoderKernels<'a, 's> {
     blob: Blob<'a>,
+    pixels: PixelAffine,
     acc: &'s mut [i32],
     cols: &'s mut [i32],
     keypoints: usize,
@@ -142,9 +145,11 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
     ) -> Result<QParams, Error> {
         let q = self.blob.q()?;
         self.prof.begin();
-        // One table from pixel value to code: the same real value as the f32 path, quantized.
-        let codes: [i8; 256] = core::array::from_fn(|p| q.quantize(p as f32 / 255.0 * 2.0 - 1.0));
         for c in 0..3 {
+            // One table per channel from pixel value to code: the f32 path's real value,
+            // quantized (the three are equal for the symmetric map).
+            let codes: [i8; 256] =
+                core::array::from_fn(|p| q.quantize(self.pixels.apply(c, p as u8)));
             for yy in 0..crop {
                 let row = &frame[((top + yy) * frame_size + left) * 3..];
                 let dst = &mut x[(c * crop + yy) * crop..(c * crop + yy + 1) * crop];
@@ -286,27 +291,37 @@ impl EncoderKernels for Int8EncoderKernels<'_, '_> {
 pub struct Int8Encoder<'a> {
     cfg: EncoderConfig,
     obs_normalizer: Option<Normalizer<'a>>,
+    pixels: PixelAffine,
     blob: &'a [u8],
 }
 
 impl<'a> Int8Encoder<'a> {
-    /// `obs_normalizer` holds `scale` then `offset` (2 `low_dim` values); `blob` the image
+    /// `normalizers` holds the f32 tensors of
+    /// [`crate::params::for_each_encoder_normalizer_tensor`]: the low-dim `scale` then
+    /// `offset` (2 `low_dim` values), then the pixel map's (6, if per channel); `blob` the image
     /// encoder's int8 parameters (empty without an image).
     pub fn new(
         cfg: EncoderConfig,
-        obs_normalizer: F32Slice<'a>,
+        normalizers: F32Slice<'a>,
         blob: &'a [u8],
     ) -> Result<Self, Error> {
         let d = cfg.low_dim as usize;
-        check("observation normalizer", obs_normalizer.len(), 2 * d)?;
+        check(
+            "encoder normalizers",
+            normalizers.len(),
+            crate::params::encoder_normalizer_len(&cfg),
+        )?;
         let expected = cfg.image.as_ref().map_or(0, encoder_int8_blob_len);
         check("int8 encoder parameters", blob.len(), expected)?;
-        let obs_normalizer = (d > 0).then(|| {
-            Normalizer::from_parts(obs_normalizer.slice(0, d), obs_normalizer.slice(d, d))
-        });
+        let obs_normalizer = (d > 0)
+            .then(|| Normalizer::from_parts(normalizers.slice(0, d), normalizers.slice(d, d)));
+        let map = cfg.image.as_ref().map_or(PixelMap::Symmetric, |i| i.pixels);
+        let mut rest = ParamStream::new(normalizers.slice(2 * d, normalizers.len() - 2 * d));
+        let pixels = PixelAffine::read(map, &mut rest)?;
         Ok(Int8Encoder {
             cfg,
             obs_normalizer,
+            pixels,
             blob,
         })
     }
@@ -369,6 +384,7 @@ impl<'a> Int8Encoder<'a> {
         let (acc, cols) = s.i32[..need.i32].split_at_mut(accumulators_len(img));
         let mut k = Int8EncoderKernels {
             blob: Blob::new(self.blob),
+            pixels: self.pixels,
             acc,
             cols,
             keypoints: img.keypoints as usize,

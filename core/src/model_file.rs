@@ -1,11 +1,12 @@
-//! The model file, format version 5, read in place from a byte slice. Older versions are
+//! The model file, format version 6, read in place from a byte slice. Older versions are
 //! still read: 1 (no encoder), 2 (f32 only), 3 (but for its int8 U-Net, whose upsampling
-//! weights had another layout) and 4 (no low-dim layout: [`LowDimLayout::Unrecorded`]).
+//! weights had another layout), 4 (no low-dim layout: [`LowDimLayout::Unrecorded`]) and 5 (no
+//! pixel map: [`PixelMap::Symmetric`]).
 //!
 //! ```text
 //! offset  size  field
 //!      0     4  magic "CRWY"
-//!      4     2  format version (u16 LE) = 5
+//!      4     2  format version (u16 LE) = 6
 //!      6     2  flags, 0
 //!      8     4  header length H (u32 LE): postcard Header followed by H's tensor entries
 //!     12     4  data offset D (u32 LE), a multiple of 16
@@ -19,14 +20,16 @@
 //! int8 model the U-Net's f32 tensors (`unet_weights = Int8`) are replaced by one `I8` entry,
 //! `unet.int8`, the parameter blob of [`crate::unet_int8`], and the image encoder's
 //! (`encoder_weights = Int8`) by `obs_encoder.int8` ([`crate::encoder_int8`]) after the f32
-//! low-dim normalizer.
+//! normalizers (low-dim, then pixels).
 //! Bytes after `L` are ignored (flash past the end of the image).
 
 use core::fmt::Write as _;
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{EncoderConfig, PolicyConfig, ScheduleConfig, UnetConfig};
+use crate::config::{
+    EncoderConfig, ImageEncoderConfig, PixelMap, PolicyConfig, ScheduleConfig, Trunk, UnetConfig,
+};
 use crate::crc::Crc32;
 use crate::encoder::Encoder;
 use crate::error::{Error, ModelFileError};
@@ -35,8 +38,8 @@ use crate::normalizer::Normalizer;
 use crate::observation::LowDimLayout;
 // The header names its weights' format; the type lives with the number formats, below `error`.
 use crate::params::{
-    for_each_encoder_tensor, for_each_policy_tensor, for_each_unet_tensor, Layer, Param, Shape,
-    TensorName,
+    encoder_normalizer_len, for_each_encoder_normalizer_tensor, for_each_encoder_tensor,
+    for_each_policy_tensor, for_each_unet_tensor, Shape,
 };
 pub use crate::quant::WeightFormat;
 use crate::schedule::Schedule;
@@ -44,10 +47,11 @@ use crate::unet::Unet;
 
 /// The first four bytes of every model file.
 pub const MAGIC: [u8; 4] = *b"CRWY";
-/// The format version this core writes; it also reads versions 1 to 4 (version 3 only with
+/// The format version this core writes; it also reads versions 1 to 5 (version 3 only with
 /// f32 U-Net weights: version 4 changed the int8 U-Net's upsampling layout, see
-/// [`crate::nn::transposed_weights_by_phase`]; version 5 added the low-dim layout).
-pub const FORMAT_VERSION: u16 = 5;
+/// [`crate::nn::transposed_weights_by_phase`]; version 5 added the low-dim layout, version 6
+/// the image encoder's pixel map).
+pub const FORMAT_VERSION: u16 = 6;
 /// Name of the int8 U-Net's parameter blob in the tensor table.
 pub const INT8_UNET_TENSOR: &str = "unet.int8";
 /// Name of the int8 image encoder's parameter blob.
@@ -80,13 +84,59 @@ pub struct Header {
     pub low_dim_layout: LowDimLayout,
 }
 
+/// The image encoder of versions 2 to 5: no pixel map (always symmetric).
+#[derive(Deserialize)]
+struct ImageEncoderConfigV5 {
+    frame_size: u32,
+    crop_size: u32,
+    trunk: Trunk,
+    keypoints: u32,
+    feature_dim: u32,
+}
+
+/// The encoder of versions 2 to 5.
+#[derive(Deserialize)]
+struct EncoderConfigV5 {
+    low_dim: u32,
+    image: Option<ImageEncoderConfigV5>,
+}
+
+impl From<EncoderConfigV5> for EncoderConfig {
+    fn from(e: EncoderConfigV5) -> Self {
+        EncoderConfig {
+            low_dim: e.low_dim,
+            image: e.image.map(|i| ImageEncoderConfig {
+                frame_size: i.frame_size,
+                crop_size: i.crop_size,
+                trunk: i.trunk,
+                keypoints: i.keypoints,
+                feature_dim: i.feature_dim,
+                pixels: PixelMap::Symmetric,
+            }),
+        }
+    }
+}
+
+/// The version 5 header: the encoder without its pixel map.
+#[derive(Deserialize)]
+struct HeaderV5 {
+    unet: UnetConfig,
+    schedule: ScheduleConfig,
+    policy: PolicyConfig,
+    encoder: Option<EncoderConfigV5>,
+    tensor_count: u32,
+    unet_weights: WeightFormat,
+    encoder_weights: WeightFormat,
+    low_dim_layout: LowDimLayout,
+}
+
 /// The version 3 and 4 header: no low-dim layout.
 #[derive(Deserialize)]
 struct HeaderV4 {
     unet: UnetConfig,
     schedule: ScheduleConfig,
     policy: PolicyConfig,
-    encoder: Option<EncoderConfig>,
+    encoder: Option<EncoderConfigV5>,
     tensor_count: u32,
     unet_weights: WeightFormat,
     encoder_weights: WeightFormat,
@@ -98,7 +148,7 @@ struct HeaderV2 {
     unet: UnetConfig,
     schedule: ScheduleConfig,
     policy: PolicyConfig,
-    encoder: Option<EncoderConfig>,
+    encoder: Option<EncoderConfigV5>,
     tensor_count: u32,
 }
 
@@ -139,9 +189,9 @@ impl From<HeaderV2> for HeaderV4 {
     }
 }
 
-impl From<HeaderV4> for Header {
+impl From<HeaderV4> for HeaderV5 {
     fn from(h: HeaderV4) -> Self {
-        Header {
+        HeaderV5 {
             unet: h.unet,
             schedule: h.schedule,
             policy: h.policy,
@@ -151,6 +201,27 @@ impl From<HeaderV4> for Header {
             encoder_weights: h.encoder_weights,
             low_dim_layout: LowDimLayout::Unrecorded,
         }
+    }
+}
+
+impl From<HeaderV5> for Header {
+    fn from(h: HeaderV5) -> Self {
+        Header {
+            unet: h.unet,
+            schedule: h.schedule,
+            policy: h.policy,
+            encoder: h.encoder.map(EncoderConfig::from),
+            tensor_count: h.tensor_count,
+            unet_weights: h.unet_weights,
+            encoder_weights: h.encoder_weights,
+            low_dim_layout: h.low_dim_layout,
+        }
+    }
+}
+
+impl From<HeaderV4> for Header {
+    fn from(h: HeaderV4) -> Self {
+        HeaderV5::from(h).into()
     }
 }
 
@@ -197,7 +268,7 @@ impl DType {
 /// One row of the tensor table.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct TensorEntry<'a> {
-    /// A [`TensorName`] in diffusion_policy naming, or [`INT8_UNET_TENSOR`] or
+    /// A [`crate::params::TensorName`] in diffusion_policy naming, or [`INT8_UNET_TENSOR`] or
     /// [`INT8_ENCODER_TENSOR`].
     pub name: &'a str,
     /// Element type of the data.
@@ -277,6 +348,7 @@ impl<'a> Model<'a> {
             1 => take_header::<HeaderV1>(raw)?,
             2 => take_header::<HeaderV2>(raw)?,
             3 | 4 => take_header::<HeaderV4>(raw)?,
+            5 => take_header::<HeaderV5>(raw)?,
             _ => take_header::<Header>(raw)?,
         };
         if version == 3 && header.unet_weights == WeightFormat::Int8 {
@@ -338,16 +410,9 @@ impl<'a> Model<'a> {
                 for_each_policy_tensor(&h.unet, None, &mut |name, shape| {
                     check(&name, DType::F32, shape)
                 })?;
-                let d = enc.low_dim as usize;
-                if d > 0 {
-                    for param in [Param::Weight, Param::Bias] {
-                        let name = TensorName {
-                            layer: Layer::ObsNormalizer,
-                            param,
-                        };
-                        check(&name, DType::F32, Shape::of([d]))?;
-                    }
-                }
+                for_each_encoder_normalizer_tensor(enc, &mut |name, shape| {
+                    check(&name, DType::F32, shape)
+                })?;
                 if let Some(img) = &enc.image {
                     let n = crate::encoder_int8::encoder_int8_blob_len(img);
                     check(&INT8_ENCODER_TENSOR, DType::I8, Shape::of([n]))?;
@@ -433,7 +498,7 @@ impl<'a> Model<'a> {
     fn encoder_bytes(&self) -> usize {
         match (&self.header.encoder, self.header.encoder_weights) {
             (Some(enc), WeightFormat::Int8) => {
-                8 * enc.low_dim as usize
+                4 * encoder_normalizer_len(enc)
                     + enc
                         .image
                         .as_ref()
@@ -468,10 +533,10 @@ impl<'a> Model<'a> {
             });
         }
         let a = self.header.unet.action_dim as usize;
-        let d = enc.low_dim as usize;
+        let n = encoder_normalizer_len(enc);
         let start = 8 * a;
-        let blob = &self.data[start + 8 * d..start + self.encoder_bytes()];
-        crate::encoder_int8::Int8Encoder::new(enc.clone(), self.f32s(2 * a, 2 * d), blob).map(Some)
+        let blob = &self.data[start + 4 * n..start + self.encoder_bytes()];
+        crate::encoder_int8::Int8Encoder::new(enc.clone(), self.f32s(2 * a, n), blob).map(Some)
     }
 
     /// The f32 U-Net over the parameters in the file (an error for an int8 model).
@@ -510,8 +575,8 @@ impl<'a> Model<'a> {
 /// One tensor to write.
 #[derive(Clone, Copy, Debug)]
 pub struct TensorData<'a> {
-    /// The name the table lists: the tensor's [`TensorName`] in diffusion_policy naming (its
-    /// `Display`), at most [`MAX_NAME_LEN`] bytes.
+    /// The name the table lists: the tensor's [`crate::params::TensorName`] in diffusion_policy
+    /// naming (its `Display`), at most [`MAX_NAME_LEN`] bytes.
     pub name: &'a str,
     /// Dimensions, outermost first (rank 1 to 4).
     pub shape: &'a [u32],

@@ -7,7 +7,8 @@
 use core::fmt;
 
 use crate::config::{
-    for_each_trunk_conv, unet_steps, EncoderConfig, Stage, Trunk, TrunkConv, UnetConfig, UnetStep,
+    for_each_trunk_conv, unet_steps, EncoderConfig, PixelMap, Stage, Trunk, TrunkConv, UnetConfig,
+    UnetStep,
 };
 
 /// A tensor shape of rank 1 to 4.
@@ -91,6 +92,9 @@ pub enum Layer {
     ActionNormalizer,
     /// The low-dim observation normalizer (`scale`, `offset`).
     ObsNormalizer,
+    /// The per-channel pixel normalizer (`scale`, `offset`, 3 values each) of an image encoder
+    /// with [`crate::config::PixelMap::PerChannel`].
+    PixelNormalizer,
     /// A trunk convolution (`norm = false`) or the GroupNorm after it (`norm = true`).
     TrunkConv {
         /// Which convolution of the trunk.
@@ -194,6 +198,10 @@ impl fmt::Display for NameDisplay {
                 Param::Weight => write!(f, "normalizer.obs.scale"),
                 Param::Bias => write!(f, "normalizer.obs.offset"),
             },
+            Layer::PixelNormalizer => match name.param {
+                Param::Weight => write!(f, "normalizer.pixels.scale"),
+                Param::Bias => write!(f, "normalizer.pixels.offset"),
+            },
             Layer::TrunkConv { conv, norm } => {
                 let (conv_name, norm_name) = match conv {
                     TrunkConv::Plain { .. } => ("conv", "norm"),
@@ -273,12 +281,44 @@ pub fn for_each_tensor<E>(
     for_each_model_tensor(cfg, None, f)
 }
 
-/// Calls `f` for every tensor of the observation encoder in forward order: the low-dim
-/// normalizer (if there is low-dim state), the trunk, the keypoint projection, the linear layer.
+/// Calls `f` for the encoder's normalizers: the low-dim one (if there is low-dim state), then
+/// the pixel one (if the image encoder has [`PixelMap::PerChannel`]). They stay f32 in an
+/// int8 model, ahead of the int8 image encoder.
+pub fn for_each_encoder_normalizer_tensor<E>(
+    enc: &EncoderConfig,
+    f: &mut impl FnMut(TensorName, Shape) -> Result<(), E>,
+) -> Result<(), E> {
+    if enc.low_dim > 0 {
+        let d = enc.low_dim as usize;
+        pair(f, Layer::ObsNormalizer, Shape::of([d]), Shape::of([d]))?;
+    }
+    if enc
+        .image
+        .as_ref()
+        .is_some_and(|i| i.pixels == PixelMap::PerChannel)
+    {
+        pair(f, Layer::PixelNormalizer, Shape::of([3]), Shape::of([3]))?;
+    }
+    Ok(())
+}
+
+/// f32 values of [`for_each_encoder_normalizer_tensor`]'s tensors.
+pub fn encoder_normalizer_len(enc: &EncoderConfig) -> usize {
+    let pixels = enc
+        .image
+        .as_ref()
+        .is_some_and(|i| i.pixels == PixelMap::PerChannel);
+    2 * enc.low_dim as usize + if pixels { 6 } else { 0 }
+}
+
+/// Calls `f` for every tensor of the observation encoder in forward order: the normalizers
+/// ([`for_each_encoder_normalizer_tensor`]), the trunk, the keypoint projection, the linear
+/// layer.
 pub fn for_each_encoder_tensor<E>(
     enc: &EncoderConfig,
     f: &mut impl FnMut(TensorName, Shape) -> Result<(), E>,
 ) -> Result<(), E> {
+    for_each_encoder_normalizer_tensor(enc, f)?;
     let mut both = |layer, w: Shape, b: Option<Shape>| -> Result<(), E> {
         f(
             TensorName {
@@ -298,10 +338,6 @@ pub fn for_each_encoder_tensor<E>(
             None => Ok(()),
         }
     };
-    if enc.low_dim > 0 {
-        let d = enc.low_dim as usize;
-        both(Layer::ObsNormalizer, Shape::of([d]), Some(Shape::of([d])))?;
-    }
     let Some(img) = &enc.image else {
         return Ok(());
     };

@@ -1,17 +1,19 @@
 //! The encoder kernels against direct definitions written here, the encoder configuration's
-//! checks, model files with an encoder and their low-dim layout, and version 1 and 4 files.
+//! checks, model files with an encoder, their low-dim layout and pixel map, and version 1, 4
+//! and 5 files.
 
 mod common;
 
 use crossway_core::config::{
-    EncoderConfig, ImageEncoderConfig, PolicyConfig, ScheduleConfig, Trunk,
+    EncoderConfig, ImageEncoderConfig, PixelMap, PolicyConfig, ScheduleConfig, Trunk,
 };
 use crossway_core::crc::Crc32;
 use crossway_core::error::{ConfigError, ModelFileError};
+use crossway_core::model_file::WeightFormat;
 use crossway_core::model_file::{self, Configs, DType, Model, TensorData, TensorEntry, WriteError};
 use crossway_core::nn::{self, Conv2dGeom, F32Slice};
 use crossway_core::observation::{BlockKeypoints, LowDimLayout};
-use crossway_core::params::for_each_model_tensor;
+use crossway_core::params::{for_each_model_tensor, Layer, Param};
 use crossway_core::policy::Scratch;
 use serde::Serialize;
 
@@ -146,6 +148,7 @@ fn encoder(trunk: Trunk) -> EncoderConfig {
             trunk,
             keypoints: 4,
             feature_dim: 6,
+            pixels: PixelMap::Symmetric,
         }),
     }
 }
@@ -197,19 +200,39 @@ fn model_with_encoder() -> (Vec<u8>, EncoderConfig) {
 
 /// The same model, recording `layout`.
 fn model_with_layout(layout: &LowDimLayout) -> Result<(Vec<u8>, EncoderConfig), WriteError> {
+    model_with(layout, None)
+}
+
+/// The same model; with `pixels`, its image encoder maps pixels per channel by these scales
+/// and offsets. Every other tensor holds the same values either way.
+fn model_with(
+    layout: &LowDimLayout,
+    pixels: Option<([f32; 3], [f32; 3])>,
+) -> Result<(Vec<u8>, EncoderConfig), WriteError> {
     let mut unet = common::small_config();
     unet.global_cond_dim = 16;
-    let enc = encoder(plain(&[16, 32], &[2, 2]));
+    let mut enc = encoder(plain(&[16, 32], &[2, 2]));
+    if pixels.is_some() {
+        enc.image.as_mut().unwrap().pixels = PixelMap::PerChannel;
+    }
     let (mut names, mut shapes, mut data) = (vec![], vec![], vec![]);
+    let mut seed = 0;
     for_each_model_tensor(&unet, Some(&enc), &mut |n, s| {
         names.push(n.to_string());
         shapes.push(s.dims().to_vec());
-        data.push(
-            lcg(names.len() as u32, s.numel() as usize)
-                .iter()
-                .map(|v| v * 0.1)
-                .collect::<Vec<f32>>(),
-        );
+        data.push(match (n.layer, pixels) {
+            (Layer::PixelNormalizer, Some((scale, offset))) => match n.param {
+                Param::Weight => scale.to_vec(),
+                Param::Bias => offset.to_vec(),
+            },
+            _ => {
+                seed += 1;
+                lcg(seed, s.numel() as usize)
+                    .iter()
+                    .map(|v| v * 0.1)
+                    .collect::<Vec<f32>>()
+            }
+        });
         Ok::<(), ()>(())
     })
     .unwrap();
@@ -251,25 +274,147 @@ fn the_low_dim_layout_is_recorded_checked_and_absent_from_version_4() {
         }))
     );
 
-    // Version 4 is the same header without the layout (its last field): drop that byte, keep
-    // the data where it was, stamp version 4, reseal.
-    let header_len = postcard::to_allocvec(model.header()).unwrap().len();
-    let end = 24 + header_len;
-    let data_offset = u32::from_le_bytes(file[12..16].try_into().unwrap()) as usize;
-    let mut v4 = file.clone();
-    v4.remove(end - 1);
-    v4.insert(data_offset - 1, 0);
-    v4[4..6].copy_from_slice(&4u16.to_le_bytes());
-    let h = u32::from_le_bytes(v4[8..12].try_into().unwrap()) - 1;
-    v4[8..12].copy_from_slice(&h.to_le_bytes());
-    let mut crc = Crc32::default();
-    crc.update(&v4[..20]);
-    crc.update(&v4[24..]);
-    v4[20..24].copy_from_slice(&crc.finish().to_le_bytes());
+    // Version 5 is the same header without the image encoder's pixel map, version 4 also
+    // without the layout.
+    let h = model.header();
+    let v5 = restamp(&file, &old_header(h, true), 5);
+    let old = Model::parse(&v5).unwrap();
+    assert_eq!(old.header(), h);
+    assert!(old.tensors().zip(model.tensors()).all(|(a, b)| a == b));
+    let v4 = restamp(&file, &old_header(h, false), 4);
     let old = Model::parse(&v4).unwrap();
     assert_eq!(old.header().low_dim_layout, LowDimLayout::Unrecorded);
     assert_eq!(old.header().encoder, model.header().encoder);
     assert!(old.tensors().zip(model.tensors()).all(|(a, b)| a == b));
+}
+
+/// Versions 2 to 5 of the image encoder: no pixel map.
+#[derive(Serialize)]
+struct ImageEncoderV5<'a> {
+    frame_size: u32,
+    crop_size: u32,
+    trunk: &'a Trunk,
+    keypoints: u32,
+    feature_dim: u32,
+}
+
+#[derive(Serialize)]
+struct EncoderV5<'a> {
+    low_dim: u32,
+    image: Option<ImageEncoderV5<'a>>,
+}
+
+#[derive(Serialize)]
+struct HeaderV4<'a> {
+    unet: &'a crossway_core::config::UnetConfig,
+    schedule: &'a ScheduleConfig,
+    policy: &'a PolicyConfig,
+    encoder: Option<EncoderV5<'a>>,
+    tensor_count: u32,
+    unet_weights: WeightFormat,
+    encoder_weights: WeightFormat,
+}
+
+/// `h` encoded as a version 5 header (`with_layout`) or a version 4 one.
+fn old_header(h: &model_file::Header, with_layout: bool) -> Vec<u8> {
+    let encoder = h.encoder.as_ref().map(|e| EncoderV5 {
+        low_dim: e.low_dim,
+        image: e.image.as_ref().map(|i| ImageEncoderV5 {
+            frame_size: i.frame_size,
+            crop_size: i.crop_size,
+            trunk: &i.trunk,
+            keypoints: i.keypoints,
+            feature_dim: i.feature_dim,
+        }),
+    });
+    let mut b = postcard::to_allocvec(&HeaderV4 {
+        unet: &h.unet,
+        schedule: &h.schedule,
+        policy: &h.policy,
+        encoder,
+        tensor_count: h.tensor_count,
+        unet_weights: h.unet_weights,
+        encoder_weights: h.encoder_weights,
+    })
+    .unwrap();
+    if with_layout {
+        b.extend(postcard::to_allocvec(&h.low_dim_layout).unwrap());
+    }
+    b
+}
+
+/// `file` with its header replaced by `old` (shorter) and stamped `version`: the table and the
+/// data stay where they were, the padding before the data grows, the CRC is resealed.
+fn restamp(file: &[u8], old: &[u8], version: u16) -> Vec<u8> {
+    let header = Model::parse(file).unwrap().header().clone();
+    let new_len = postcard::to_allocvec(&header).unwrap().len();
+    let diff = new_len - old.len();
+    let data_offset = u32::from_le_bytes(file[12..16].try_into().unwrap()) as usize;
+    let mut v = file[..24].to_vec();
+    v.extend_from_slice(old);
+    v.extend_from_slice(&file[24 + new_len..data_offset]);
+    v.resize(data_offset, 0);
+    v.extend_from_slice(&file[data_offset..]);
+    v[4..6].copy_from_slice(&version.to_le_bytes());
+    let h = u32::from_le_bytes(v[8..12].try_into().unwrap()) - diff as u32;
+    v[8..12].copy_from_slice(&h.to_le_bytes());
+    let mut crc = Crc32::default();
+    crc.update(&v[..20]);
+    crc.update(&v[24..]);
+    v[20..24].copy_from_slice(&crc.finish().to_le_bytes());
+    v
+}
+
+/// The image features of `file`'s f32 encoder for one frame (centre crop).
+fn features(file: &[u8], frame: &[u8]) -> Vec<f32> {
+    let model = Model::parse(file).unwrap();
+    let enc = model.encoder().unwrap().unwrap();
+    let mut out = vec![0.0; enc.config().frame_features()];
+    let mut scratch = vec![0.0; enc.scratch_len()];
+    enc.encode_frame(frame, &[0.5, -0.5], None, &mut out, &mut scratch)
+        .unwrap();
+    out
+}
+
+#[test]
+fn a_per_channel_pixel_map_normalizes_each_channel_by_its_tensors() {
+    let frame: Vec<u8> = (0..24 * 24 * 3).map(|i| (i * 7 % 256) as u8).collect();
+    let (symmetric, _) = model_with(&LowDimLayout::Unrecorded, None).unwrap();
+    // The symmetric map as per-channel tensors: the same bits.
+    let (same, enc) = model_with(&LowDimLayout::Unrecorded, Some(([2.0; 3], [-1.0; 3]))).unwrap();
+    let model = Model::parse(&same).unwrap();
+    assert_eq!(model.header().encoder.as_ref(), Some(&enc));
+    let names: Vec<&str> = model.tensors().map(|t| t.name).collect();
+    assert_eq!(
+        names[2..6],
+        [
+            "normalizer.obs.scale",
+            "normalizer.obs.offset",
+            "normalizer.pixels.scale",
+            "normalizer.pixels.offset"
+        ]
+    );
+    assert_eq!(features(&same, &frame), features(&symmetric, &frame));
+    // Channel 1 mapped upside down: the symmetric model on a frame whose channel 1 is
+    // inverted (255 - p), to rounding.
+    let (flipped, _) = model_with(
+        &LowDimLayout::Unrecorded,
+        Some(([2.0, -2.0, 2.0], [-1.0, 1.0, -1.0])),
+    )
+    .unwrap();
+    let inverted: Vec<u8> = frame
+        .iter()
+        .enumerate()
+        .map(|(i, &p)| if i % 3 == 1 { 255 - p } else { p })
+        .collect();
+    let (a, b) = (features(&flipped, &frame), features(&symmetric, &inverted));
+    assert_ne!(a, features(&symmetric, &frame));
+    for (x, y) in a.iter().zip(&b) {
+        assert!((x - y).abs() <= 1e-5 * (1.0 + y.abs()), "{x} vs {y}");
+    }
+    // Version 5 had no pixel tensors: the same table stamped 5 is refused.
+    let v5_style = restamp(&same, &old_header(model.header(), true), 5);
+    assert!(Model::parse(&v5_style).is_err());
 }
 
 #[test]
@@ -409,12 +554,12 @@ fn version_1_files_are_still_read() {
         .unwrap();
     assert_eq!(e1, e2);
     // A version from the future is refused by name.
-    f[4] = 6;
+    f[4] = 7;
     assert_eq!(
         Model::parse(&f).unwrap_err(),
         ModelFileError::UnsupportedVersion {
-            found: 6,
-            supported: 5
+            found: 7,
+            supported: 6
         }
     );
 }

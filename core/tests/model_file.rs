@@ -51,12 +51,12 @@ fn typed_errors() {
     f[0] = b'X';
     assert!(matches!(Model::parse(&f), Err(ModelFileError::BadMagic(_))));
     let mut f = good.clone();
-    f[4] = 6;
+    f[4] = 7;
     assert_eq!(
         Model::parse(&f).unwrap_err(),
         ModelFileError::UnsupportedVersion {
-            found: 6,
-            supported: 5
+            found: 7,
+            supported: 6
         }
     );
     assert!(matches!(

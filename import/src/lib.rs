@@ -1,5 +1,6 @@
 //! `crossway-import`: a PyTorch U-Net state dict (safetensors) into a model file, with the
-//! configuration read from TOML ([`config_file`]).
+//! configuration read from TOML ([`config_file`]), or a whole LeRobot diffusion policy, its
+//! image encoder and normalization included ([`lerobot`]).
 //!
 //! Both published namings are read (see [`crossway_core::params::Naming`]); the tensors the
 //! configuration needs come from [`crossway_core::params::for_each_tensor`], so a missing,
@@ -14,6 +15,7 @@ use crossway_core::params::{for_each_tensor, Layer, Naming};
 use safetensors::{Dtype, SafeTensors};
 
 pub mod config_file;
+pub mod lerobot;
 
 use crate::config_file::ConfigFile;
 use crossway_host_common::model_io::{encode, NamedTensor};

@@ -85,7 +85,7 @@ fn unet_blob_for(model: &Model<'_>, conds: &[Vec<f32>]) -> Result<Vec<u8>> {
 }
 
 /// Writes the int8 file: the f32 tensors it keeps (action normalizer, then the f32 encoder, or
-/// only the low-dim normalizer beside an int8 encoder blob), then the blobs.
+/// only the encoder's normalizers beside an int8 encoder blob), then the blobs.
 fn write_quantized(
     model: &Model<'_>,
     unet_blob: &[u8],
@@ -100,7 +100,10 @@ fn write_quantized(
         h.encoder.as_ref(),
         &mut |name: TensorName, _| {
             let kept = encoder_blob.is_none()
-                || matches!(name.layer, Layer::ActionNormalizer | Layer::ObsNormalizer);
+                || matches!(
+                    name.layer,
+                    Layer::ActionNormalizer | Layer::ObsNormalizer | Layer::PixelNormalizer
+                );
             keep.push(kept);
             Ok::<(), ()>(())
         },

@@ -2,7 +2,9 @@
 //! from rendered Push-T observations, compared on held-out ones with identical noise.
 
 use burn::tensor::Device;
-use crossway_core::config::{EncoderConfig, ImageEncoderConfig, PolicyConfig, Trunk, UnetConfig};
+use crossway_core::config::{
+    EncoderConfig, ImageEncoderConfig, PixelMap, PolicyConfig, Trunk, UnetConfig,
+};
 use crossway_core::model_file::Model;
 use crossway_core::observation::LowDimLayout;
 use crossway_core::policy::{Observation, Policy};
@@ -43,6 +45,7 @@ fn build_model() -> Vec<u8> {
             },
             keypoints: 16,
             feature_dim: 32,
+            pixels: PixelMap::Symmetric,
         }),
     };
     let unet = UnetConfig {

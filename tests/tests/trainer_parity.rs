@@ -2,7 +2,9 @@
 //! weights, observations and noise through two independent implementations.
 
 use burn::tensor::{Device, Tensor, TensorData};
-use crossway_core::config::{EncoderConfig, ImageEncoderConfig, PolicyConfig, Trunk, UnetConfig};
+use crossway_core::config::{
+    EncoderConfig, ImageEncoderConfig, PixelMap, PolicyConfig, Trunk, UnetConfig,
+};
 use crossway_core::model_file::Model;
 use crossway_core::observation::LowDimLayout;
 use crossway_core::policy::{Observation, Policy, Scratch};
@@ -25,6 +27,7 @@ fn configs(trunk: Trunk, crop: u32, frame: u32) -> (UnetConfig, EncoderConfig) {
             trunk,
             keypoints: 8,
             feature_dim: 12,
+            pixels: PixelMap::Symmetric,
         }),
     };
     let unet = UnetConfig {

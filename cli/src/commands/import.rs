@@ -1,4 +1,5 @@
-//! `crossway import`: a PyTorch U-Net state dict into a model file.
+//! `crossway import`: a PyTorch U-Net state dict, or a LeRobot diffusion policy, into a model
+//! file.
 
 use std::path::PathBuf;
 
@@ -14,15 +15,20 @@ enum NamingArg {
     Lerobot,
 }
 
-/// Convert a PyTorch U-Net state dict (safetensors) into a model file.
+/// Convert a PyTorch U-Net state dict (safetensors), or a LeRobot diffusion policy saved with
+/// save_pretrained (its image encoder and normalization included), into a model file.
 #[derive(clap::Args)]
 pub struct Args {
-    /// The PyTorch state dict, as safetensors.
-    #[arg(long)]
-    safetensors: PathBuf,
+    /// A LeRobot DiffusionPolicy directory (config.json, model.safetensors and the
+    /// policy_preprocessor/postprocessor files), as lerobot 0.4's save_pretrained writes it.
+    #[arg(long, conflicts_with_all = ["safetensors", "config", "naming", "prefix"])]
+    lerobot: Option<PathBuf>,
+    /// The PyTorch state dict of a bare U-Net, as safetensors.
+    #[arg(long, required_unless_present = "lerobot", requires = "config")]
+    safetensors: Option<PathBuf>,
     /// TOML with [unet] (and optional [schedule], [policy], [normalizer]).
-    #[arg(long)]
-    config: PathBuf,
+    #[arg(long, requires = "safetensors")]
+    config: Option<PathBuf>,
     /// The model file to write (refused if it exists, unless --force).
     #[arg(long)]
     out: PathBuf,
@@ -39,16 +45,21 @@ pub struct Args {
 
 pub fn run(a: Args) -> Result<()> {
     refuse_existing(&a.out, a.force)?;
+    if let Some(dir) = &a.lerobot {
+        return run_lerobot(dir, &a.out);
+    }
+    let (Some(safetensors), Some(config)) = (&a.safetensors, &a.config) else {
+        anyhow::bail!("--safetensors and --config name the U-Net to import (or --lerobot DIR)");
+    };
     let naming = a.naming.map(|n| match n {
         NamingArg::DiffusionPolicy => Naming::DiffusionPolicy,
         NamingArg::Lerobot => Naming::LeRobot,
     });
-    let imported =
-        crossway_import::import_files(&a.safetensors, &a.config, naming, a.prefix.as_deref())?;
+    let imported = crossway_import::import_files(safetensors, config, naming, a.prefix.as_deref())?;
     write_atomic(&a.out, &imported.model)?;
     let mut text = format!(
         "imported {} ({:?} naming, prefix {:?}) -> {} ({} bytes)\n",
-        a.safetensors.display(),
+        safetensors.display(),
         imported.naming,
         imported.prefix,
         a.out.display(),
@@ -64,5 +75,37 @@ pub fn run(a: Args) -> Result<()> {
     if imported.ignored > 0 {
         text += &format!("ignored {} tensors outside the U-Net\n", imported.ignored);
     }
+    super::emit(&text)
+}
+
+/// `--lerobot DIR`: the whole policy, with what a microcontroller would need for it.
+fn run_lerobot(dir: &std::path::Path, out: &std::path::Path) -> Result<()> {
+    let imported = crossway_import::lerobot::import_lerobot(dir, None)?;
+    write_atomic(out, &imported.model)?;
+    let model = crossway_core::model_file::Model::parse(&imported.model)
+        .map_err(|e| anyhow::anyhow!("the imported model: {e}"))?;
+    let policy = crossway_core::policy::Policy::new(&model)
+        .map_err(|e| anyhow::anyhow!("the imported model: {e}"))?;
+    let mut text = format!(
+        "imported LeRobot diffusion policy {} -> {} ({} bytes)\n",
+        dir.display(),
+        out.display(),
+        imported.model.len()
+    );
+    for (feature, mode) in &imported.normalization {
+        text += &format!("  {feature}: {mode}\n");
+    }
+    text += &format!(
+        "  camera {}; low-dim layout {:?}\n  LeRobot samples with {}-{}: `crossway eval --model {} \
+         --scheduler {} --steps {}` does the same\n",
+        imported.camera,
+        imported.low_dim_layout,
+        imported.scheduler,
+        imported.inference_steps,
+        out.display(),
+        imported.scheduler.to_lowercase(),
+        imported.inference_steps
+    );
+    text += &super::inspect::edge_cost(&model, &policy)?;
     super::emit(&text)
 }

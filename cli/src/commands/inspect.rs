@@ -110,3 +110,43 @@ pub fn run(a: Args) -> Result<()> {
     )?;
     super::emit(&out)
 }
+
+/// Flash of the largest supported part ([docs/boards.md](../../../docs/boards.md)): the
+/// STM32H743's 2 MB and the RP2350's 4 MB (Pico 2).
+const BOARD_FLASH: [(&str, usize); 2] = [("STM32H743", 2 << 20), ("RP2350 (Pico 2)", 4 << 20)];
+
+/// What the policy of `model` would need on a microcontroller in int8: the weights' flash
+/// against the boards', and the multiply-accumulates of one DDIM-10 action chunk (the
+/// firmware report measures instructions: docs/boards.md).
+pub fn edge_cost(
+    model: &crossway_core::model_file::Model<'_>,
+    policy: &Policy<'_>,
+) -> Result<String> {
+    let h = model.header();
+    let u = &h.unet;
+    let enc = policy.encoder().config();
+    let image = enc.image.as_ref();
+    let int8 = crossway_core::unet_int8::int8_blob_len(u)
+        + image.map_or(0, crossway_core::encoder_int8::encoder_int8_blob_len);
+    let frame_macs = image.map_or(0, |i| i.macs());
+    let chunk = h.policy.n_obs_steps as u64 * frame_macs + 10 * u.macs();
+    let mut out = String::new();
+    writeln!(
+        out,
+        "on a microcontroller (int8): {:.2} MB of weights; {:.1} M multiply-adds per DDIM-10 \
+         action chunk ({:.1} M per frame in the encoder, {:.1} M per U-Net step)",
+        int8 as f64 / 1e6,
+        chunk as f64 / 1e6,
+        frame_macs as f64 / 1e6,
+        u.macs() as f64 / 1e6
+    )?;
+    for (part, flash) in BOARD_FLASH {
+        let verdict = if int8 < flash { "fits" } else { "does not fit" };
+        writeln!(
+            out,
+            "  {part}: {verdict} its {:.0} MB of flash",
+            flash as f64 / (1 << 20) as f64
+        )?;
+    }
+    Ok(out)
+}

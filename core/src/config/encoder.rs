@@ -39,6 +39,18 @@ pub enum Trunk {
     ResNet18,
 }
 
+/// How a pixel value `p` (0 to 255) of channel `c` enters the trunk (docs/model.md §2).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum PixelMap {
+    /// `2 p / 255 - 1` on every channel: the fixed map of this project's trainer, no tensors.
+    #[default]
+    Symmetric,
+    /// `(p / 255) scale[c] + offset[c]`, from the tensors `normalizer.pixels.{scale,offset}`
+    /// (3 values each): a per-channel mean/std or min/max normalization fitted elsewhere, as
+    /// LeRobot's (`(p / 255 - mean) / std` is `scale = 1 / std`, `offset = -mean / std`).
+    PerChannel,
+}
+
 /// The per-frame image encoder (docs/model.md §2): crop, trunk, spatial softmax, Linear -> ReLU.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ImageEncoderConfig {
@@ -52,6 +64,8 @@ pub struct ImageEncoderConfig {
     pub keypoints: u32,
     /// Width of `Linear(2 K, feature_dim) -> ReLU`.
     pub feature_dim: u32,
+    /// How pixels are normalized before the trunk (model files before format 6: symmetric).
+    pub pixels: PixelMap,
 }
 
 /// How one observation frame becomes features: the normalized low-dim state first, then the

@@ -10,7 +10,10 @@ use crossway_core::params::{for_each_model_tensor, Layer, Param as Wb, TensorNam
 
 /// Is this tensor fitted from data (a normalizer) rather than trained?
 pub fn is_normalizer(layer: Layer) -> bool {
-    matches!(layer, Layer::ActionNormalizer | Layer::ObsNormalizer)
+    matches!(
+        layer,
+        Layer::ActionNormalizer | Layer::ObsNormalizer | Layer::PixelNormalizer
+    )
 }
 
 /// One trainable tensor's identity.

@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
-use crossway_core::config::{EncoderConfig, ImageEncoderConfig, Trunk, UnetConfig};
+use crossway_core::config::{EncoderConfig, ImageEncoderConfig, PixelMap, Trunk, UnetConfig};
 use crossway_core::error::ConfigError;
 use serde::{Deserialize, Serialize};
 
@@ -540,6 +540,7 @@ impl Config {
                     trunk,
                     keypoints: m.keypoints,
                     feature_dim: m.feature_dim,
+                    pixels: PixelMap::Symmetric,
                 })
             }
         };
