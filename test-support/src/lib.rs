@@ -156,3 +156,76 @@ pub fn reseal(file: &mut [u8]) {
     c.update(&file[24..len]);
     file[20..24].copy_from_slice(&c.finish().to_le_bytes());
 }
+
+/// Versions 2 to 5 of the image encoder in the header: no pixel map.
+#[derive(serde::Serialize)]
+struct ImageEncoderV5<'a> {
+    frame_size: u32,
+    crop_size: u32,
+    trunk: &'a crossway_core::config::Trunk,
+    keypoints: u32,
+    feature_dim: u32,
+}
+
+#[derive(serde::Serialize)]
+struct EncoderV5<'a> {
+    low_dim: u32,
+    image: Option<ImageEncoderV5<'a>>,
+}
+
+/// The version 3 and 4 header (version 5 adds the low-dim layout after it).
+#[derive(serde::Serialize)]
+struct HeaderV4<'a> {
+    unet: &'a crossway_core::config::UnetConfig,
+    schedule: &'a crossway_core::config::ScheduleConfig,
+    policy: &'a crossway_core::config::PolicyConfig,
+    encoder: Option<EncoderV5<'a>>,
+    tensor_count: u32,
+    unet_weights: crossway_core::model_file::WeightFormat,
+    encoder_weights: crossway_core::model_file::WeightFormat,
+}
+
+/// A current model file as format `version` (3 to 5) writes it: the header re-encoded without
+/// the fields that version lacks, the table and the data where they were, resealed; for
+/// testing what the parser does with older files.
+pub fn restamped(file: &[u8], version: u16) -> Vec<u8> {
+    assert!((3..=5).contains(&version), "version {version}");
+    let model = crossway_core::model_file::Model::parse(file).expect("a valid model file");
+    let h = model.header();
+    let encoder = h.encoder.as_ref().map(|e| EncoderV5 {
+        low_dim: e.low_dim,
+        image: e.image.as_ref().map(|i| ImageEncoderV5 {
+            frame_size: i.frame_size,
+            crop_size: i.crop_size,
+            trunk: &i.trunk,
+            keypoints: i.keypoints,
+            feature_dim: i.feature_dim,
+        }),
+    });
+    let mut old = postcard::to_allocvec(&HeaderV4 {
+        unet: &h.unet,
+        schedule: &h.schedule,
+        policy: &h.policy,
+        encoder,
+        tensor_count: h.tensor_count,
+        unet_weights: h.unet_weights,
+        encoder_weights: h.encoder_weights,
+    })
+    .unwrap();
+    if version == 5 {
+        old.extend(postcard::to_allocvec(&h.low_dim_layout).unwrap());
+    }
+    let new_len = postcard::to_allocvec(h).unwrap().len();
+    let data_offset = u32::from_le_bytes(file[12..16].try_into().unwrap()) as usize;
+    let mut v = file[..24].to_vec();
+    v.extend_from_slice(&old);
+    v.extend_from_slice(&file[24 + new_len..data_offset]);
+    v.resize(data_offset, 0);
+    v.extend_from_slice(&file[data_offset..]);
+    v[4..6].copy_from_slice(&version.to_le_bytes());
+    let header_len = u32::from_le_bytes(v[8..12].try_into().unwrap()) as usize;
+    let header_len = (header_len - (new_len - old.len())) as u32;
+    v[8..12].copy_from_slice(&header_len.to_le_bytes());
+    reseal(&mut v);
+    v
+}

@@ -231,14 +231,9 @@ fn int8_policy_tracks_f32_from_pixels_to_actions() {
     let q_model = Model::parse(&q_bytes).unwrap();
     let q = Policy::new(&q_model).unwrap();
     assert!(matches!(q.encoder(), PolicyEncoder::Int8(_)));
-    // The same file stamped version 3 (CRC resealed) is refused: its int8 U-Net would be read
-    // in the layout before version 4.
-    let mut v3 = q_bytes.clone();
-    v3[4..6].copy_from_slice(&3u16.to_le_bytes());
-    let mut crc = crossway_core::crc::Crc32::default();
-    crc.update(&v3[..20]);
-    crc.update(&v3[24..]);
-    v3[20..24].copy_from_slice(&crc.finish().to_le_bytes());
+    // The same file as version 3 wrote it is refused: its int8 U-Net would be read in the
+    // layout before version 4.
+    let v3 = crossway_test_support::restamped(&q_bytes, 3);
     let err = Model::parse(&v3).unwrap_err();
     assert_eq!(
         err,
