@@ -324,6 +324,77 @@ fn train_export_and_sample_from_observations() {
     assert!(!ok && err.contains("exactly one"), "{err}");
 }
 
+/// The edge preset's config for LeRobot datasets (configs/edge-lerobot.toml) on the committed
+/// LeRobot fixture, with a tiny model: train, export, quantize on the dataset and sample from
+/// one of its windows, the keys taken from the dataset's format.
+#[test]
+fn train_quantize_and_sample_on_a_lerobot_dataset() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = fixtures().join("lerobot/dataset-av1");
+    let config = fixtures().join("../../../configs/edge-lerobot.toml");
+    let run = dir.path().join("run");
+    let data_set = format!("data.path={:?}", data.to_str().unwrap());
+    let mut args = vec![
+        "train",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--set",
+        &data_set,
+    ];
+    let sets = [
+        "data.val_ratio=0.34",
+        "train.steps=2",
+        "train.batch_size=4",
+        "model.down_dims=[16, 32]",
+        "model.step_embed_dim=16",
+        "model.trunk_widths=[16]",
+        "model.trunk_strides=[4]",
+        "decoder.design=\"baseline\"",
+    ];
+    for s in &sets {
+        args.extend(["--set", s]);
+    }
+    let (ok, out, err) = crossway(&args);
+    assert!(ok, "{out}{err}");
+    assert!(out.contains("trained 2 steps"), "{out}");
+    let model = dir.path().join("m.crwy");
+    let m = model.to_str().unwrap();
+    let (ok, out, err) = crossway(&["export", "--run", run.to_str().unwrap(), "--out", m]);
+    assert!(ok, "{out}{err}");
+    let (ok, out, _) = crossway(&["inspect", m]);
+    assert!(
+        ok && out.contains("encoder      low_dim 2, image 96x96 crop 84") && out.contains("agent"),
+        "{out}"
+    );
+    let int8 = dir.path().join("m-int8.crwy");
+    let (ok, out, err) = crossway(&[
+        "quantize",
+        "--model",
+        m,
+        "--dataset",
+        data.to_str().unwrap(),
+        "--out",
+        int8.to_str().unwrap(),
+        "--calib",
+        "8",
+    ]);
+    assert!(ok && out.contains("quantized"), "{out}{err}");
+    let (ok, out, err) = crossway(&[
+        "sample",
+        "--model",
+        int8.to_str().unwrap(),
+        "--dataset",
+        data.to_str().unwrap(),
+        "--episode",
+        "1",
+        "--step",
+        "4",
+    ]);
+    assert!(ok && out.contains("actions"), "{out}{err}");
+}
+
 #[test]
 fn gen_demos_then_replay() {
     let dir = std::env::temp_dir().join(format!("crossway-cli-demos-{}", std::process::id()));

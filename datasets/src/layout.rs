@@ -2,8 +2,8 @@
 //! and controllers assemble the same values (docs/pusht.md, "Low-dim observations and
 //! keypoint conventions").
 //!
-//! Two Push-T layouts are known: `state[:2]` alone (the agent's position) and `keypoint` then
-//! `state[:2]`. Keypoints differ between datasets (ours are the T's corners and centre of
+//! Two Push-T layouts are known: `state[:2]` alone (the agent's position; in a LeRobot dataset,
+//! a 2-value `observation.state`) and `keypoint` then `state[:2]`. Keypoints differ between datasets (ours are the T's corners and centre of
 //! gravity, diffusion_policy's are sampled points), so they are not assumed: they are fitted
 //! in the block's frame from the dataset's own `keypoint` rows and the block pose in `state`.
 
@@ -25,6 +25,11 @@ pub fn low_dim_layout(cfg: &DataConfig, buffer: &ReplayBuffer) -> Result<LowDimL
         .collect();
     Ok(match keys.as_slice() {
         [("state", Some(2))] => LowDimLayout::AgentPos,
+        // LeRobot's Push-T datasets: observation.state is the agent's position, as the
+        // LeRobot policy import assumes (docs/lerobot.md).
+        [("observation.state", take)] if take.unwrap_or(buffer.low_dim[0].1.row_len()) == 2 => {
+            LowDimLayout::AgentPos
+        }
         [("keypoint", None), ("state", Some(2))] => {
             let (kp, state) = (&buffer.low_dim[0].1, &buffer.low_dim[1].1);
             LowDimLayout::KeypointsThenAgentPos(fit_block_keypoints(cfg, kp, state)?)

@@ -1,7 +1,10 @@
-//! Training data: the replay buffer, sequence windows with edge padding, the episode split,
-//! the limits normalizer and batch assembly (crops, targets).
+//! Training data: the replay buffer (diffusion_policy's zarr, or a LeRobot dataset), sequence
+//! windows with edge padding, the episode split, the limits normalizer and batch assembly
+//! (crops, targets).
 
 pub mod layout;
+#[cfg(feature = "lerobot")]
+pub mod lerobot;
 pub mod zarr;
 
 use std::path::PathBuf;
@@ -23,12 +26,55 @@ pub struct LowDimKey {
     pub take: Option<usize>,
 }
 
+/// How the dataset at `[data] path` is stored.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DataFormat {
+    /// A LeRobot dataset if the path has `meta/info.json`, else a zarr replay buffer.
+    #[default]
+    Auto,
+    /// diffusion_policy's zarr v2 replay buffer.
+    Zarr,
+    /// A LeRobotDataset, format v3.0.
+    LeRobot,
+}
+
+impl DataFormat {
+    fn is_auto(&self) -> bool {
+        *self == DataFormat::Auto
+    }
+
+    /// The format of the dataset at `path` when this one is `auto`: LeRobot if `path` has
+    /// `meta/info.json`, else zarr.
+    pub fn resolve(self, path: &std::path::Path) -> DataFormat {
+        match self {
+            DataFormat::Auto if path.join("meta/info.json").is_file() => DataFormat::LeRobot,
+            DataFormat::Auto => DataFormat::Zarr,
+            f => f,
+        }
+    }
+
+    /// The image and state keys of Push-T data in this format, for commands given none:
+    /// diffusion_policy's `img` and `state`, LeRobot's `observation.image` and
+    /// `observation.state` (the action is `action` in both).
+    pub fn pusht_keys(self) -> (&'static str, &'static str) {
+        match self {
+            DataFormat::LeRobot => ("observation.image", "observation.state"),
+            _ => ("img", "state"),
+        }
+    }
+}
+
 /// The `[data]` table of a training config.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DataConfig {
-    /// The zarr replay buffer.
+    /// The zarr replay buffer or LeRobot dataset directory.
     pub path: PathBuf,
+    /// Left out of a saved config when automatic, so that the configs (and fingerprints) of
+    /// runs made before LeRobot datasets were read stay as they were.
+    #[serde(skip_serializing_if = "DataFormat::is_auto")]
+    pub format: DataFormat,
     pub action_key: String,
     /// Low-dim observation keys, concatenated in this order per frame.
     pub low_dim: Vec<LowDimKey>,
@@ -62,6 +108,7 @@ impl Default for DataConfig {
     fn default() -> Self {
         DataConfig {
             path: PathBuf::from("data/pusht_cchi_v7_replay.zarr"),
+            format: DataFormat::Auto,
             action_key: "action".into(),
             low_dim: vec![LowDimKey {
                 key: "state".into(),
@@ -75,12 +122,34 @@ impl Default for DataConfig {
 }
 
 impl DataConfig {
+    /// The format of the dataset at `path`, `auto` resolved.
+    pub fn resolved_format(&self) -> DataFormat {
+        self.format.resolve(&self.path)
+    }
+
     /// Loads the replay buffer this table names: its action key, its low-dim keys in order
     /// and, when `images`, its image key (if it has one).
     pub fn load_buffer(&self, images: bool) -> Result<ReplayBuffer> {
         let keys: Vec<String> = self.low_dim.iter().map(|k| k.key.clone()).collect();
         let image_key = self.image_key.as_deref().filter(|_| images);
-        ReplayBuffer::load(&self.path, &self.action_key, &keys, image_key)
+        match self.resolved_format() {
+            DataFormat::LeRobot => self.load_lerobot(&keys, image_key),
+            _ => ReplayBuffer::load(&self.path, &self.action_key, &keys, image_key),
+        }
+    }
+
+    #[cfg(feature = "lerobot")]
+    fn load_lerobot(&self, keys: &[String], image_key: Option<&str>) -> Result<ReplayBuffer> {
+        lerobot::load_buffer(&self.path, &self.action_key, keys, image_key)
+    }
+
+    #[cfg(not(feature = "lerobot"))]
+    fn load_lerobot(&self, _: &[String], _: Option<&str>) -> Result<ReplayBuffer> {
+        anyhow::bail!(
+            "{}: a LeRobot dataset, and this build reads none (crossway-datasets was built \
+             without its `lerobot` feature)",
+            self.path.display()
+        )
     }
 }
 

@@ -13,6 +13,7 @@ tests/golden/requirements-lerobot.txt installed (and Debian's `ffmpeg` for torch
     crossway gen-demos --episodes 3 --seed 0 --out demos3.zarr
     python tests/golden/generate_lerobot.py --zarr demos3.zarr --out tests/golden/fixtures/lerobot
     python tests/golden/generate_lerobot.py --synthetic --out /tmp/syn   # 3 synthetic episodes instead
+    python tests/golden/generate_lerobot.py --zarr demos.zarr --dataset-only demos-lerobot  # any zarr, dataset only
 
 Input (default): demos3.zarr, a diffusion_policy zarr v2 replay buffer with 3 Push-T expert episodes
 (358 frames; data/img (N,96,96,3) float32 0..255, data/state (N,5), data/action (N,2),
@@ -559,6 +560,10 @@ def main(argv=None):
     ap.add_argument("--synthetic-episodes", type=int, default=3)
     ap.add_argument("--synthetic-length", type=int, default=20)
     ap.add_argument("--write-synthetic-zarr", type=Path, help="only write a synthetic zarr there and exit")
+    ap.add_argument("--dataset-only", type=Path, metavar="ROOT",
+                    help="only write --zarr as a LeRobot dataset at ROOT (which must not exist), then exit")
+    ap.add_argument("--vcodec", default="libsvtav1", choices=sorted(set(CODECS.values())),
+                    help="the video codec of --dataset-only")
     ap.add_argument("--crop", type=int, default=84)
     ap.add_argument("--down-dims", type=int, nargs="+", default=[16, 32])
     ap.add_argument("--keypoints", type=int, default=32, help="spatial_softmax_num_keypoints")
@@ -580,6 +585,10 @@ def main(argv=None):
 
     src = (synthesize(args.synthetic_episodes, args.synthetic_length, args.seed) if args.synthetic
            else read_zarr(args.zarr))
+    if args.dataset_only:
+        write_dataset(args.dataset_only, src, args.vcodec, args.encoder_threads)
+        print(f"wrote {args.dataset_only}: {len(src['episode_ends'])} episodes, {src['episode_ends'][-1]} frames")
+        return
     src_u8 = source_u8(src["img"])
     out = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)

@@ -3,17 +3,19 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use crossway_datasets::{DataConfig, LowDimKey};
+use crossway_datasets::{DataConfig, DataFormat, LowDimKey};
 use crossway_host_common::files::{read_model, refuse_existing, write_atomic};
 
 /// Quantize an f32 model file's encoder and U-Net to int8 (post-training), calibrating the
-/// activation ranges on observation windows of a diffusion_policy zarr dataset.
+/// activation ranges on observation windows of a dataset (a diffusion_policy zarr replay buffer
+/// or a LeRobot dataset).
 #[derive(clap::Args)]
 pub struct Args {
     /// The f32 model file.
     #[arg(long)]
     model: PathBuf,
-    /// The zarr replay buffer to calibrate on (the training data, or data like it).
+    /// The zarr replay buffer or LeRobot dataset to calibrate on (the training data, or data
+    /// like it).
     #[arg(long)]
     dataset: PathBuf,
     /// The int8 model file to write (refused if it exists, unless --force).
@@ -22,11 +24,13 @@ pub struct Args {
     /// Observation windows to calibrate on, taken evenly over the dataset (one a row at most).
     #[arg(long, default_value_t = 64)]
     calib: usize,
-    /// Image key of --dataset (read only when the model has an image encoder).
-    #[arg(long, default_value = "img")]
-    image_key: String,
-    /// Low-dim keys concatenated per row, cut to the model's low-dim width.
-    #[arg(long = "low-dim-key", default_value = "state")]
+    /// Image key of --dataset (read only when the model has an image encoder) [default: img,
+    /// or observation.image in a LeRobot dataset].
+    #[arg(long)]
+    image_key: Option<String>,
+    /// Low-dim keys concatenated per row, cut to the model's low-dim width [default: state, or
+    /// observation.state in a LeRobot dataset].
+    #[arg(long = "low-dim-key")]
     low_dim_keys: Vec<String>,
     /// Action key of --dataset (its rows are the dataset's steps).
     #[arg(long, default_value = "action")]
@@ -39,15 +43,19 @@ pub struct Args {
 pub fn run(a: Args) -> Result<()> {
     refuse_existing(&a.out, a.force)?;
     let f32_bytes = read_model(&a.model)?;
+    let (image, state) = DataFormat::Auto.resolve(&a.dataset).pusht_keys();
+    let low_dim_keys = match a.low_dim_keys.is_empty() {
+        true => vec![state.to_string()],
+        false => a.low_dim_keys,
+    };
     let data = DataConfig {
         path: a.dataset.clone(),
         action_key: a.action_key,
-        low_dim: a
-            .low_dim_keys
+        low_dim: low_dim_keys
             .into_iter()
             .map(|key| LowDimKey { key, take: None })
             .collect(),
-        image_key: Some(a.image_key),
+        image_key: Some(a.image_key.unwrap_or_else(|| image.to_string())),
         ..DataConfig::default()
     };
     let bytes = crossway_quantize::quantize_on_dataset(&f32_bytes, &data, a.calib)

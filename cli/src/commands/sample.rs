@@ -12,7 +12,7 @@ use crossway_core::schedule::SchedulerKind;
 use serde::{Deserialize, Serialize};
 
 use super::SchedulerArg;
-use crossway_datasets::ReplayBuffer;
+use crossway_datasets::{DataConfig, DataFormat, LowDimKey};
 use crossway_host_common::files::{parse_model, read_model, write_atomic};
 use crossway_host_common::owned::ScratchBuf;
 
@@ -42,13 +42,13 @@ enum Input<'a> {
     Cond(&'a Path),
     /// `{"low_dim": [[...], ...], "images": ["frame0.png", ...]}`, one entry per frame.
     Obs(&'a Path),
-    /// The `n_obs` frames of a zarr replay buffer ending at `step` of `episode`.
+    /// The `n_obs` frames of a dataset (zarr or LeRobot) ending at `step` of `episode`.
     Dataset {
         path: &'a Path,
         episode: usize,
         step: usize,
-        image_key: &'a str,
-        low_dim_keys: &'a [String],
+        image_key: String,
+        low_dim_keys: Vec<String>,
     },
 }
 
@@ -110,15 +110,23 @@ fn observation(
             path,
             episode,
             step,
-            image_key,
-            low_dim_keys,
+            ref image_key,
+            ref low_dim_keys,
         } => {
-            let buf = ReplayBuffer::load(
-                path,
-                "action",
-                low_dim_keys,
-                (side > 0).then_some(image_key),
-            )?;
+            let data = DataConfig {
+                path: path.to_path_buf(),
+                action_key: "action".into(),
+                low_dim: low_dim_keys
+                    .iter()
+                    .map(|key| LowDimKey {
+                        key: key.clone(),
+                        take: None,
+                    })
+                    .collect(),
+                image_key: Some(image_key.clone()),
+                ..DataConfig::default()
+            };
+            let buf = data.load_buffer(side > 0)?;
             if episode >= buf.episodes() {
                 bail!(
                     "{}: episode {episode} of {}",
@@ -176,7 +184,8 @@ pub struct Args {
     /// image paths relative to the JSON file).
     #[arg(long, group = "input")]
     obs: Option<PathBuf>,
-    /// A zarr replay buffer to take the observation from (with --episode, --step).
+    /// A zarr replay buffer or LeRobot dataset to take the observation from (with --episode,
+    /// --step).
     #[arg(long, group = "input")]
     dataset: Option<PathBuf>,
     /// Episode of --dataset.
@@ -185,11 +194,12 @@ pub struct Args {
     /// The latest observation frame; earlier frames are taken before it.
     #[arg(long, default_value_t = 0)]
     step: usize,
-    /// Image key of --dataset.
-    #[arg(long, default_value = "img")]
-    image_key: String,
-    /// Low-dim keys concatenated per row, cut to the model's low-dim width.
-    #[arg(long = "low-dim-key", default_value = "state")]
+    /// Image key of --dataset [default: img, or observation.image in a LeRobot dataset].
+    #[arg(long)]
+    image_key: Option<String>,
+    /// Low-dim keys concatenated per row, cut to the model's low-dim width [default: state, or
+    /// observation.state in a LeRobot dataset].
+    #[arg(long = "low-dim-key")]
     low_dim_keys: Vec<String>,
     /// Denoising steps (1 to the model's training timesteps).
     #[arg(long, default_value_t = 10, value_parser = super::denoising_steps)]
@@ -209,13 +219,20 @@ pub fn run(a: Args) -> Result<()> {
     let input = match (&a.cond, &a.obs, &a.dataset) {
         (Some(c), _, _) => Input::Cond(c),
         (_, Some(o), _) => Input::Obs(o),
-        (_, _, Some(d)) => Input::Dataset {
-            path: d,
-            episode: a.episode,
-            step: a.step,
-            image_key: &a.image_key,
-            low_dim_keys: &a.low_dim_keys,
-        },
+        (_, _, Some(d)) => {
+            let (image, state) = DataFormat::Auto.resolve(d).pusht_keys();
+            let low_dim_keys = match a.low_dim_keys.is_empty() {
+                true => vec![state.to_string()],
+                false => a.low_dim_keys.clone(),
+            };
+            Input::Dataset {
+                path: d,
+                episode: a.episode,
+                step: a.step,
+                image_key: a.image_key.clone().unwrap_or_else(|| image.to_string()),
+                low_dim_keys,
+            }
+        }
         _ => bail!("give the policy input: --cond, --obs or --dataset"),
     };
     let sampling = Sampling {
