@@ -280,6 +280,10 @@ pub struct Args {
     /// Benchmark the Push-T simulator, renderer and expert instead.
     #[arg(long)]
     pusht: bool,
+    /// Time loading these datasets as training loads them (a zarr replay buffer, or a LeRobot
+    /// dataset with its camera videos decoded), with their Push-T keys; repeat to compare.
+    #[arg(long = "dataset", conflicts_with_all = ["train", "pusht", "model"])]
+    datasets: Vec<PathBuf>,
 }
 
 fn bench_seconds(s: &str) -> Result<f64, String> {
@@ -296,6 +300,9 @@ fn bench_seconds(s: &str) -> Result<f64, String> {
 pub fn run(a: Args) -> Result<()> {
     if a.pusht {
         return pusht(a.seconds);
+    }
+    if !a.datasets.is_empty() {
+        return dataset_loads(&a.datasets, a.seconds);
     }
     let Some(preset) = &a.train else {
         return inference(a.preset, a.model.as_deref(), a.seconds, a.steps);
@@ -534,6 +541,49 @@ fn compare_train_with_torch(
         torch_s / ours_s
     );
     Ok(torch_s)
+}
+
+/// Median wall time of loading each dataset whole, as `crossway train` does before its first
+/// step: the zarr's chunks decompressed, or the LeRobot dataset's Parquet rows read and its
+/// videos decoded.
+fn dataset_loads(paths: &[PathBuf], seconds: f64) -> Result<()> {
+    use crossway_datasets::{DataConfig, DataFormat, LowDimKey};
+    println!(
+        "crossway bench --dataset on this host ({} {}, {} threads available)",
+        std::env::consts::ARCH,
+        std::env::consts::OS,
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    );
+    for path in paths {
+        let format = DataFormat::Auto.resolve(path);
+        let (image, state) = format.pusht_keys();
+        let cfg = DataConfig {
+            path: path.clone(),
+            low_dim: vec![LowDimKey {
+                key: state.into(),
+                take: None,
+            }],
+            image_key: Some(image.into()),
+            ..DataConfig::default()
+        };
+        let mut shape = (0, 0, 0);
+        let (t, runs) = measure(Duration::from_secs_f64(seconds), || {
+            let b = cfg.load_buffer(true)?;
+            let side = b.images.as_ref().map_or(0, |c| c.row_shape[0]);
+            shape = (b.episodes(), b.action.rows(), side);
+            Ok(())
+        })?;
+        let (episodes, rows, side) = shape;
+        println!(
+            "  {:<8} {}: {episodes} episodes, {rows} frames {side}x{side}: load {:.3} s \
+             (median of {runs}), {:.0} frames/s",
+            format!("{format:?}").to_lowercase(),
+            path.display(),
+            t.as_secs_f64(),
+            rows as f64 / t.as_secs_f64()
+        );
+    }
+    Ok(())
 }
 
 /// The Push-T simulator, renderer and expert on this host: one action (10 physics sub-steps)
