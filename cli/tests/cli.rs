@@ -324,9 +324,9 @@ fn train_export_and_sample_from_observations() {
     assert!(!ok && err.contains("exactly one"), "{err}");
 }
 
-/// The edge preset's config for LeRobot datasets (configs/edge-lerobot.toml) on the committed
-/// LeRobot fixture, with a tiny model: train, export, quantize on the dataset and sample from
-/// one of its windows, the keys taken from the dataset's format.
+/// The edge preset's config for LeRobot datasets (configs/edge-lerobot.toml), its model and
+/// decoder as they are, on the committed LeRobot fixture: train, export, quantize on the
+/// dataset and sample from one of its windows, the keys taken from the dataset's format.
 #[test]
 fn train_quantize_and_sample_on_a_lerobot_dataset() {
     let dir = tempfile::tempdir().unwrap();
@@ -347,11 +347,7 @@ fn train_quantize_and_sample_on_a_lerobot_dataset() {
         "data.val_ratio=0.34",
         "train.steps=2",
         "train.batch_size=4",
-        "model.down_dims=[16, 32]",
-        "model.step_embed_dim=16",
-        "model.trunk_widths=[16]",
-        "model.trunk_strides=[4]",
-        "decoder.design=\"baseline\"",
+        "train.val_batches=1",
     ];
     for s in &sets {
         args.extend(["--set", s]);
