@@ -19,6 +19,27 @@ fn crossway(args: &[&str]) -> (bool, String, String) {
     )
 }
 
+/// `crossway sample` on the window ending at `step` of `episode` of the dataset at `data`.
+fn sample_from_dataset(
+    model: &std::path::Path,
+    data: &std::path::Path,
+    episode: usize,
+    step: usize,
+) -> (bool, String, String) {
+    let (episode, step) = (episode.to_string(), step.to_string());
+    crossway(&[
+        "sample",
+        "--model",
+        model.to_str().unwrap(),
+        "--dataset",
+        data.to_str().unwrap(),
+        "--episode",
+        &episode,
+        "--step",
+        &step,
+    ])
+}
+
 #[test]
 fn import_inspect_sample_trace() {
     let dir = std::env::temp_dir().join(format!("crossway-cli-{}", std::process::id()));
@@ -169,17 +190,7 @@ fn train_export_and_sample_from_observations() {
 
     // The same observation given as a dataset window and as PNG frames + JSON.
     let m = model.to_str().unwrap();
-    let (ok, from_dataset, err) = crossway(&[
-        "sample",
-        "--model",
-        m,
-        "--dataset",
-        data.to_str().unwrap(),
-        "--episode",
-        "1",
-        "--step",
-        "4",
-    ]);
+    let (ok, from_dataset, err) = sample_from_dataset(&model, &data, 1, 4);
     assert!(ok, "{err}");
     let buf =
         crossway_datasets::ReplayBuffer::load(&data, "action", &["state".to_string()], Some("img"))
@@ -292,17 +303,7 @@ fn train_export_and_sample_from_observations() {
         "{out}"
     );
     assert!(std::fs::metadata(&m8).unwrap().len() < std::fs::metadata(&model).unwrap().len());
-    let (ok, from_int8, err) = crossway(&[
-        "sample",
-        "--model",
-        m8.to_str().unwrap(),
-        "--dataset",
-        data.to_str().unwrap(),
-        "--episode",
-        "1",
-        "--step",
-        "4",
-    ]);
+    let (ok, from_int8, err) = sample_from_dataset(&m8, &data, 1, 4);
     assert!(ok && from_int8.contains("actions"), "{from_int8}{err}");
     let (ok, out, err) = crossway(&[
         "eval",
@@ -377,17 +378,7 @@ fn train_quantize_and_sample_on_a_lerobot_dataset() {
         "8",
     ]);
     assert!(ok && out.contains("quantized"), "{out}{err}");
-    let (ok, out, err) = crossway(&[
-        "sample",
-        "--model",
-        int8.to_str().unwrap(),
-        "--dataset",
-        data.to_str().unwrap(),
-        "--episode",
-        "1",
-        "--step",
-        "4",
-    ]);
+    let (ok, out, err) = sample_from_dataset(&int8, &data, 1, 4);
     assert!(ok && out.contains("actions"), "{out}{err}");
 }
 
