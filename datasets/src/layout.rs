@@ -2,10 +2,11 @@
 //! and controllers assemble the same values (docs/pusht.md, "Low-dim observations and
 //! keypoint conventions").
 //!
-//! Two Push-T layouts are known: `state[:2]` alone (the agent's position; in a LeRobot dataset,
-//! a 2-value `observation.state`) and `keypoint` then `state[:2]`. Keypoints differ between datasets (ours are the T's corners and centre of
-//! gravity, diffusion_policy's are sampled points), so they are not assumed: they are fitted
-//! in the block's frame from the dataset's own `keypoint` rows and the block pose in `state`.
+//! Two Push-T layouts are known: `state[:2]` alone (the agent's position; in a LeRobot
+//! dataset, a 2-value `observation.state`) and `keypoint` then `state[:2]`. Keypoints differ
+//! between datasets (ours are the T's corners and centre of gravity, diffusion_policy's are
+//! sampled points), so they are not assumed: they are fitted in the block's frame from the
+//! dataset's own `keypoint` rows and the block pose in `state`.
 
 use anyhow::{bail, ensure, Result};
 use crossway_core::observation::{BlockKeypoints, LowDimLayout, MAX_KEYPOINTS};

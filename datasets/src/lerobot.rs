@@ -1,6 +1,6 @@
 //! A LeRobot dataset (format v3.0) as a replay buffer: the `[data]` keys are LeRobot feature
 //! names, the rows come in global `index` order and the camera's frames are decoded once, into
-//! memory, when the dataset loads (docs/lerobot.md, "Datasets"; the reader is the
+//! memory, when the dataset loads (docs/lerobot.md, "LeRobot datasets"; the reader is the
 //! `crossway-lerobot-dataset` crate).
 
 use std::path::Path;
@@ -38,7 +38,13 @@ pub fn load_buffer(
             camera: image_key,
         },
     )
-    .with_context(|| format!("{}: reading the LeRobot dataset", path.display()))?;
+    .with_context(|| {
+        format!(
+            "{}: reading the LeRobot dataset (its [data] keys are LeRobot feature names, as in \
+             configs/edge-lerobot.toml)",
+            path.display()
+        )
+    })?;
     let column = |c: lerobot::Column| Column {
         data: c.data,
         row_shape: c.shape,

@@ -1,5 +1,5 @@
 //! `meta/info.json`: the format version, the frame rate, the features and the templates of
-//! the data and video file paths (docs/lerobot.md, "Datasets").
+//! the data and video file paths (docs/lerobot.md, "LeRobot datasets").
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

@@ -1,4 +1,4 @@
-//! LeRobotDataset v3.0 read for training (docs/lerobot.md, "Datasets").
+//! LeRobotDataset v3.0 read for training (docs/lerobot.md, "LeRobot datasets").
 //!
 //! A dataset is `meta/info.json` (features, fps, path templates), `meta/episodes/*/*.parquet`
 //! (one row per episode: its rows' global range, its data file, and per camera its video file

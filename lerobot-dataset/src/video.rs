@@ -1,6 +1,7 @@
 //! A camera's mp4: its frames decoded in presentation order by FFmpeg (libdav1d for AV1, the
 //! native H.264 and HEVC decoders) and converted to packed RGB the way LeRobot's decoders get
-//! them (docs/lerobot.md, "Datasets": swscale, BT.601 limited range for untagged streams).
+//! them (docs/lerobot.md, "LeRobot datasets": swscale, BT.601 limited range for untagged
+//! streams).
 //!
 //! The decoder reads the whole file once, front to back, and copies each frame that a request
 //! asks for straight into the caller's buffer: nothing but the requested frames is kept.

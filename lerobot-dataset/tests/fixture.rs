@@ -91,7 +91,7 @@ fn episodes_are_those_lerobot_wrote() {
 }
 
 /// LeRobot's `__getitem__` with the diffusion policy's windows: observations at rows t-1 and t,
-/// actions t-1 .. t+14, clamped to the episode (docs/lerobot.md, "Datasets").
+/// actions t-1 .. t+14, clamped to the episode (docs/lerobot.md, "LeRobot datasets").
 #[test]
 fn rows_and_frames_match_lerobots_getitem_bit_for_bit() {
     let bytes = std::fs::read(fixtures().join("parity.safetensors")).unwrap();
