@@ -1,9 +1,8 @@
 //! A LeRobot `DiffusionPolicy` imported whole (`crossway import --lerobot`) against LeRobot
 //! itself: on the same observations and the same noise, the encoder's features, the U-Net
-//! condition, one denoiser call and the DDPM-100 sample match PyTorch's within 1e-4
-//! (normalized units), the DDIM-10 sample within 2e-4, and the int8 model's condition within
-//! 0.03. The fixtures were written by
-//! lerobot 0.4.4 (`tests/golden/generate_lerobot.py`; docs/lerobot.md).
+//! condition, one denoiser call and the DDPM-100 and DDIM-10 samples match PyTorch's within
+//! 1e-4 (normalized units), and the int8 model's condition within 0.03. The fixtures were
+//! written by lerobot 0.4.4 (`tests/golden/generate_lerobot.py`; docs/lerobot.md).
 
 use std::path::PathBuf;
 
@@ -178,13 +177,11 @@ fn the_imported_policy_samples_lerobots_actions_with_ddpm_and_ddim() {
     let model = Model::parse(&model_bytes).unwrap();
     let policy = Policy::new(&model).unwrap();
     // DDIM-10's first steps divide the predicted noise by sqrt(alpha_cumprod) near 0.1 and
-    // amplify the encoder's f32 difference from PyTorch (3e-5, from the core's running f32
-    // sums in GroupNorm, where PyTorch sums in cascade) to 1.6e-4; summed in f64 the encoder
-    // is within 1e-6 and DDIM within 1e-5 (docs/lerobot.md), a change that waits for the
-    // committed models' evaluations to be recorded again.
+    // amplify the condition's difference from PyTorch, which is why GroupNorm sums in cascade
+    // (docs/core.md, "Floating point on the device").
     for (kind, steps, key, tol) in [
         (SchedulerKind::Ddpm, 100, "ddpm", 1e-4),
-        (SchedulerKind::Ddim, 10, "ddim", 2e-4),
+        (SchedulerKind::Ddim, 10, "ddim", 1e-4),
     ] {
         let want = r.f32(&format!("{key}.sample"), &[B, HORIZON, 2]);
         let pixels = r.f32(&format!("{key}.actions"), &[B, 8, 2]);

@@ -9,6 +9,7 @@ mod conv2d;
 mod int8;
 mod linear;
 mod norm;
+mod sum;
 
 pub use activation::{mish, mish_in_place};
 pub use conv::{conv1d, conv_transpose1d, Conv1dSpec};
@@ -22,6 +23,7 @@ pub use int8::{
 };
 pub use linear::linear;
 pub use norm::{group_norm_act, group_norm_mish, relu};
+pub use sum::{cascade_sum, CascadeSum, BLOCK as CASCADE_BLOCK};
 
 /// A view of little-endian f32 values in a byte slice of any alignment (weights in flash).
 #[derive(Clone, Copy, Debug)]

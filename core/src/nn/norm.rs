@@ -1,4 +1,4 @@
-use super::{mish, F32Slice};
+use super::{cascade_sum, mish, F32Slice};
 
 /// GroupNorm (PyTorch semantics: biased variance, eps 1e-5, per-channel affine) followed by
 /// `act`, in place on `x` of shape `(channels, len)`.
@@ -15,9 +15,10 @@ pub fn group_norm_act(
     let n = (per_group * len) as f32;
     for g in 0..groups {
         let span = &mut x[g * per_group * len..(g + 1) * per_group * len];
-        // Two passes: the mean first keeps the variance accurate in f32.
-        let mean = span.iter().sum::<f32>() / n;
-        let var = span.iter().map(|&v| (v - mean) * (v - mean)).sum::<f32>() / n;
+        // Two passes, each a cascade sum: the mean first keeps the variance accurate in f32,
+        // and the cascade keeps a large group's sums near PyTorch's (nn/sum.rs).
+        let mean = cascade_sum(span.iter().copied()) / n;
+        let var = cascade_sum(span.iter().map(|&v| (v - mean) * (v - mean))) / n;
         let inv = 1.0 / libm::sqrtf(var + 1e-5);
         for (ci, row) in span.chunks_exact_mut(len).enumerate() {
             let c = g * per_group + ci;

@@ -37,8 +37,10 @@ pub struct GroupNormParams<'a> {
 
 /// GroupNorm (PyTorch semantics, as [`crate::nn::group_norm_act`]) over the real values of
 /// channel-major accumulators (`acc * scale[c]`), then `act`, quantized to `p.out` into `out`.
-/// The statistics are those of the f32 definition, in its order of operations; the output is
-/// one [`CodeMap`] a channel (`acc * s a + b` folded into one multiply-add).
+/// The statistics are the f32 definition's, each sum one running f32 sum over the group: the
+/// same operations as the f32 kernel's cascade sum for groups of up to
+/// [`crate::nn::CASCADE_BLOCK`] values, and within rounding of it above (far below a code step).
+/// The output is one [`CodeMap`] a channel (`acc * s a + b` folded into one multiply-add).
 pub fn group_norm_acc(acc: &[i32], p: &GroupNormParams<'_>, out: &mut [i8]) {
     let GroupNormParams {
         scale,
@@ -57,8 +59,8 @@ pub fn group_norm_acc(acc: &[i32], p: &GroupNormParams<'_>, out: &mut [i8]) {
         NormAct::Identity => -128,
         NormAct::Relu => outq.zero_code(),
     };
-    // The same f32 operations in the same order as the definition (a sum over the group in
-    // channel-major order, then the squared deviations), with the scale read once a channel.
+    // A sum over the group in channel-major order, then the squared deviations, with the scale
+    // read once a channel.
     for (g, accs) in acc.chunks_exact(per_group * len).enumerate() {
         let channels_of = || accs.chunks_exact(len).zip(g * per_group..);
         let mut sum = 0.0f32;
