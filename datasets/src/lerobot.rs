@@ -17,9 +17,9 @@ pub fn load_buffer(
     low_dim_keys: &[String],
     image_key: Option<&str>,
 ) -> Result<ReplayBuffer> {
+    let info = lerobot::Info::read(path)?;
     if let Some(key) = image_key {
         // Before any decoding: the encoder crops squares.
-        let info = lerobot::Info::read(path)?;
         let f = info.feature(path, key)?;
         if let Some((h, w)) = f.frame_size() {
             ensure!(
@@ -30,8 +30,9 @@ pub fn load_buffer(
             );
         }
     }
-    let l = lerobot::load(
+    let l = lerobot::load_described(
         path,
+        &info,
         &lerobot::Request {
             action: action_key,
             low_dim: low_dim_keys,

@@ -122,6 +122,32 @@ impl Default for DataConfig {
 }
 
 impl DataConfig {
+    /// The `[data]` of a Push-T dataset named on a command line: its format found at `path`,
+    /// the image and low-dim keys given or, when not, the format's ([`DataFormat::pusht_keys`]),
+    /// each low-dim key whole.
+    pub fn pusht(
+        path: &std::path::Path,
+        image_key: Option<String>,
+        low_dim_keys: Vec<String>,
+        action_key: String,
+    ) -> DataConfig {
+        let (image, state) = DataFormat::Auto.resolve(path).pusht_keys();
+        let low_dim_keys = match low_dim_keys.is_empty() {
+            true => vec![state.to_string()],
+            false => low_dim_keys,
+        };
+        DataConfig {
+            path: path.to_path_buf(),
+            action_key,
+            low_dim: low_dim_keys
+                .into_iter()
+                .map(|key| LowDimKey { key, take: None })
+                .collect(),
+            image_key: Some(image_key.unwrap_or_else(|| image.to_string())),
+            ..DataConfig::default()
+        }
+    }
+
     /// The format of the dataset at `path`, `auto` resolved.
     pub fn resolved_format(&self) -> DataFormat {
         self.format.resolve(&self.path)

@@ -214,7 +214,12 @@ fn parquet_files(dir: &Path) -> Result<Vec<PathBuf>> {
 
 /// Reads the requested keys of the dataset at `root`.
 pub fn load(root: &Path, req: &Request) -> Result<Loaded> {
-    let info = Info::read(root)?;
+    load_described(root, &Info::read(root)?, req)
+}
+
+/// Reads the requested keys of the dataset at `root`, described by `info` (its
+/// `meta/info.json`, read once by a caller that checks it first).
+pub fn load_described(root: &Path, info: &Info, req: &Request) -> Result<Loaded> {
     let info_path = root.join("meta/info.json");
     let vector = |key: &str| -> Result<Feature> {
         let f = info.feature(root, key)?;
@@ -253,7 +258,7 @@ pub fn load(root: &Path, req: &Request) -> Result<Loaded> {
         }
         None => None,
     };
-    let eps = episodes(root, &info, req.camera)?;
+    let eps = episodes(root, info, req.camera)?;
     let rows = eps.last().map_or(0, |e| e.to);
 
     // The frame rows, from each data file the episodes name.
@@ -344,7 +349,7 @@ pub fn load(root: &Path, req: &Request) -> Result<Loaded> {
     }
 
     let frames = match camera {
-        Some((key, size)) => Some(decode_camera(root, &info, &eps, key, size, &timestamps)?),
+        Some((key, size)) => Some(decode_camera(root, info, &eps, key, size, &timestamps)?),
         None => None,
     };
     let mut values = values.into_iter();
@@ -399,14 +404,16 @@ fn decode_camera(
             .collect();
         requests.sort_by(|a, b| a.time_s.total_cmp(&b.time_s));
         let summary = video::decode_into(&path, key, (height, width), &requests, &mut data)?;
+        // Sorted once (a damaged file may present out of order), then each episode's frame
+        // count is two binary searches.
+        let mut pts = summary.pts_s.clone();
+        pts.sort_by(f64::total_cmp);
         for e in members {
             let (_, _, a, b) = e.video.expect("read above");
             let tol = video::TOLERANCE_S;
-            let n = summary
-                .pts_s
-                .iter()
-                .filter(|&&t| t >= a - tol && t < b - tol)
-                .count();
+            let n = pts
+                .partition_point(|&t| t < b - tol)
+                .saturating_sub(pts.partition_point(|&t| t < a - tol));
             ensure!(
                 n == e.length,
                 "{}: episode {} of {key} spans {a:.4}..{b:.4} s of the video, which holds {n} \

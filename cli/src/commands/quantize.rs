@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use crossway_datasets::{DataConfig, DataFormat, LowDimKey};
+use crossway_datasets::DataConfig;
 use crossway_host_common::files::{read_model, refuse_existing, write_atomic};
 
 /// Quantize an f32 model file's encoder and U-Net to int8 (post-training), calibrating the
@@ -43,21 +43,7 @@ pub struct Args {
 pub fn run(a: Args) -> Result<()> {
     refuse_existing(&a.out, a.force)?;
     let f32_bytes = read_model(&a.model)?;
-    let (image, state) = DataFormat::Auto.resolve(&a.dataset).pusht_keys();
-    let low_dim_keys = match a.low_dim_keys.is_empty() {
-        true => vec![state.to_string()],
-        false => a.low_dim_keys,
-    };
-    let data = DataConfig {
-        path: a.dataset.clone(),
-        action_key: a.action_key,
-        low_dim: low_dim_keys
-            .into_iter()
-            .map(|key| LowDimKey { key, take: None })
-            .collect(),
-        image_key: Some(a.image_key.unwrap_or_else(|| image.to_string())),
-        ..DataConfig::default()
-    };
+    let data = DataConfig::pusht(&a.dataset, a.image_key, a.low_dim_keys, a.action_key);
     let bytes = crossway_quantize::quantize_on_dataset(&f32_bytes, &data, a.calib)
         .with_context(|| format!("{}: cannot quantize", a.model.display()))?;
     write_atomic(&a.out, &bytes)?;

@@ -12,7 +12,7 @@ use crossway_core::schedule::SchedulerKind;
 use serde::{Deserialize, Serialize};
 
 use super::SchedulerArg;
-use crossway_datasets::{DataConfig, DataFormat, LowDimKey};
+use crossway_datasets::DataConfig;
 use crossway_host_common::files::{parse_model, read_model, write_atomic};
 use crossway_host_common::owned::ScratchBuf;
 
@@ -44,11 +44,9 @@ enum Input<'a> {
     Obs(&'a Path),
     /// The `n_obs` frames of a dataset (zarr or LeRobot) ending at `step` of `episode`.
     Dataset {
-        path: &'a Path,
+        data: DataConfig,
         episode: usize,
         step: usize,
-        image_key: String,
-        low_dim_keys: Vec<String>,
     },
 }
 
@@ -107,25 +105,11 @@ fn observation(
             Ok((frames, obs.low_dim.concat()))
         }
         Input::Dataset {
-            path,
+            ref data,
             episode,
             step,
-            ref image_key,
-            ref low_dim_keys,
         } => {
-            let data = DataConfig {
-                path: path.to_path_buf(),
-                action_key: "action".into(),
-                low_dim: low_dim_keys
-                    .iter()
-                    .map(|key| LowDimKey {
-                        key: key.clone(),
-                        take: None,
-                    })
-                    .collect(),
-                image_key: Some(image_key.clone()),
-                ..DataConfig::default()
-            };
+            let path = &data.path;
             let buf = data.load_buffer(side > 0)?;
             if episode >= buf.episodes() {
                 bail!(
@@ -220,17 +204,16 @@ pub fn run(a: Args) -> Result<()> {
         (Some(c), _, _) => Input::Cond(c),
         (_, Some(o), _) => Input::Obs(o),
         (_, _, Some(d)) => {
-            let (image, state) = DataFormat::Auto.resolve(d).pusht_keys();
-            let low_dim_keys = match a.low_dim_keys.is_empty() {
-                true => vec![state.to_string()],
-                false => a.low_dim_keys.clone(),
-            };
+            let data = DataConfig::pusht(
+                d,
+                a.image_key.clone(),
+                a.low_dim_keys.clone(),
+                "action".into(),
+            );
             Input::Dataset {
-                path: d,
+                data,
                 episode: a.episode,
                 step: a.step,
-                image_key: a.image_key.clone().unwrap_or_else(|| image.to_string()),
-                low_dim_keys,
             }
         }
         _ => bail!("give the policy input: --cond, --obs or --dataset"),

@@ -547,7 +547,7 @@ fn compare_train_with_torch(
 /// step: the zarr's chunks decompressed, or the LeRobot dataset's Parquet rows read and its
 /// videos decoded.
 fn dataset_loads(paths: &[PathBuf], seconds: f64) -> Result<()> {
-    use crossway_datasets::{DataConfig, DataFormat, LowDimKey};
+    use crossway_datasets::{DataConfig, DataFormat};
     println!(
         "crossway bench --dataset on this host ({} {}, {} threads available)",
         std::env::consts::ARCH,
@@ -556,16 +556,7 @@ fn dataset_loads(paths: &[PathBuf], seconds: f64) -> Result<()> {
     );
     for path in paths {
         let format = DataFormat::Auto.resolve(path);
-        let (image, state) = format.pusht_keys();
-        let cfg = DataConfig {
-            path: path.clone(),
-            low_dim: vec![LowDimKey {
-                key: state.into(),
-                take: None,
-            }],
-            image_key: Some(image.into()),
-            ..DataConfig::default()
-        };
+        let cfg = DataConfig::pusht(path, None, Vec::new(), "action".into());
         let mut shape = (0, 0, 0);
         let (t, runs) = measure(Duration::from_secs_f64(seconds), || {
             let b = cfg.load_buffer(true)?;
