@@ -96,8 +96,23 @@ impl Crossway {
 
     /// A model initialised from `seed` alone: burn's generator is process-wide and its
     /// initialisers are lazy, so seeding, building and drawing every value happen under one
-    /// lock (two trainings in one process then still start from the same weights).
+    /// lock (two trainings in one process then still start from the same weights). The values
+    /// are drawn by the Flex backend whatever `device` is, then copied there, so a seed gives
+    /// the same initial model on every backend (each backend's own generator draws others).
     pub fn seeded(shape: ModelShape, device: &Device, seed: u64) -> Self {
+        let flex = if device.is_autodiff() {
+            Device::flex().autodiff()
+        } else {
+            Device::flex()
+        };
+        if *device == flex {
+            Self::seeded_here(shape, device, seed)
+        } else {
+            Self::seeded_here(shape, &flex, seed).fork(device)
+        }
+    }
+
+    fn seeded_here(shape: ModelShape, device: &Device, seed: u64) -> Self {
         use burn::module::{ModuleVisitor, Param};
         struct Touch;
         impl ModuleVisitor for Touch {

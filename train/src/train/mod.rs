@@ -2,9 +2,12 @@
 //! atomic checkpoints and exact resume, metrics in JSONL, figures in PNG.
 
 pub mod checkpoint;
+pub mod compare;
 pub mod config;
+pub mod device;
 pub mod figures;
 pub mod provenance;
+pub mod resize;
 mod run;
 
 use std::path::Path;
@@ -20,29 +23,11 @@ use crate::model::{Crossway, Inputs, ModelShape};
 pub use config::Config;
 use crossway_datasets::{Dataset, HostBatch, Window};
 use crossway_host_common::rng::SplitRng;
+pub use device::device_of;
 pub use run::{train, CoreConfigs, LoopTimes, RunDir, TrainOptions, TrainSummary};
 
-/// The device of a backend name.
-pub fn device_of(backend: &str) -> Result<Device> {
-    match backend {
-        "flex" => Ok(Device::flex()),
-        #[allow(deprecated)]
-        "ndarray" => Ok(Device::ndarray()),
-        #[cfg(feature = "cuda")]
-        "cuda" => Ok(Device::cuda(0)),
-        #[cfg(feature = "wgpu")]
-        "wgpu" => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
-        #[cfg(not(feature = "cuda"))]
-        "cuda" => anyhow::bail!(
-            "backend \"cuda\" needs a crossway built with `cargo build --release --features cuda`"
-        ),
-        #[cfg(not(feature = "wgpu"))]
-        "wgpu" => anyhow::bail!(
-            "backend \"wgpu\" needs a crossway built with `cargo build --release --features wgpu`"
-        ),
-        other => anyhow::bail!("unknown backend {other:?} (flex, ndarray, cuda or wgpu)"),
-    }
-}
+/// The noise schedule's training timesteps (diffusion_policy's Push-T configs: 100).
+pub const TRAIN_TIMESTEPS: usize = 100;
 
 /// `alphas_cumprod` of `squaredcos_cap_v2` as diffusers computes it (f64, then f32).
 pub fn alphas_cumprod(n: usize) -> Vec<f32> {
@@ -105,20 +90,14 @@ pub fn to_device(
     let images = (!hb.images.is_empty())
         .then(|| Tensor::<4>::from_data(f(&hb.images, vec![n, 3, crop, crop]), device));
     let low_dim = (d > 0).then(|| Tensor::<2>::from_data(f(&hb.low_dim, vec![n, d]), device));
+    // Resized on the host (resize.rs): the same values the device's interpolation gave.
     let target_images = (!hb.target_images.is_empty()).then(|| {
-        let full = Tensor::<4>::from_data(f(&hb.target_images, vec![n, 3, frame, frame]), device);
-        if recon_size == frame {
-            full
+        let v = if recon_size == frame {
+            hb.target_images.clone()
         } else {
-            use burn::tensor::module::interpolate;
-            use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
-            interpolate(
-                full,
-                InterpolateOptions::new(InterpolateMode::Bilinear)
-                    .with_align_corners(false)
-                    .with_output_size([recon_size, recon_size]),
-            )
-        }
+            resize::bilinear(&hb.target_images, n * 3, frame, recon_size)
+        };
+        Tensor::<4>::from_data(TensorData::new(v, vec![n, 3, recon_size, recon_size]), device)
     });
     let target_low_dim = (d > 0 && !hb.target_low_dim.is_empty())
         .then(|| Tensor::<2>::from_data(f(&hb.target_low_dim, vec![n, d]), device));

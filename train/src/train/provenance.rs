@@ -25,6 +25,10 @@ pub struct Invocation {
     pub simd: Simd,
     /// rayon's threads (`RAYON_NUM_THREADS`, else one per core); the bytes do not depend on it.
     pub threads: usize,
+    /// The GPU the step ran on (`train.backend = "wgpu"` or `"cuda"`), as its driver names it;
+    /// absent on the CPU backends.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub accelerator: Option<String>,
     pub os: String,
     pub arch: String,
 }
@@ -105,8 +109,8 @@ pub fn cpu_name() -> String {
 }
 
 impl Invocation {
-    /// This process, starting at `from_step`.
-    pub fn now(from_step: usize) -> Self {
+    /// This process, training on `backend` from `from_step`.
+    pub fn now(from_step: usize, backend: &str) -> Self {
         Invocation {
             from_step,
             started_unix_s: std::time::SystemTime::now()
@@ -122,6 +126,7 @@ impl Invocation {
             cpu: cpu_name(),
             simd: Simd::detect(),
             threads: rayon::current_num_threads(),
+            accelerator: super::device::accelerator(backend),
             os: std::env::consts::OS.into(),
             arch: std::env::consts::ARCH.into(),
         }
@@ -146,7 +151,7 @@ mod tests {
 
     #[test]
     fn names_the_build_and_the_host() {
-        let inv = Invocation::now(0);
+        let inv = Invocation::now(0, "flex");
         assert!(!inv.commit.is_empty());
         assert!(
             inv.computing_crates.iter().any(|c| c.starts_with("burn="))
@@ -162,8 +167,8 @@ mod tests {
     fn appends_one_invocation_each_call() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("provenance.json");
-        record(&path, Invocation::now(0)).unwrap();
-        record(&path, Invocation::now(20)).unwrap();
+        record(&path, Invocation::now(0, "flex")).unwrap();
+        record(&path, Invocation::now(20, "flex")).unwrap();
         let p: Provenance = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
         assert_eq!(
             p.invocations
@@ -173,7 +178,7 @@ mod tests {
             [0, 20]
         );
         std::fs::write(&path, b"{not json").unwrap();
-        let err = record(&path, Invocation::now(40)).unwrap_err();
+        let err = record(&path, Invocation::now(40, "flex")).unwrap_err();
         assert!(format!("{err:#}").contains("provenance.json: invalid provenance"));
     }
 }

@@ -254,7 +254,7 @@ impl RunPlan {
             ds,
             shape,
             device,
-            acp: alphas_cumprod(100),
+            acp: alphas_cumprod(super::TRAIN_TIMESTEPS),
             batch,
             per_epoch,
             total,
@@ -308,7 +308,7 @@ impl RunPlan {
         };
         provenance::record(
             &self.run.provenance(),
-            provenance::Invocation::now(live.state.step),
+            provenance::Invocation::now(live.state.step, &tc.backend),
         )?;
         Ok(live)
     }

@@ -252,7 +252,8 @@ pub struct Args {
     /// Benchmark training steps of a preset (edge, lowdim, paper) instead of inference.
     #[arg(long)]
     train: Option<String>,
-    /// Backends for --train: flex, ndarray, or both.
+    /// Backends for --train: flex, ndarray, both, or a GPU's (wgpu, cuda) in a build with
+    /// that feature (docs/gpu.md).
     #[arg(long, default_value = "both")]
     backend: String,
     /// Batch size for --train (1 to 4096).
@@ -270,6 +271,11 @@ pub struct Args {
     /// included), as (run of 20 + N steps - run of 20 steps) / N, beside the bare step.
     #[arg(long, requires = "train")]
     whole_run: bool,
+    /// With --train: before timing, one step on each backend and on flex from the same
+    /// parameters, synthetic batch, noise and timesteps; the losses and gradients must agree
+    /// within 1e-4 relative (a GPU backend's check against the CPU).
+    #[arg(long, requires = "train")]
+    check_step: bool,
     /// Steps N the whole-run measurement spans (1 to 100000).
     #[arg(long, default_value_t = 100, value_parser = super::in_range::<1, 100000>, requires = "whole_run")]
     measure_steps: usize,
@@ -328,6 +334,9 @@ pub fn run(a: Args) -> Result<()> {
                 design: d.trim(),
                 batch: a.batch,
             };
+            if a.check_step {
+                check_step(&t)?;
+            }
             let (cfg, bare_s, torch_s) = train_throughput(&t, a.seconds)?;
             if let Some((scratch, data)) = &whole {
                 let mut cfg = cfg;
@@ -404,6 +413,65 @@ fn inference(preset: Preset, model: Option<&Path>, seconds: f64, steps: u32) -> 
     Ok(())
 }
 
+/// The configuration and model shape of a training benchmark case: the preset with the
+/// overrides and design applied, on the synthetic batches' sizes (96x96 frames, 2-D actions,
+/// agent_pos, or 20 values of low-dim state).
+fn case_model(
+    case: &TrainCase<'_>,
+) -> Result<(
+    crossway_train::train::Config,
+    crossway_train::model::ModelShape,
+)> {
+    let mut layers = vec![format!("preset={:?}", case.preset)];
+    layers.extend(case.overrides.iter().cloned());
+    let mut cfg = crossway_train::train::Config::load(None, &layers)?;
+    cfg.train.backend = case.backend.into();
+    if case.design != "preset" {
+        cfg.decoder.design = serde_json::from_value(serde_json::Value::String(case.design.into()))
+            .map_err(|_| {
+                anyhow::anyhow!(
+                    "--design {:?}: expected preset, baseline, a, b, c or d",
+                    case.design
+                )
+            })?;
+    }
+    let frame = if cfg.model.trunk == "none" { 0 } else { 96 };
+    let low = if cfg.data.image_key.is_none() { 20 } else { 2 };
+    let (unet, encoder) = cfg.core_configs(2, low, frame)?;
+    let shape = crossway_train::model::ModelShape {
+        unet,
+        encoder,
+        n_obs: cfg.model.n_obs_steps as usize,
+        decoder: cfg.decoder.clone(),
+    };
+    Ok((cfg, shape))
+}
+
+/// One training step of the case on its backend and on flex from the same seeded parameters,
+/// synthetic batch, noise and timesteps: the losses and the largest gradient difference,
+/// an error above 1e-4 relative (docs/gpu.md).
+fn check_step(case: &TrainCase<'_>) -> Result<()> {
+    use crossway_train::train::compare::{compare, step_on, StepInputs};
+    let (cfg, shape) = case_model(case)?;
+    let frame = if shape.encoder.image.is_some() { 96 } else { 0 };
+    let inputs = StepInputs::synthetic(&shape, case.batch, frame, 0);
+    let device = crossway_train::train::device_of(case.backend)?.autodiff();
+    let flex = burn::tensor::Device::flex().autodiff();
+    let theirs = step_on(&shape, &inputs, 0, &device)?;
+    let cpu = step_on(&shape, &inputs, 0, &flex)?;
+    let c = compare(&cpu, &theirs)?;
+    println!(
+        "check {:<6} {:<8} {} against flex, batch {}:\n{}",
+        case.preset,
+        format!("{:?}", cfg.decoder.design).to_lowercase(),
+        case.backend,
+        case.batch,
+        c.report()
+    );
+    c.within(1e-4)
+        .with_context(|| format!("backend {}: the step differs from flex's", case.backend))
+}
+
 /// Seconds per optimizer step (forward, backward, AdamW) of a training preset, with
 /// `overrides` (`key=value`, as `train --set`), on `backend`, on synthetic batches of the
 /// preset's shapes (96x96 frames, 2-D actions, agent_pos).
@@ -416,35 +484,22 @@ fn train_throughput(
         preset,
         overrides,
         backend,
-        design,
         batch,
+        ..
     } = *case;
     use burn::optim::GradientsParams;
     use burn::tensor::{Distribution, Tensor};
 
-    use crossway_train::model::{Crossway, Inputs, ModelShape};
+    use crossway_train::model::{Crossway, Inputs};
 
-    let mut layers = vec![format!("preset={preset:?}")];
-    layers.extend(overrides.iter().cloned());
-    let mut cfg = crossway_train::train::Config::load(None, &layers)?;
-    cfg.train.backend = backend.into();
-    if design != "preset" {
-        cfg.decoder.design = serde_json::from_value(serde_json::Value::String(design.into()))
-            .map_err(|_| {
-                anyhow::anyhow!("--design {design:?}: expected preset, baseline, a, b, c or d")
-            })?;
-    }
+    let (cfg, shape) = case_model(case)?;
     let design = format!("{:?}", cfg.decoder.design).to_lowercase();
-    let frame = if cfg.model.trunk == "none" { 0 } else { 96 };
-    let low = if cfg.data.image_key.is_none() { 20 } else { 2 };
-    let (unet, encoder) = cfg.core_configs(2, low, frame)?;
-    let shape = ModelShape {
-        unet: unet.clone(),
-        encoder: encoder.clone(),
-        n_obs: cfg.model.n_obs_steps as usize,
-        decoder: cfg.decoder.clone(),
-    };
+    let (unet, encoder) = (&shape.unet, &shape.encoder);
+    let low = encoder.low_dim as usize;
     let device = crossway_train::train::device_of(backend)?.autodiff();
+    if let Some(gpu) = crossway_train::train::device::accelerator(backend) {
+        println!("device {backend}: {gpu}");
+    }
     let mut model = Crossway::seeded(shape.clone(), &device, 0);
     let tc = &cfg.train;
     let mut opt = tc.optimizer().init();
@@ -474,8 +529,17 @@ fn train_throughput(
         let grads = GradientsParams::from_grads(l.total.backward(), &model);
         let (grads, _) = crossway_train::train::clip_global(&model, grads, tc.grad_clip);
         model = opt.step(tc.lr, model.clone(), grads);
-        Ok(())
+        // A GPU queues the step: the time is the step's once the device has run it.
+        device
+            .sync()
+            .map_err(|e| anyhow::anyhow!("backend {backend}: the step failed on the device: {e:?}"))
     };
+    if !crossway_train::train::device::is_cpu(backend) {
+        // Kernel compilation and autotuning happen in the first steps of each shape.
+        for _ in 0..2 {
+            step()?;
+        }
+    }
     let (dt, runs) = measure(Duration::from_secs_f64(seconds), &mut step)?;
     println!(
         "train {preset:<6} {design:<8} {backend:<8} batch {batch:>3}: {:>8.3} s/step  {:>7.1} samples/s  ({runs} steps; {} trainable values)",
