@@ -97,7 +97,10 @@ pub fn to_device(
         } else {
             resize::bilinear(&hb.target_images, n * 3, frame, recon_size)
         };
-        Tensor::<4>::from_data(TensorData::new(v, vec![n, 3, recon_size, recon_size]), device)
+        Tensor::<4>::from_data(
+            TensorData::new(v, vec![n, 3, recon_size, recon_size]),
+            device,
+        )
     });
     let target_low_dim = (d > 0 && !hb.target_low_dim.is_empty())
         .then(|| Tensor::<2>::from_data(f(&hb.target_low_dim, vec![n, d]), device));

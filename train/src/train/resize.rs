@@ -54,10 +54,7 @@ mod tests {
                 .map(|_| rng.uniform() as f32 * 2.0 - 1.0)
                 .collect();
             let ours = super::bilinear(&v, planes, from, to);
-            let t = Tensor::<4>::from_data(
-                TensorData::new(v, [2, 3, from, from]),
-                &Device::flex(),
-            );
+            let t = Tensor::<4>::from_data(TensorData::new(v, [2, 3, from, from]), &Device::flex());
             let theirs: Vec<f32> = interpolate(
                 t,
                 InterpolateOptions::new(InterpolateMode::Bilinear)

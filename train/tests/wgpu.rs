@@ -1,0 +1,154 @@
+//! The wgpu backend (`--features wgpu`, docs/gpu.md) against the CPU's: one training step from
+//! the same initial parameters, batch, noise and timesteps gives the same losses and gradients
+//! on both, and a short run on wgpu trains, checkpoints, resumes and exports a model file the
+//! core loads.
+//!
+//! Without a wgpu adapter each test says why and passes; with `CROSSWAY_REQUIRE_WGPU=1` (CI,
+//! on Mesa's software Vulkan driver) a missing adapter fails instead.
+#![cfg(feature = "wgpu")]
+
+use crossway_test_support as support;
+
+use std::path::Path;
+
+use burn::tensor::Device;
+use crossway_core::model_file::Model;
+use crossway_datasets::Dataset;
+use crossway_host_common::rng::SplitRng;
+use crossway_train::model::ModelShape;
+use crossway_train::train::compare::{compare, step_on, StepInputs};
+use crossway_train::train::{
+    self, alphas_cumprod, device_of, read_metrics, Config, HostNoise, TrainOptions,
+};
+
+/// The wgpu device, or `None` (with the reason on stderr) where there is no adapter.
+fn wgpu_or_skip(test: &str) -> Option<Device> {
+    match device_of("wgpu") {
+        Ok(device) => Some(device),
+        Err(e) if std::env::var("CROSSWAY_REQUIRE_WGPU").as_deref() != Ok("1") => {
+            eprintln!("{test}: skipped, no wgpu adapter: {e:#}");
+            None
+        }
+        Err(e) => panic!("{test}: CROSSWAY_REQUIRE_WGPU=1 but no wgpu adapter: {e:#}"),
+    }
+}
+
+/// The tiny image model with Design A's decoder on `data`, `steps` steps on `backend`.
+fn config(data: &Path, steps: usize, backend: &str) -> Config {
+    let mut o = vec![
+        format!("data.path={:?}", data.display().to_string()),
+        "data.val_ratio=0.2".into(),
+        format!("train.backend={backend:?}"),
+        "train.batch_size=8".into(),
+        "train.lr=1e-3".into(),
+        "train.warmup_steps=1".into(),
+        format!("train.steps={steps}"),
+        "train.checkpoint_every=2".into(),
+        "train.val_batches=1".into(),
+    ];
+    o.extend(support::tiny_image_model());
+    Config::load(None, &o).unwrap()
+}
+
+#[test]
+fn wgpu_step_matches_the_cpu_step() {
+    let Some(gpu) = wgpu_or_skip("wgpu_step_matches_the_cpu_step") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data.zarr");
+    support::write_dataset(&data, 3, 24, 11);
+    let cfg = config(&data, 1, "flex");
+    let ds = Dataset::load(&cfg.data, 16, 2, 8).unwrap();
+    let (unet, encoder) = cfg
+        .core_configs(ds.action_dim(), ds.low_dim_width, ds.frame_size())
+        .unwrap();
+    let shape = ModelShape {
+        unet,
+        encoder,
+        n_obs: 2,
+        decoder: cfg.decoder.clone(),
+    };
+    // A batch of the dataset's windows (random crops of seed 0), noise and timesteps from 5.
+    let batch = ds.batch(&ds.train[..6], 28, None, Some(0));
+    let noise = HostNoise::draw(
+        &mut SplitRng::new(5),
+        &batch.actions,
+        [6, 16, 2],
+        &alphas_cumprod(100),
+    );
+    let inputs = StepInputs {
+        batch,
+        noise,
+        frame: support::FRAME,
+    };
+    let cpu = step_on(&shape, &inputs, 0, &Device::flex().autodiff()).unwrap();
+    let gpu = step_on(&shape, &inputs, 0, &gpu.autodiff()).unwrap();
+    let c = compare(&cpu, &gpu).unwrap();
+    println!("cpu (flex) against wgpu, {}", c.report());
+    assert_eq!(
+        c.losses.len(),
+        4,
+        "total, diffusion and both reconstructions: {c:?}"
+    );
+    c.within(1e-4).unwrap();
+}
+
+#[test]
+fn wgpu_run_trains_resumes_and_exports_a_model_the_core_loads() {
+    if wgpu_or_skip("wgpu_run_trains_resumes_and_exports_a_model_the_core_loads").is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data.zarr");
+    support::write_dataset(&data, 3, 24, 12);
+    let (cpu_run, gpu_run) = (dir.path().join("cpu"), dir.path().join("wgpu"));
+    train::train(&config(&data, 4, "flex"), &TrainOptions::new(&cpu_run)).unwrap();
+    let cfg = config(&data, 4, "wgpu");
+    // Stopped after its first checkpoint, then resumed to the end.
+    train::train(
+        &cfg,
+        &TrainOptions {
+            stop_after: Some(2),
+            ..TrainOptions::new(&gpu_run)
+        },
+    )
+    .unwrap();
+    let s = train::train(
+        &cfg,
+        &TrainOptions {
+            resume: true,
+            ..TrainOptions::new(&gpu_run)
+        },
+    )
+    .unwrap();
+    assert_eq!(s.steps, 4);
+    let train_losses = |run: &Path| -> Vec<f32> {
+        read_metrics(&run.join("metrics.jsonl"))
+            .unwrap()
+            .into_iter()
+            .filter(|m| m.kind == "train")
+            .map(|m| m.loss)
+            .collect()
+    };
+    let (cpu, gpu) = (train_losses(&cpu_run), train_losses(&gpu_run));
+    assert_eq!(gpu.len(), 4, "{gpu:?}");
+    println!("train losses: cpu {cpu:?}, wgpu {gpu:?}");
+    // The same batches and noise (drawn on the host) and initial parameters: the first step's
+    // loss agrees; later ones drift apart with the rounding of the updates.
+    let r = (cpu[0] - gpu[0]).abs() / cpu[0];
+    assert!(
+        r <= 1e-4,
+        "first loss: cpu {}, wgpu {} ({r:.1e})",
+        cpu[0],
+        gpu[0]
+    );
+    assert!(gpu.iter().all(|l| l.is_finite()));
+    let provenance = std::fs::read_to_string(gpu_run.join("provenance.json")).unwrap();
+    assert!(provenance.contains("\"accelerator\""), "{provenance}");
+
+    let bytes = crossway_train::export::export_run(&gpu_run).unwrap();
+    let model = Model::parse(&bytes).unwrap();
+    let policy = crossway_core::policy::Policy::new(&model).unwrap();
+    assert_eq!(policy.frame_len(), support::FRAME * support::FRAME * 3);
+}
