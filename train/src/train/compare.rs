@@ -136,12 +136,7 @@ pub fn step_on(
         shape.decoder.image_size,
         device,
     );
-    let noise = HostNoise {
-        noisy: inputs.noise.noisy.clone(),
-        steps: inputs.noise.steps.clone(),
-        noise: inputs.noise.noise.clone(),
-    }
-    .to_tensors([b, t, a], device);
+    let noise = inputs.noise.clone().to_tensors([b, t, a], device);
     let l = model.losses(
         &db.inputs,
         noise.noisy,

@@ -147,6 +147,7 @@ pub struct Noised {
 }
 
 /// A batch's noise, timesteps and noised actions, on the host.
+#[derive(Clone)]
 pub struct HostNoise {
     pub noisy: Vec<f32>,
     pub steps: Vec<usize>,
