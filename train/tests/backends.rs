@@ -22,6 +22,7 @@ fn tiny_shape() -> ModelShape {
     }
 }
 
+#[cfg(feature = "ndarray")]
 #[test]
 fn flex_and_ndarray_steps_agree() {
     let shape = tiny_shape();

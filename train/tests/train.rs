@@ -248,6 +248,7 @@ fn every_decoder_design_and_backend_trains() {
             "decoder.channels=[16]",
             "decoder.image_size=8",
         ],
+        #[cfg(feature = "ndarray")]
         &["train.backend=\"ndarray\""],
         &[
             "preset=\"lowdim\"",

@@ -11,18 +11,24 @@ use burn::tensor::Device;
 pub fn device_of(backend: &str) -> Result<Device> {
     match backend {
         "flex" => Ok(Device::flex()),
+        #[cfg(feature = "ndarray")]
         #[allow(deprecated)]
         "ndarray" => Ok(Device::ndarray()),
+        #[cfg(not(feature = "ndarray"))]
+        "ndarray" => anyhow::bail!(
+            "backend \"ndarray\" needs a crossway built with crossway-train's default feature \
+             `ndarray` (this build left it out with --no-default-features)"
+        ),
         #[cfg(feature = "cuda")]
         "cuda" => Ok(Device::cuda(0)),
-        #[cfg(feature = "wgpu")]
+        #[cfg(feature = "wgpu-fixed")]
         "wgpu" => wgpu::device(),
         #[cfg(not(feature = "cuda"))]
         "cuda" => anyhow::bail!(
             "backend \"cuda\" needs a crossway built with `cargo build --release --features cuda` \
              (docs/gpu.md: that build downloads an LLVM bundle; `wgpu` runs on NVIDIA GPUs too)"
         ),
-        #[cfg(not(feature = "wgpu"))]
+        #[cfg(not(feature = "wgpu-fixed"))]
         "wgpu" => anyhow::bail!(
             "backend \"wgpu\" needs a crossway built with `cargo build --release --features wgpu`"
         ),
@@ -34,7 +40,7 @@ pub fn device_of(backend: &str) -> Result<Device> {
 /// else the adapter as its driver names it.
 pub fn accelerator(backend: &str) -> Option<String> {
     match backend {
-        #[cfg(feature = "wgpu")]
+        #[cfg(feature = "wgpu-fixed")]
         "wgpu" => wgpu::adapter().ok(),
         #[cfg(feature = "cuda")]
         "cuda" => Some("CUDA device 0".into()),
@@ -47,7 +53,7 @@ pub fn is_cpu(backend: &str) -> bool {
     matches!(backend, "flex" | "ndarray")
 }
 
-#[cfg(feature = "wgpu")]
+#[cfg(feature = "wgpu-fixed")]
 mod wgpu {
     use std::sync::OnceLock;
 
