@@ -1,11 +1,11 @@
-//! The wgpu backend (`--features wgpu`, docs/gpu.md) against the CPU's: one training step from
-//! the same initial parameters, batch, noise and timesteps gives the same losses and gradients
-//! on both, and a short run on wgpu trains, checkpoints, resumes and exports a model file the
-//! core loads.
+//! The wgpu backend (`--features wgpu` or `wgpu-fixed`, docs/gpu.md) against the CPU's: one
+//! training step from the same initial parameters, batch, noise and timesteps gives the same
+//! losses and gradients on both, and a short run on wgpu trains, checkpoints, resumes and
+//! exports a model file the core loads.
 //!
 //! Without a wgpu adapter each test says why and passes; with `CROSSWAY_REQUIRE_WGPU=1` (CI,
 //! on Mesa's software Vulkan driver) a missing adapter fails instead.
-#![cfg(feature = "wgpu")]
+#![cfg(feature = "wgpu-fixed")]
 
 use crossway_test_support as support;
 
@@ -105,8 +105,9 @@ fn wgpu_run_trains_resumes_and_exports_a_model_the_core_loads() {
     let (cpu_run, gpu_run) = (dir.path().join("cpu"), dir.path().join("wgpu"));
     train::train(&config(&data, 4, "flex"), &TrainOptions::new(&cpu_run)).unwrap();
     let cfg = config(&data, 4, "wgpu");
-    // Stopped after its first checkpoint, then resumed to the end.
-    train::train(
+    // Stopped after its first checkpoint, then resumed to the end. Where the time went is
+    // printed: on a software driver it is the compiling of kernels, launch by launch.
+    let first = train::train(
         &cfg,
         &TrainOptions {
             stop_after: Some(2),
@@ -122,6 +123,15 @@ fn wgpu_run_trains_resumes_and_exports_a_model_the_core_loads() {
         },
     )
     .unwrap();
+    for (name, run) in [("steps 0-1", &first), ("resumed, steps 2-3", &s)] {
+        let parts: Vec<String> = run
+            .times
+            .parts()
+            .iter()
+            .map(|(part, t)| format!("{part} {:.1} s", t.as_secs_f64()))
+            .collect();
+        println!("wgpu run, {name}: {}", parts.join(", "));
+    }
     assert_eq!(s.steps, 4);
     let train_losses = |run: &Path| -> Vec<f32> {
         read_metrics(&run.join("metrics.jsonl"))
@@ -151,4 +161,83 @@ fn wgpu_run_trains_resumes_and_exports_a_model_the_core_loads() {
     let model = Model::parse(&bytes).unwrap();
     let policy = crossway_core::policy::Policy::new(&model).unwrap();
     assert_eq!(policy.frame_len(), support::FRAME * support::FRAME * 3);
+}
+
+/// The paper preset (ResNet-18 trunk, 512/1024/2048 U-Net, one-stage decoder: about 263 M
+/// parameters) on the synthetic 32-pixel frames, cropped to 28: two steps at batch 2 on wgpu,
+/// stopped after the first and resumed, then exported; its first loss against the CPU's.
+/// Ignored by default (about 7 GB of memory and a 4 GB checkpoint; four minutes on a software
+/// driver): run it with `--ignored`. `.ci/gpu-check` trains the same preset from the command
+/// line on a GPU.
+#[test]
+#[ignore = "the paper preset: 7 GB of memory, a 4 GB checkpoint; run it with --ignored"]
+fn wgpu_trains_resumes_and_exports_the_paper_preset() {
+    if wgpu_or_skip("wgpu_trains_resumes_and_exports_the_paper_preset").is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data.zarr");
+    support::write_dataset(&data, 3, 24, 13);
+    let config = |steps: usize, backend: &str| {
+        let o: Vec<String> = vec![
+            "preset=\"paper\"".into(),
+            format!("data.path={:?}", data.display().to_string()),
+            "data.val_ratio=0.2".into(),
+            format!("train.backend={backend:?}"),
+            "train.batch_size=2".into(),
+            "train.warmup_steps=1".into(),
+            format!("train.steps={steps}"),
+            "train.checkpoint_every=1".into(),
+            "train.val_batches=1".into(),
+            "model.crop_size=28".into(),
+            "decoder.image_size=32".into(),
+        ];
+        Config::load(None, &o).unwrap()
+    };
+    let first_loss = |run: &Path| -> f32 {
+        read_metrics(&run.join("metrics.jsonl"))
+            .unwrap()
+            .into_iter()
+            .find(|m| m.kind == "train")
+            .unwrap()
+            .loss
+    };
+    // The CPU's first step, its 4 GB checkpoint removed as soon as its loss is read.
+    let cpu_run = dir.path().join("cpu");
+    train::train(&config(1, "flex"), &TrainOptions::new(&cpu_run)).unwrap();
+    let cpu = first_loss(&cpu_run);
+    std::fs::remove_dir_all(&cpu_run).unwrap();
+
+    let gpu_run = dir.path().join("wgpu");
+    let cfg = config(2, "wgpu");
+    let started = std::time::Instant::now();
+    train::train(
+        &cfg,
+        &TrainOptions {
+            stop_after: Some(1),
+            ..TrainOptions::new(&gpu_run)
+        },
+    )
+    .unwrap();
+    let s = train::train(
+        &cfg,
+        &TrainOptions {
+            resume: true,
+            ..TrainOptions::new(&gpu_run)
+        },
+    )
+    .unwrap();
+    assert_eq!(s.steps, 2);
+    let gpu = first_loss(&gpu_run);
+    println!(
+        "paper preset, first loss: cpu {cpu}, wgpu {gpu}; 2 steps on wgpu with a resume in {:.0} s",
+        started.elapsed().as_secs_f64()
+    );
+    let r = (cpu - gpu).abs() / cpu;
+    assert!(r <= 1e-4, "first loss: cpu {cpu}, wgpu {gpu} ({r:.1e})");
+    let bytes = crossway_train::export::export_run(&gpu_run).unwrap();
+    let model = Model::parse(&bytes).unwrap();
+    let policy = crossway_core::policy::Policy::new(&model).unwrap();
+    assert_eq!(policy.frame_len(), support::FRAME * support::FRAME * 3);
+    println!("exported: {} bytes", bytes.len());
 }
