@@ -18,7 +18,7 @@ use crossway_host_common::rng::SplitRng;
 use crossway_train::model::ModelShape;
 use crossway_train::train::compare::{compare, step_on, StepInputs};
 use crossway_train::train::{
-    self, alphas_cumprod, device_of, read_metrics, Config, HostNoise, TrainOptions,
+    self, alphas_cumprod, device_of, read_metrics, Config, HostNoise, TrainOptions, TrainSummary,
 };
 
 /// The wgpu device, or `None` (with the reason on stderr) where there is no adapter.
@@ -48,6 +48,28 @@ fn config(data: &Path, steps: usize, backend: &str) -> Config {
     ];
     o.extend(support::tiny_image_model());
     Config::load(None, &o).unwrap()
+}
+
+/// `cfg` trained in `run` until `stop_after` (a checkpoint), then resumed to its end: what each
+/// call reports.
+fn stop_and_resume(cfg: &Config, run: &Path, stop_after: usize) -> (TrainSummary, TrainSummary) {
+    let first = train::train(
+        cfg,
+        &TrainOptions {
+            stop_after: Some(stop_after),
+            ..TrainOptions::new(run)
+        },
+    )
+    .unwrap();
+    let resumed = train::train(
+        cfg,
+        &TrainOptions {
+            resume: true,
+            ..TrainOptions::new(run)
+        },
+    )
+    .unwrap();
+    (first, resumed)
 }
 
 #[test]
@@ -107,22 +129,7 @@ fn wgpu_run_trains_resumes_and_exports_a_model_the_core_loads() {
     let cfg = config(&data, 4, "wgpu");
     // Stopped after its first checkpoint, then resumed to the end. Where the time went is
     // printed: on a software driver it is the compiling of kernels, launch by launch.
-    let first = train::train(
-        &cfg,
-        &TrainOptions {
-            stop_after: Some(2),
-            ..TrainOptions::new(&gpu_run)
-        },
-    )
-    .unwrap();
-    let s = train::train(
-        &cfg,
-        &TrainOptions {
-            resume: true,
-            ..TrainOptions::new(&gpu_run)
-        },
-    )
-    .unwrap();
+    let (first, s) = stop_and_resume(&cfg, &gpu_run, 2);
     for (name, run) in [("steps 0-1", &first), ("resumed, steps 2-3", &s)] {
         let parts: Vec<String> = run
             .times
@@ -211,22 +218,7 @@ fn wgpu_trains_resumes_and_exports_the_paper_preset() {
     let gpu_run = dir.path().join("wgpu");
     let cfg = config(2, "wgpu");
     let started = std::time::Instant::now();
-    train::train(
-        &cfg,
-        &TrainOptions {
-            stop_after: Some(1),
-            ..TrainOptions::new(&gpu_run)
-        },
-    )
-    .unwrap();
-    let s = train::train(
-        &cfg,
-        &TrainOptions {
-            resume: true,
-            ..TrainOptions::new(&gpu_run)
-        },
-    )
-    .unwrap();
+    let (_, s) = stop_and_resume(&cfg, &gpu_run, 1);
     assert_eq!(s.steps, 2);
     let gpu = first_loss(&gpu_run);
     println!(
