@@ -72,6 +72,32 @@ fn stop_and_resume(cfg: &Config, run: &Path, stop_after: usize) -> (TrainSummary
     (first, resumed)
 }
 
+/// The training losses `run` recorded, step by step.
+fn train_losses(run: &Path) -> Vec<f32> {
+    read_metrics(&run.join("metrics.jsonl"))
+        .unwrap()
+        .into_iter()
+        .filter(|m| m.kind == "train")
+        .map(|m| m.loss)
+        .collect()
+}
+
+/// The first step's loss of a CPU and a wgpu run agree within `1e-4` relative: the same
+/// batches and noise (drawn on the host) and initial parameters.
+fn assert_first_losses_agree(cpu: f32, gpu: f32) {
+    let r = (cpu - gpu).abs() / cpu;
+    assert!(r <= 1e-4, "first loss: cpu {cpu}, wgpu {gpu} ({r:.1e})");
+}
+
+/// Exports `run` and builds a core `Policy` from the file; its size in bytes.
+fn export_builds_a_policy(run: &Path) -> usize {
+    let bytes = crossway_train::export::export_run(run).unwrap();
+    let model = Model::parse(&bytes).unwrap();
+    let policy = crossway_core::policy::Policy::new(&model).unwrap();
+    assert_eq!(policy.frame_len(), support::FRAME * support::FRAME * 3);
+    bytes.len()
+}
+
 #[test]
 fn wgpu_step_matches_the_cpu_step() {
     let Some(gpu) = wgpu_or_skip("wgpu_step_matches_the_cpu_step") else {
@@ -140,34 +166,15 @@ fn wgpu_run_trains_resumes_and_exports_a_model_the_core_loads() {
         println!("wgpu run, {name}: {}", parts.join(", "));
     }
     assert_eq!(s.steps, 4);
-    let train_losses = |run: &Path| -> Vec<f32> {
-        read_metrics(&run.join("metrics.jsonl"))
-            .unwrap()
-            .into_iter()
-            .filter(|m| m.kind == "train")
-            .map(|m| m.loss)
-            .collect()
-    };
     let (cpu, gpu) = (train_losses(&cpu_run), train_losses(&gpu_run));
     assert_eq!(gpu.len(), 4, "{gpu:?}");
     println!("train losses: cpu {cpu:?}, wgpu {gpu:?}");
-    // The same batches and noise (drawn on the host) and initial parameters: the first step's
-    // loss agrees; later ones drift apart with the rounding of the updates.
-    let r = (cpu[0] - gpu[0]).abs() / cpu[0];
-    assert!(
-        r <= 1e-4,
-        "first loss: cpu {}, wgpu {} ({r:.1e})",
-        cpu[0],
-        gpu[0]
-    );
+    // The first step's loss agrees; later ones drift apart with the rounding of the updates.
+    assert_first_losses_agree(cpu[0], gpu[0]);
     assert!(gpu.iter().all(|l| l.is_finite()));
     let provenance = std::fs::read_to_string(gpu_run.join("provenance.json")).unwrap();
     assert!(provenance.contains("\"accelerator\""), "{provenance}");
-
-    let bytes = crossway_train::export::export_run(&gpu_run).unwrap();
-    let model = Model::parse(&bytes).unwrap();
-    let policy = crossway_core::policy::Policy::new(&model).unwrap();
-    assert_eq!(policy.frame_len(), support::FRAME * support::FRAME * 3);
+    export_builds_a_policy(&gpu_run);
 }
 
 /// The paper preset (ResNet-18 trunk, 512/1024/2048 U-Net, one-stage decoder: about 263 M
@@ -201,18 +208,10 @@ fn wgpu_trains_resumes_and_exports_the_paper_preset() {
         ];
         Config::load(None, &o).unwrap()
     };
-    let first_loss = |run: &Path| -> f32 {
-        read_metrics(&run.join("metrics.jsonl"))
-            .unwrap()
-            .into_iter()
-            .find(|m| m.kind == "train")
-            .unwrap()
-            .loss
-    };
     // The CPU's first step, its 4 GB checkpoint removed as soon as its loss is read.
     let cpu_run = dir.path().join("cpu");
     train::train(&config(1, "flex"), &TrainOptions::new(&cpu_run)).unwrap();
-    let cpu = first_loss(&cpu_run);
+    let cpu = train_losses(&cpu_run)[0];
     std::fs::remove_dir_all(&cpu_run).unwrap();
 
     let gpu_run = dir.path().join("wgpu");
@@ -220,16 +219,11 @@ fn wgpu_trains_resumes_and_exports_the_paper_preset() {
     let started = std::time::Instant::now();
     let (_, s) = stop_and_resume(&cfg, &gpu_run, 1);
     assert_eq!(s.steps, 2);
-    let gpu = first_loss(&gpu_run);
+    let gpu = train_losses(&gpu_run)[0];
     println!(
         "paper preset, first loss: cpu {cpu}, wgpu {gpu}; 2 steps on wgpu with a resume in {:.0} s",
         started.elapsed().as_secs_f64()
     );
-    let r = (cpu - gpu).abs() / cpu;
-    assert!(r <= 1e-4, "first loss: cpu {cpu}, wgpu {gpu} ({r:.1e})");
-    let bytes = crossway_train::export::export_run(&gpu_run).unwrap();
-    let model = Model::parse(&bytes).unwrap();
-    let policy = crossway_core::policy::Policy::new(&model).unwrap();
-    assert_eq!(policy.frame_len(), support::FRAME * support::FRAME * 3);
-    println!("exported: {} bytes", bytes.len());
+    assert_first_losses_agree(cpu, gpu);
+    println!("exported: {} bytes", export_builds_a_policy(&gpu_run));
 }
