@@ -272,10 +272,6 @@ pub fn build(opts: &BuildOptions) -> Result<Firmware> {
     )?;
     check_fits(&facts, blob.len(), &opts.part)?;
 
-    // One build at a time in this process (the embedded files and the ELF have fixed paths);
-    // each result is copied to a path named by what went into it.
-    static BUILD_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    let _guard = BUILD_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let root = workspace_root();
     let target_dir = opts
         .target_dir
@@ -283,6 +279,15 @@ pub fn build(opts: &BuildOptions) -> Result<Firmware> {
         .unwrap_or_else(|| root.join("target").join("firmware"));
     let embed = target_dir.join("embed");
     fs::create_dir_all(&embed).with_context(|| format!("creating {}", embed.display()))?;
+    // One build at a time per target directory, across threads and processes (test binaries,
+    // two runners): the embedded files and the built ELF have fixed paths there until the ELF
+    // is copied to a path named by what went into it. One shared directory keeps the
+    // dependencies built once; a new model only relinks the firmware (seconds).
+    let lock_path = target_dir.join("build.lock");
+    let lock = fs::File::create(&lock_path)
+        .with_context(|| format!("creating {}", lock_path.display()))?;
+    lock.lock()
+        .with_context(|| format!("locking {}", lock_path.display()))?;
     let model_path = embed.join("model.crwy");
     let inputs_path = embed.join("inputs.bin");
     write_if_changed(&model_path, &bytes)?;

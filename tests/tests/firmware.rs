@@ -286,8 +286,6 @@ fn int8_firmware_is_bit_exact_on_both_machines() {
     opts.inputs = 2;
     opts.steps = 3;
     opts.f32_reference = Some(f32_path.clone());
-    // Its own target dir: the f32 test's firmware build stays cached.
-    opts.target_dir = Some(PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware-int8"));
     let fw8 = build(&opts).unwrap_or_else(|e| panic!("{e:#}"));
     assert_eq!(fw8.facts.precision, Precision::Int8);
     // The f32 firmware of the same model and inputs, for the instruction ratio.
@@ -354,7 +352,6 @@ fn int8_encoder_firmware_is_bit_exact_on_both_machines() {
     opts.inputs = 2;
     opts.steps = 3;
     opts.f32_reference = Some(f32_path.clone());
-    opts.target_dir = Some(PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware-int8-enc"));
     let fw8 = build(&opts).unwrap_or_else(|e| panic!("{e:#}"));
     let mut opts32 = BuildOptions::new(&f32_path);
     opts32.inputs = 2;
@@ -390,7 +387,6 @@ fn armv8m_firmware_is_bit_exact_on_the_cortex_m33() {
         opts.steps = 3;
         opts.self_check = self_check;
         opts.f32_reference = self_check.then(|| f32_path.clone());
-        opts.target_dir = Some(PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware-m33"));
         let fw = build(&opts).unwrap_or_else(|e| panic!("{e:#}"));
         let machines: Vec<Machine> = fw.options.arch.machines().collect();
         assert_eq!(machines, [Machine::Mps2An505]);
@@ -431,7 +427,6 @@ fn armv81m_firmware_is_bit_exact_on_the_cortex_m55() {
     opts.steps = 3;
     opts.self_check = true;
     opts.f32_reference = Some(f32_path.clone());
-    opts.target_dir = Some(PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware-m33"));
     let fw = build(&opts).unwrap_or_else(|e| panic!("{e:#}"));
     let machines: Vec<Machine> = fw.options.arch.machines().collect();
     assert_eq!(machines, [Machine::Mps3An547]);
@@ -474,7 +469,6 @@ fn a_linker_overflow_is_explained() {
         flash: bytes.len() + 4096,
         ..Part::default()
     };
-    opts.target_dir = Some(PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware-cramped"));
     let err = format!("{:#}", build(&opts).unwrap_err());
     println!("{err}");
     assert!(
@@ -506,7 +500,6 @@ fn edge_sized_model_on_both_machines() {
     opts8.inputs = 1;
     opts8.steps = 10;
     opts8.f32_reference = Some(path.clone());
-    opts8.target_dir = Some(PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware-int8"));
     let fw8 = build(&opts8).unwrap_or_else(|e| panic!("{e:#}"));
     for machine in fw.options.arch.machines() {
         let report = run(&fw, machine, Duration::from_secs(600), None, 1.0)
@@ -544,7 +537,6 @@ fn edge_preset_int8_on_both_machines() {
         opts.inputs = 1;
         opts.steps = 10;
         opts.f32_reference = Some(f32_path.clone());
-        opts.target_dir = Some(PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware-int8"));
         let fw = build(&opts).unwrap_or_else(|e| panic!("{e:#}"));
         for machine in fw.options.arch.machines() {
             let report = run(&fw, machine, Duration::from_secs(600), None, 1.0)

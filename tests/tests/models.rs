@@ -83,7 +83,6 @@ fn committed_int8_models_run_bit_exactly_in_the_firmware() {
         opts.inputs = 1;
         opts.steps = 10;
         opts.f32_reference = Some(models().join(f32));
-        opts.target_dir = Some(PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("firmware-models"));
         let fw = build(&opts).unwrap_or_else(|e| panic!("{int8}: {e:#}"));
         let report = run(&fw, Machine::ALL[0], Duration::from_secs(600), None, 1.0)
             .unwrap_or_else(|e| panic!("{int8}: {e:#}"));
