@@ -596,6 +596,23 @@ fn experiment_only_trains_the_named_runs_and_the_rest_later() {
     let md = std::fs::read_to_string(out.join("results.md")).unwrap();
     assert!(md.contains("| baseline | not run yet |"), "{md}");
     assert!(md.contains("Not run yet (1 of 2 runs"), "{md}");
+    // The run's host, from its provenance, which is kept beside the stage records.
+    let live = out.join("runs/crossway-seed0/provenance.json");
+    let prov: serde_json::Value = serde_json::from_slice(&std::fs::read(&live).unwrap()).unwrap();
+    let host = &r["runs"][0]["trained_on"][0];
+    assert_eq!(host["cpu"], prov["invocations"][0]["cpu"]);
+    assert_eq!(host["simd"], prov["invocations"][0]["simd"]["gemm"]);
+    assert_eq!(host["from_steps"], serde_json::json!([0]));
+    let kept = out.join("stages/provenance-crossway-seed0.json");
+    assert_eq!(std::fs::read(&kept).unwrap(), std::fs::read(&live).unwrap());
+    let row = format!(
+        "| crossway-seed0 | {} | {} |",
+        host["cpu"].as_str().unwrap(),
+        host["simd"].as_str().unwrap()
+    );
+    assert!(md.contains(&row), "{row:?} not in\n{md}");
+    // Without its run directory (records copied elsewhere) the kept copy names the host.
+    std::fs::remove_dir_all(out.join("runs/crossway-seed0")).unwrap();
 
     // Without --only: the baseline trains, the recorded run's three stages are read back.
     let (ok, stdout, stderr) = run(&[]);
@@ -616,7 +633,9 @@ fn experiment_only_trains_the_named_runs_and_the_rest_later() {
             "{stage} was not skipped:\n{stderr}"
         );
     }
-    let r = results();
-    assert_eq!(r["runs"].as_array().unwrap().len(), 2, "{stderr}");
-    assert_eq!(r["pending"], serde_json::json!([]));
+    let r2 = results();
+    assert_eq!(r2["runs"].as_array().unwrap().len(), 2, "{stderr}");
+    assert_eq!(r2["pending"], serde_json::json!([]));
+    assert_eq!(r2["runs"][1]["variant"], "crossway");
+    assert_eq!(r2["runs"][1]["trained_on"], r["runs"][0]["trained_on"]);
 }

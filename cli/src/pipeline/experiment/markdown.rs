@@ -105,6 +105,7 @@ pub fn results_markdown(r: &Results, out: &Path) -> Result<String> {
         writeln!(t, "- `{}`: `{}`", v.name, v.set.join("`, `"))?;
     }
     comparison_markdown(r, &mut t)?;
+    hosts_markdown(r, &mut t)?;
     learning_curve_markdown(r, out, &mut t)?;
     if let Some(b) = &r.best {
         writeln!(
@@ -199,6 +200,54 @@ The difference of mean scores over training seeds, with its 95% \
                 xs.len(),
                 mean_std(&xs).0 - mean_std(&base).0
             )?,
+        }
+    }
+    Ok(())
+}
+
+/// Where each run was trained: the bytes of a run depend on the vector extension its kernels
+/// chose (docs/reproducibility.md, "Across hosts"), so a table whose runs come from several
+/// hosts says which is which.
+fn hosts_markdown(r: &Results, t: &mut String) -> Result<()> {
+    if r.runs.is_empty() {
+        return Ok(());
+    }
+    let mut simds: Vec<&str> = r
+        .runs
+        .iter()
+        .flat_map(|x| x.trained_on.iter().map(|h| h.simd.as_str()))
+        .collect();
+    simds.sort_unstable();
+    simds.dedup();
+    let unknown = r.runs.iter().filter(|x| x.trained_on.is_empty()).count();
+    writeln!(t, "\n## Where each run was trained\n")?;
+    if simds.len() > 1 || (unknown > 0 && !simds.is_empty()) {
+        writeln!(
+            t,
+            "The runs come from more than one host: a run's bytes depend on the vector \
+             extension its kernels chose, so each is one sample of its training seed on that \
+             host, not the run another host would make.\n"
+        )?;
+    }
+    writeln!(
+        t,
+        "| run | CPU | vector extension | commit | invocations from steps |\n|---|---|---|---|---|"
+    )?;
+    for x in &r.runs {
+        let name = run_name(&x.variant, x.seed);
+        if x.trained_on.is_empty() {
+            writeln!(t, "| {name} | not recorded (no provenance kept) | | | |")?;
+        }
+        for h in &x.trained_on {
+            let from: Vec<String> = h.from_steps.iter().map(usize::to_string).collect();
+            writeln!(
+                t,
+                "| {name} | {} | {} | {} | {} |",
+                h.cpu,
+                h.simd,
+                h.commit.get(..7).unwrap_or(&h.commit),
+                from.join(", ")
+            )?;
         }
     }
     Ok(())

@@ -18,6 +18,7 @@ use super::stages::{
     Record, Stages, TrainStats,
 };
 use crossway_host_common::files::write_atomic;
+use crossway_train::train::provenance::Provenance;
 
 mod config;
 mod markdown;
@@ -46,6 +47,24 @@ pub struct RunResult {
     /// The evaluations at the experiment's `curve` steps, before the end.
     #[serde(default)]
     pub curve: Vec<CurvePoint>,
+    /// Where the run was trained, one entry per distinct host of its invocations, from its
+    /// `provenance.json` (empty where that was not kept: runs copied from elsewhere without
+    /// it). The bytes depend on the vector extension (docs/reproducibility.md), so a table
+    /// over hosts names them.
+    #[serde(default)]
+    pub trained_on: Vec<TrainedOn>,
+}
+
+/// One host a run was trained on, as its provenance names it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainedOn {
+    pub cpu: String,
+    /// The vector extension gemm's kernels chose.
+    pub simd: String,
+    /// The commit of the binary.
+    pub commit: String,
+    /// The steps it trained from, in order.
+    pub from_steps: Vec<usize>,
 }
 
 /// Everything `results.json` holds.
@@ -298,7 +317,38 @@ impl RunJob<'_> {
             train,
             eval,
             curve,
+            trained_on: self.trained_on()?,
         })
+    }
+
+    /// The hosts of the run's provenance. The run directory's `provenance.json` is copied
+    /// beside the stage records (`stages/provenance-<run>.json`), so that records copied to
+    /// another place keep it; without a run directory that copy is read.
+    fn trained_on(&self) -> Result<Vec<TrainedOn>> {
+        let name = run_name(self.variant, self.seed);
+        let kept = self
+            .out
+            .join("stages")
+            .join(format!("provenance-{name}.json"));
+        let live = crossway_train::train::RunDir(self.out.join("runs").join(&name)).provenance();
+        let read = |path: &Path| match std::fs::read(path) {
+            Ok(b) => Ok(Some(b)),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(e).with_context(|| format!("reading {}", path.display())),
+        };
+        let (bytes, from) = match (read(&live)?, read(&kept)?) {
+            (Some(b), had) => {
+                if had.as_deref() != Some(&b[..]) {
+                    write_atomic(&kept, &b)?;
+                }
+                (b, &live)
+            }
+            (None, Some(b)) => (b, &kept),
+            (None, None) => return Ok(Vec::new()),
+        };
+        let p: Provenance = serde_json::from_slice(&bytes)
+            .with_context(|| format!("{}: invalid provenance", from.display()))?;
+        Ok(hosts_of(&p))
     }
 
     /// The run trained to `step` (its end with none), exported and evaluated.
@@ -348,6 +398,26 @@ impl RunJob<'_> {
         )?;
         Ok((train, eval))
     }
+}
+
+/// The distinct (CPU, vector extension, commit) of a run's invocations, in order.
+fn hosts_of(p: &Provenance) -> Vec<TrainedOn> {
+    let mut hosts: Vec<TrainedOn> = Vec::new();
+    for inv in &p.invocations {
+        match hosts
+            .iter_mut()
+            .find(|h| h.cpu == inv.cpu && h.simd == inv.simd.gemm && h.commit == inv.commit)
+        {
+            Some(h) => h.from_steps.push(inv.from_step),
+            None => hosts.push(TrainedOn {
+                cpu: inv.cpu.clone(),
+                simd: inv.simd.gemm.clone(),
+                commit: inv.commit.clone(),
+                from_steps: vec![inv.from_step],
+            }),
+        }
+    }
+    hosts
 }
 
 /// The best variant by mean score over seeds, and its best run.

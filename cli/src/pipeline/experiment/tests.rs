@@ -1,6 +1,7 @@
 use std::path::PathBuf;
 
 use super::*;
+use crossway_train::train::provenance::{Invocation, Simd};
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -181,6 +182,7 @@ fn run_result(variant: &str, seed: u64, scores: &[(usize, f64)]) -> RunResult {
                 eval: eval(s),
             })
             .collect(),
+        trained_on: vec![],
     }
 }
 
@@ -233,5 +235,84 @@ fn the_results_compare_every_variant_with_the_first_and_draw_the_curve() {
     assert!(md.contains("| extra | 0.100 | 0.500 |"), "{md}");
     let png = std::fs::read(dir.join("learning_curve.png")).unwrap();
     assert_eq!(&png[1..4], b"PNG");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_runs_hosts_are_its_distinct_invocation_hosts() {
+    let inv = |from_step: usize, simd: &str| Invocation {
+        from_step,
+        started_unix_s: 0,
+        crossway: "0.1.0".into(),
+        commit: "a614377a8da3".into(),
+        computing_crates: vec![],
+        cpu: "AMD EPYC (family 26, model 2, stepping 1)".into(),
+        simd: Simd {
+            gemm: simd.into(),
+            trainer_kernels: simd.into(),
+        },
+        threads: 2,
+        accelerator: None,
+        os: "linux".into(),
+        arch: "x86_64".into(),
+    };
+    let p = Provenance {
+        invocations: vec![
+            inv(0, "avx512f"),
+            inv(2000, "avx512f"),
+            inv(4000, "avx2+fma"),
+        ],
+    };
+    let hosts = hosts_of(&p);
+    assert_eq!(hosts.len(), 2, "{hosts:?}");
+    assert_eq!(
+        (hosts[0].simd.as_str(), &hosts[0].from_steps[..]),
+        ("avx512f", &[0, 2000][..])
+    );
+    assert_eq!(
+        (hosts[1].simd.as_str(), &hosts[1].from_steps[..]),
+        ("avx2+fma", &[4000][..])
+    );
+
+    // A table over two extensions says so and names each run's.
+    let mut a = run_result("base", 0, &[(200, 0.3)]);
+    a.trained_on = hosts_of(&Provenance {
+        invocations: vec![inv(0, "avx512f")],
+    });
+    let mut b = run_result("base", 1, &[(200, 0.4)]);
+    b.trained_on = hosts_of(&Provenance {
+        invocations: vec![inv(0, "avx2+fma")],
+    });
+    let c = run_result("base", 2, &[(200, 0.5)]);
+    let r = Results {
+        config: parse(TWO_VARIANTS),
+        host: "test".into(),
+        demos: Record {
+            wall_s: 1.0,
+            result: DemoStats {
+                episodes: 2,
+                kept: 2,
+                steps: 100,
+                expert_score: 1.0,
+                expert_successes: 2,
+            },
+        },
+        runs: vec![a, b, c],
+        best: None,
+        sweep: vec![],
+        pending: vec![],
+        wall_s: 1.0,
+    };
+    let dir = std::env::temp_dir().join(format!("crossway-exp-hosts-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let md = results_markdown(&r, &dir).unwrap();
+    for row in [
+        "The runs come from more than one host",
+        "| base-seed0 | AMD EPYC (family 26, model 2, stepping 1) | avx512f | a614377 | 0 |",
+        "| base-seed1 | AMD EPYC (family 26, model 2, stepping 1) | avx2+fma | a614377 | 0 |",
+        "| base-seed2 | not recorded (no provenance kept) |",
+    ] {
+        assert!(md.contains(row), "{row:?} not in\n{md}");
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
