@@ -186,22 +186,10 @@ fn run_result(variant: &str, seed: u64, scores: &[(usize, f64)]) -> RunResult {
     }
 }
 
-#[test]
-fn the_results_compare_every_variant_with_the_first_and_draw_the_curve() {
-    let mut cfg = parse(TWO_VARIANTS);
-    cfg.curve = vec![100];
-    // The SciPy case of stats::welch: a = 0.362, 0.386, 0.483 against 0.336, 0.412, 0.426.
-    let runs = vec![
-        run_result("base", 0, &[(100, 0.2), (200, 0.336)]),
-        run_result("a", 0, &[(100, 0.3), (200, 0.362)]),
-        run_result("base", 1, &[(100, 0.3), (200, 0.412)]),
-        run_result("a", 1, &[(100, 0.3), (200, 0.386)]),
-        run_result("base", 2, &[(100, 0.4), (200, 0.426)]),
-        run_result("a", 2, &[(100, 0.3), (200, 0.483)]),
-        run_result("extra", 5, &[(100, 0.1), (200, 0.5)]),
-    ];
-    let r = Results {
-        config: cfg,
+/// The results of `runs` with no sweep.
+fn results_of(config: ExperimentConfig, runs: Vec<RunResult>) -> Results {
+    Results {
+        config,
         host: "test".into(),
         demos: Record {
             wall_s: 1.0,
@@ -218,7 +206,24 @@ fn the_results_compare_every_variant_with_the_first_and_draw_the_curve() {
         sweep: vec![],
         pending: vec![],
         wall_s: 1.0,
-    };
+    }
+}
+
+#[test]
+fn the_results_compare_every_variant_with_the_first_and_draw_the_curve() {
+    let mut cfg = parse(TWO_VARIANTS);
+    cfg.curve = vec![100];
+    // The SciPy case of stats::welch: a = 0.362, 0.386, 0.483 against 0.336, 0.412, 0.426.
+    let runs = vec![
+        run_result("base", 0, &[(100, 0.2), (200, 0.336)]),
+        run_result("a", 0, &[(100, 0.3), (200, 0.362)]),
+        run_result("base", 1, &[(100, 0.3), (200, 0.412)]),
+        run_result("a", 1, &[(100, 0.3), (200, 0.386)]),
+        run_result("base", 2, &[(100, 0.4), (200, 0.426)]),
+        run_result("a", 2, &[(100, 0.3), (200, 0.483)]),
+        run_result("extra", 5, &[(100, 0.1), (200, 0.5)]),
+    ];
+    let r = results_of(cfg, runs);
     let dir = std::env::temp_dir().join(format!("crossway-exp-md-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let md = results_markdown(&r, &dir).unwrap();
@@ -284,25 +289,7 @@ fn a_runs_hosts_are_its_distinct_invocation_hosts() {
         invocations: vec![inv(0, "avx2+fma")],
     });
     let c = run_result("base", 2, &[(200, 0.5)]);
-    let r = Results {
-        config: parse(TWO_VARIANTS),
-        host: "test".into(),
-        demos: Record {
-            wall_s: 1.0,
-            result: DemoStats {
-                episodes: 2,
-                kept: 2,
-                steps: 100,
-                expert_score: 1.0,
-                expert_successes: 2,
-            },
-        },
-        runs: vec![a, b, c],
-        best: None,
-        sweep: vec![],
-        pending: vec![],
-        wall_s: 1.0,
-    };
+    let r = results_of(parse(TWO_VARIANTS), vec![a, b, c]);
     let dir = std::env::temp_dir().join(format!("crossway-exp-hosts-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let md = results_markdown(&r, &dir).unwrap();
