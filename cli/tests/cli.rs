@@ -639,3 +639,62 @@ fn experiment_only_trains_the_named_runs_and_the_rest_later() {
     assert_eq!(r2["runs"][1]["variant"], "crossway");
     assert_eq!(r2["runs"][1]["trained_on"], r["runs"][0]["trained_on"]);
 }
+
+/// A variant with `demos` of its own trains on its own set of expert episodes, recorded once
+/// as stage `demos-<episodes>`, and results.md gives the score against demonstrations.
+#[test]
+fn experiment_variants_train_on_their_own_demonstrations() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(
+        dir.path().join("train.toml"),
+        "preset = \"edge\"\n[data]\npath = \"demos.zarr\"\n\
+         [train]\nbatch_size = 4\nsteps = 2\ncheckpoint_every = 1\nval_batches = 1\n",
+    )
+    .unwrap();
+    let config = dir.path().join("experiment.toml");
+    std::fs::write(
+        &config,
+        "name = \"demos\"\ntrain_config = \"train.toml\"\nseeds = [0]\n\
+         [demos]\nepisodes = 2\nseed = 0\n\
+         [[variant]]\nname = \"d2\"\nset = ['decoder.design = \"baseline\"']\n\
+         [[variant]]\nname = \"d3\"\nset = ['decoder.design = \"baseline\"']\ndemos = 3\n\
+         [eval]\nepisodes = 1\nseed = 100000\nscheduler = \"ddim\"\nsteps = 2\n",
+    )
+    .unwrap();
+    let out = dir.path().join("out");
+    let args = [
+        "experiment",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let (ok, stdout, stderr) = crossway(&args);
+    assert!(ok, "{stdout}\n{stderr}");
+    let r: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("results.json")).unwrap()).unwrap();
+    assert_eq!(r["demos"]["result"]["episodes"], 2);
+    assert_eq!(r["variant_demos"][0]["result"]["episodes"], 3, "{r}");
+    assert!(out.join("demos-3.zarr").is_dir() && out.join("stages/demos-3.json").is_file());
+    // Each run's dataset is its variant's.
+    for (run, data) in [("d2-seed0", "demos.zarr"), ("d3-seed0", "demos-3.zarr")] {
+        let cfg = std::fs::read_to_string(out.join("runs").join(run).join("config.toml")).unwrap();
+        let want = format!("path = \"{}\"", out.join(data).display());
+        assert!(cfg.contains(&want), "{run}: {want} not in {cfg}");
+    }
+    let md = std::fs::read_to_string(out.join("results.md")).unwrap();
+    assert!(md.contains("## Score against demonstrations"), "{md}");
+    assert!(md.contains("| d3 | 3 | "), "{md}");
+    assert!(out.join("score_vs_demos.png").is_file());
+    // Run again: both sets are taken from their records.
+    let (ok, stdout, stderr) = crossway(&args);
+    assert!(ok, "{stdout}\n{stderr}");
+    for set in ["record 2 expert", "record 3 expert"] {
+        assert!(
+            stderr
+                .lines()
+                .any(|l| l.contains(set) && l.ends_with("skipped")),
+            "{set} was not skipped:\n{stderr}"
+        );
+    }
+}

@@ -90,6 +90,25 @@ pub fn score_vs_training(
     )
 }
 
+/// Plots Push-T score against the number of demonstrations, log-scaled: one line per set of
+/// trainer overrides, each point with its error bar (the spread over training seeds).
+pub fn score_vs_demos(series: &[(String, Vec<PlotPoint>)], title: &str, out: &Path) -> Result<()> {
+    let xs = series.iter().flat_map(|(_, p)| p).map(|p| p.x.max(1.0));
+    let (lo, hi) = xs.fold((f64::INFINITY, 1.0f64), |(lo, hi), x| {
+        (lo.min(x), hi.max(x))
+    });
+    plot_scores(
+        series,
+        &Axes {
+            title,
+            x_desc: "demonstrations (finished expert episodes)",
+            x_range: (lo.min(hi) * 0.8, hi * 1.25),
+            log_x: true,
+        },
+        out,
+    )
+}
+
 /// One point of a score plot.
 #[derive(Clone, Copy, Debug)]
 pub struct PlotPoint {

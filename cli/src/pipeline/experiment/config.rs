@@ -45,6 +45,11 @@ pub struct Variant {
     /// variants train after the grid of the others, so the main comparison comes first.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seeds: Option<Vec<u64>>,
+    /// Expert episodes of this variant's demonstrations instead of `[demos] episodes`, from
+    /// the same first seed, so that a smaller set is the start of a larger one: variants that
+    /// differ only here measure the score against the number of demonstrations.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub demos: Option<usize>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -91,14 +96,35 @@ impl ExperimentConfig {
             path.display()
         );
         let most = crossway_pusht::eval::MAX_EPISODES;
-        for (key, n) in [
-            ("eval.episodes", cfg.eval.episodes),
-            ("demos.episodes", cfg.demos.episodes),
-        ] {
+        let variant_demos = cfg
+            .variant
+            .iter()
+            .filter_map(|v| Some((format!("variant {:?}: demos", v.name), v.demos?)));
+        let demo_sets: Vec<(String, usize)> =
+            std::iter::once(("demos.episodes".to_string(), cfg.demos.episodes))
+                .chain(variant_demos)
+                .collect();
+        for (key, n) in std::iter::once(("eval.episodes".to_string(), cfg.eval.episodes))
+            .chain(demo_sets.iter().cloned())
+        {
             ensure!(
                 (1..=most).contains(&n),
                 "{}: {key} = {n} is outside 1..={most}",
                 path.display()
+            );
+        }
+        // The expert's seeds are u32s: a set that ran past the last one would otherwise fail
+        // hours into the experiment, when its stage comes.
+        for (key, n) in &demo_sets {
+            ensure!(
+                u32::try_from(*n - 1)
+                    .ok()
+                    .and_then(|k| cfg.demos.seed.checked_add(k))
+                    .is_some(),
+                "{}: {key} = {n} expert episodes from demos.seed = {} run past the last seed, {}",
+                path.display(),
+                cfg.demos.seed,
+                u32::MAX
             );
         }
         for (i, v) in cfg.variant.iter().enumerate() {
@@ -152,8 +178,27 @@ impl ExperimentConfig {
         Ok((cfg, train))
     }
 
+    /// The expert episodes of a variant's demonstrations.
+    pub fn episodes_of(&self, v: &Variant) -> usize {
+        v.demos.unwrap_or(self.demos.episodes)
+    }
+
+    /// The numbers of expert episodes that variants ask for besides `[demos] episodes`,
+    /// ascending: each is a demonstrations stage of its own.
+    pub fn other_demo_sets(&self) -> Vec<usize> {
+        let mut n: Vec<usize> = self
+            .variant
+            .iter()
+            .map(|v| self.episodes_of(v))
+            .filter(|&n| n != self.demos.episodes)
+            .collect();
+        n.sort_unstable();
+        n.dedup();
+        n
+    }
+
     /// The trainer config of one run: the base file, the variant's overrides, the seed and
-    /// the experiment's dataset.
+    /// the variant's dataset.
     pub fn run_config(
         &self,
         base: &Path,

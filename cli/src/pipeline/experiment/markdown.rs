@@ -8,7 +8,9 @@ use anyhow::Result;
 
 use super::config::parse_sampler;
 use super::{mean_std, run_name, Results, RunResult};
-use crate::pipeline::format::{minutes, score_vs_steps, score_vs_training, PlotPoint, StepPoint};
+use crate::pipeline::format::{
+    minutes, score_vs_demos, score_vs_steps, score_vs_training, PlotPoint, StepPoint,
+};
 use crate::pipeline::stages::sampler_name;
 
 /// The paper-style table and the sweep, as markdown (figures next to it in `out`).
@@ -32,6 +34,18 @@ pub fn results_markdown(r: &Results, out: &Path) -> Result<String> {
         c.seeds,
         r.wall_s / 60.0
     )?;
+    if !r.variant_demos.is_empty() {
+        let sets: Vec<String> = r
+            .variant_demos
+            .iter()
+            .map(|d| format!("{} episodes ({} kept)", d.result.episodes, d.result.kept))
+            .collect();
+        writeln!(
+            t,
+            "Variants with demonstrations of their own, from the same seeds: {}.\n",
+            sets.join(", ")
+        )?;
+    }
     writeln!(
         t,
         "| variant | score (mean ± std over seeds) | success rate | per-seed scores | val diffusion loss | val image recon | train time per run |\n|---|---|---|---|---|---|---|"
@@ -69,17 +83,22 @@ pub fn results_markdown(r: &Results, out: &Path) -> Result<String> {
         } else {
             minutes(mean_std(&tt).0)
         };
-        let opt = |xs: &[f64]| {
-            if xs.is_empty() {
-                "-".to_string()
-            } else {
+        let opt = |xs: &[f64]| match xs {
+            [] => "-".to_string(),
+            [x] => format!("{x:.4}"),
+            _ => {
                 let (m, s) = mean_std(xs);
                 format!("{m:.4} ± {s:.4}")
             }
         };
+        // One seed has no spread to show.
+        let (score, success) = match rs.len() {
+            1 => (format!("**{m:.3}** (1 seed)"), format!("{sm:.2}")),
+            _ => (format!("**{m:.3} ± {s:.3}**"), format!("{sm:.2} ± {ss:.2}")),
+        };
         writeln!(
             t,
-            "| {} | **{m:.3} ± {s:.3}** | {sm:.2} ± {ss:.2} | {} | {} | {} | {} |",
+            "| {} | {score} | {success} | {} | {} | {} | {} |",
             v.name,
             per.join(", "),
             opt(&vd),
@@ -102,9 +121,18 @@ pub fn results_markdown(r: &Results, out: &Path) -> Result<String> {
         c.train_config.display()
     )?;
     for v in &c.variant {
-        writeln!(t, "- `{}`: `{}`", v.name, v.set.join("`, `"))?;
+        let sets = if v.set.is_empty() {
+            "the file as it is".to_string()
+        } else {
+            format!("`{}`", v.set.join("`, `"))
+        };
+        match v.demos {
+            Some(n) => writeln!(t, "- `{}`: {sets}; {n} expert episodes", v.name)?,
+            None => writeln!(t, "- `{}`: {sets}", v.name)?,
+        }
     }
     comparison_markdown(r, &mut t)?;
+    demos_markdown(r, out, &mut t)?;
     hosts_markdown(r, &mut t)?;
     learning_curve_markdown(r, out, &mut t)?;
     if let Some(b) = &r.best {
@@ -251,6 +279,104 @@ fn hosts_markdown(r: &Results, t: &mut String) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// Score against the number of demonstrations, when variants train on sets of their own: a
+/// table over every variant and `score_vs_demos.png`, one line per set of trainer overrides
+/// (variants that differ only in `demos` form one line).
+fn demos_markdown(r: &Results, out: &Path, t: &mut String) -> Result<()> {
+    if r.config.variant.iter().all(|v| v.demos.is_none()) {
+        return Ok(());
+    }
+    let kept_of = |episodes: usize| {
+        std::iter::once(&r.demos)
+            .chain(&r.variant_demos)
+            .find(|d| d.result.episodes == episodes)
+            .map(|d| d.result.kept)
+    };
+    writeln!(
+        t,
+        "\n## Score against demonstrations\n\nThe same expert's episodes from seed {}, each set \
+         the start of the larger ones; a demonstration is an episode the expert finished (the \
+         others are dropped). Score: mean ± std over training seeds.\n\n\
+         ![score vs demonstrations](score_vs_demos.png)\n",
+        r.config.demos.seed
+    )?;
+    writeln!(
+        t,
+        "| variant | expert episodes | demonstrations | seeds | score | success rate |\n\
+         |---|---|---|---|---|---|"
+    )?;
+    // One line per distinct list of overrides, its points in the order of their set sizes.
+    let mut lines: Vec<(&[String], String, Vec<PlotPoint>)> = Vec::new();
+    for v in &r.config.variant {
+        let rs: Vec<&RunResult> = r.runs.iter().filter(|x| x.variant == v.name).collect();
+        let episodes = r.config.episodes_of(v);
+        if rs.is_empty() {
+            writeln!(t, "| {} | {episodes} | | | not run yet | |", v.name)?;
+            continue;
+        }
+        // The set's record is read with every run that trained on it; without it the row
+        // has no number of demonstrations and no point in the figure.
+        let kept = kept_of(episodes);
+        let scores: Vec<f64> = rs.iter().map(|x| x.eval.result.summary.score).collect();
+        let succ: Vec<f64> = rs
+            .iter()
+            .map(|x| x.eval.result.summary.success_rate)
+            .collect();
+        let (m, sd) = mean_std(&scores);
+        let (sm, ss) = mean_std(&succ);
+        let (score, success) = match rs.len() {
+            1 => (format!("{m:.3}"), format!("{sm:.2}")),
+            _ => (format!("{m:.3} ± {sd:.3}"), format!("{sm:.2} ± {ss:.2}")),
+        };
+        writeln!(
+            t,
+            "| {} | {episodes} | {} | {} | {score} | {success} |",
+            v.name,
+            kept.map_or("not recorded".to_string(), |k| k.to_string()),
+            rs.len()
+        )?;
+        let Some(kept) = kept else {
+            continue;
+        };
+        let point = PlotPoint {
+            x: kept as f64,
+            y: m,
+            err: if scores.len() > 1 { sd } else { 0.0 },
+            apart: false,
+        };
+        match lines
+            .iter_mut()
+            .find(|(set, _, _)| *set == v.set.as_slice())
+        {
+            Some((_, _, pts)) => pts.push(point),
+            None => {
+                let label = if v.set.is_empty() {
+                    "no overrides".to_string()
+                } else {
+                    v.set.join(", ")
+                };
+                lines.push((v.set.as_slice(), label, vec![point]));
+            }
+        }
+    }
+    let mut series: Vec<(String, Vec<PlotPoint>)> = lines
+        .into_iter()
+        .map(|(_, label, mut pts)| {
+            pts.sort_by(|a, b| a.x.total_cmp(&b.x));
+            (label, pts)
+        })
+        .collect();
+    series.retain(|(_, pts)| !pts.is_empty());
+    if series.is_empty() {
+        return Ok(());
+    }
+    score_vs_demos(
+        &series,
+        "Push-T score vs demonstrations (± std over seeds)",
+        &out.join("score_vs_demos.png"),
+    )
 }
 
 /// Score against training steps for every variant (mean ± std over seeds at each of the

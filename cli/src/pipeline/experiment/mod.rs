@@ -5,7 +5,7 @@
 //! deviation over training seeds, as the paper's tables), `results.json` and
 //! `score_vs_steps.png`.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{ensure, Context, Result};
 use crossway_core::sampler::SamplerConfig;
@@ -73,6 +73,10 @@ pub struct Results {
     pub config: ExperimentConfig,
     pub host: String,
     pub demos: Record<DemoStats>,
+    /// The demonstrations of variants with their own number of expert episodes (`demos` in a
+    /// `[[variant]]`), ascending; only those some run of this invocation trained on.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub variant_demos: Vec<Record<DemoStats>>,
     pub runs: Vec<RunResult>,
     pub best: Option<String>,
     pub sweep: Vec<Record<EvalResult>>,
@@ -108,11 +112,11 @@ pub fn run(config: &Path, out: &Path, only: &[String]) -> Result<Results> {
         .join(&cfg.train_config);
     claim_out(&cfg, out)?;
     let eval_sampler = parse_sampler(&cfg.eval.scheduler, cfg.eval.steps)?;
-    let demos_path = out.join("demos.zarr");
     // Resolve every run's config first: a bad override fails before hours of training.
     let mut plan = Vec::new();
     for (v, seed) in cfg.plan() {
-        plan.push((v, seed, cfg.run_config(&base, v, seed, &demos_path)?));
+        let demos = demo_set_path(&cfg, out, cfg.episodes_of(v));
+        plan.push((v, seed, cfg.run_config(&base, v, seed, &demos)?));
     }
     let names: Vec<String> = plan.iter().map(|(v, s, _)| run_name(&v.name, *s)).collect();
     for o in only {
@@ -124,21 +128,18 @@ pub fn run(config: &Path, out: &Path, only: &[String]) -> Result<Results> {
         );
     }
     let sweep_samplers = cfg.sweep.as_ref().map_or(Vec::new(), sweep_samplers);
+    let other_sets = cfg.other_demo_sets();
     let n_stages = 1
+        + other_sets.len()
         + plan
             .iter()
             .map(|p| 3 * (1 + curve_steps(&cfg, &p.2).len()))
             .sum::<usize>()
         + sweep_samplers.len();
     let mut st = Stages::new(out, n_stages)?;
-    let demos = st.run(
-        "demos",
-        &format!(
-            "record {} expert demonstrations (seeds from {})",
-            cfg.demos.episodes, cfg.demos.seed
-        ),
-        || demos_stage(&demos_path, cfg.demos.episodes, cfg.demos.seed),
-    )?;
+    let demos = record_demo_set(&mut st, &cfg, out, cfg.demos.episodes)?;
+    // A variant's own demonstrations are recorded before the first run that trains on them.
+    let mut variant_demos: Vec<Record<DemoStats>> = Vec::new();
     let mut runs = Vec::new();
     let mut pending = Vec::new();
     for ((v, seed, rc), name) in plan.iter().zip(&names) {
@@ -151,6 +152,10 @@ pub fn run(config: &Path, out: &Path, only: &[String]) -> Result<Results> {
             sampler: eval_sampler,
         };
         if only.is_empty() || only.contains(name) || job.recorded(&st)? {
+            let n = cfg.episodes_of(v);
+            if n != cfg.demos.episodes && variant_demos.iter().all(|d| d.result.episodes != n) {
+                variant_demos.push(record_demo_set(&mut st, &cfg, out, n)?);
+            }
             runs.push(job.run(&mut st)?);
         } else {
             eprintln!("{name}: not chosen by --only and not recorded, left for later");
@@ -158,6 +163,8 @@ pub fn run(config: &Path, out: &Path, only: &[String]) -> Result<Results> {
             pending.push(name.clone());
         }
     }
+    st.skip(other_sets.len() - variant_demos.len());
+    variant_demos.sort_by_key(|d| d.result.episodes);
     let best = best_run(&cfg, &runs);
     let mut sweep = Vec::new();
     if let (Some(b), true) = (&best, pending.is_empty()) {
@@ -198,6 +205,7 @@ pub fn run(config: &Path, out: &Path, only: &[String]) -> Result<Results> {
         }
     }
     let wall_s = demos.wall_s
+        + variant_demos.iter().map(|d| d.wall_s).sum::<f64>()
         + runs
             .iter()
             .map(|r| {
@@ -210,6 +218,7 @@ pub fn run(config: &Path, out: &Path, only: &[String]) -> Result<Results> {
         config: cfg,
         host: host_description(),
         demos,
+        variant_demos,
         runs,
         best,
         sweep,
@@ -226,6 +235,40 @@ pub fn run(config: &Path, out: &Path, only: &[String]) -> Result<Results> {
     )?;
     eprintln!("wrote {}", out.join("results.md").display());
     Ok(results)
+}
+
+/// Where the demonstrations of `episodes` expert episodes are recorded: `demos.zarr` for the
+/// experiment's `[demos]`, `demos-<episodes>.zarr` for a variant's own number.
+fn demo_set_path(cfg: &ExperimentConfig, out: &Path, episodes: usize) -> PathBuf {
+    if episodes == cfg.demos.episodes {
+        out.join("demos.zarr")
+    } else {
+        out.join(format!("demos-{episodes}.zarr"))
+    }
+}
+
+/// Records (or reads the record of) the demonstrations of `episodes` expert episodes from
+/// the experiment's first seed; stage `demos`, or `demos-<episodes>` for a variant's own.
+fn record_demo_set(
+    st: &mut Stages,
+    cfg: &ExperimentConfig,
+    out: &Path,
+    episodes: usize,
+) -> Result<Record<DemoStats>> {
+    let stage = if episodes == cfg.demos.episodes {
+        "demos".to_string()
+    } else {
+        format!("demos-{episodes}")
+    };
+    let path = demo_set_path(cfg, out, episodes);
+    st.run(
+        &stage,
+        &format!(
+            "record {episodes} expert demonstrations (seeds from {})",
+            cfg.demos.seed
+        ),
+        || demos_stage(&path, episodes, cfg.demos.seed),
+    )
 }
 
 /// Creates `out` for the experiment, or checks that it holds this one: the experiment a

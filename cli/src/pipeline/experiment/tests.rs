@@ -30,6 +30,21 @@ fn the_committed_experiment_resolves_every_run() {
 }
 
 #[test]
+fn every_committed_experiment_loads() {
+    let mut n = 0;
+    for entry in std::fs::read_dir(repo().join("experiments")).unwrap() {
+        let path = entry.unwrap().path().join("experiment.toml");
+        if path.is_file() {
+            let (cfg, _) = ExperimentConfig::load(&path)
+                .unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+            assert!(!cfg.plan().is_empty(), "{}", path.display());
+            n += 1;
+        }
+    }
+    assert!(n >= 4, "{n} experiments");
+}
+
+#[test]
 fn bad_experiment_files_name_the_problem() {
     let dir = std::env::temp_dir().join(format!("crossway-exp-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -122,6 +137,16 @@ fn curve_steps_and_variant_seeds_are_checked() {
             TWO_VARIANTS.replace("[demos]", "curve = [0]\n[demos]"),
             "curve = [0]",
         ),
+        (
+            TWO_VARIANTS.replace("seeds = [5]", "seeds = [5]\ndemos = 0"),
+            "variant \"extra\": demos = 0 is outside",
+        ),
+        (
+            TWO_VARIANTS
+                .replace("seed = 0\n[[variant]]", "seed = 4294967000\n[[variant]]")
+                .replace("seeds = [5]", "seeds = [5]\ndemos = 500"),
+            "variant \"extra\": demos = 500 expert episodes from demos.seed = 4294967000",
+        ),
     ] {
         std::fs::write(&p, text).unwrap();
         let e = format!("{:#}", ExperimentConfig::load(&p).unwrap_err());
@@ -201,6 +226,7 @@ fn results_of(config: ExperimentConfig, runs: Vec<RunResult>) -> Results {
                 expert_successes: 2,
             },
         },
+        variant_demos: vec![],
         runs,
         best: None,
         sweep: vec![],
@@ -301,5 +327,109 @@ fn a_runs_hosts_are_its_distinct_invocation_hosts() {
     ] {
         assert!(md.contains(row), "{row:?} not in\n{md}");
     }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+const DEMO_SETS: &str = "name = \"x\"\ntrain_config = \"train.toml\"\nseeds = [0, 1]\n\
+    [demos]\nepisodes = 2\nseed = 7\n\
+    [[variant]]\nname = \"base\"\n\
+    [[variant]]\nname = \"base-d5\"\ndemos = 5\n\
+    [[variant]]\nname = \"a-d5\"\nset = ['decoder.design = \"a\"']\ndemos = 5\n\
+    [[variant]]\nname = \"base-d9\"\ndemos = 9\n\
+    [eval]\nepisodes = 1\nseed = 0\nscheduler = \"ddim\"\nsteps = 4\n";
+
+#[test]
+fn variants_with_their_own_demonstrations_train_on_their_own_sets() {
+    let cfg = parse(DEMO_SETS);
+    assert_eq!(cfg.other_demo_sets(), [5, 9]);
+    let out = Path::new("out");
+    let paths: Vec<PathBuf> = cfg
+        .variant
+        .iter()
+        .map(|v| demo_set_path(&cfg, out, cfg.episodes_of(v)))
+        .collect();
+    assert_eq!(
+        paths,
+        [
+            out.join("demos.zarr"),
+            out.join("demos-5.zarr"),
+            out.join("demos-5.zarr"),
+            out.join("demos-9.zarr")
+        ]
+    );
+    // An experiment stored before variants could have their own demonstrations reads back
+    // equal: the field is left out when unset.
+    let json = serde_json::to_string(&parse(TWO_VARIANTS)).unwrap();
+    assert!(!json.contains("demos\":null"), "{json}");
+}
+
+#[test]
+fn the_results_draw_the_score_against_demonstrations() {
+    let cfg = parse(DEMO_SETS);
+    let demo_set = |episodes: usize, kept: usize| Record {
+        wall_s: 1.0,
+        result: DemoStats {
+            episodes,
+            kept,
+            steps: 100 * kept,
+            expert_score: 1.0,
+            expert_successes: kept,
+        },
+    };
+    let runs = vec![
+        run_result("base", 0, &[(100, 0.4)]),
+        run_result("base-d5", 0, &[(100, 0.6)]),
+        run_result("a-d5", 0, &[(100, 0.5)]),
+        run_result("base", 1, &[(100, 0.5)]),
+        run_result("base-d5", 1, &[(100, 0.7)]),
+        run_result("a-d5", 1, &[(100, 0.6)]),
+    ];
+    let mut r = results_of(cfg, runs);
+    r.variant_demos = vec![demo_set(5, 4)];
+    let dir = std::env::temp_dir().join(format!("crossway-exp-demos-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let md = results_markdown(&r, &dir).unwrap();
+    assert!(md.contains("5 episodes (4 kept)"), "{md}");
+    assert!(
+        md.contains("- `base-d5`: the file as it is; 5 expert episodes"),
+        "{md}"
+    );
+    let section = &md[md
+        .find("## Score against demonstrations")
+        .expect("no section")..];
+    assert!(section.contains("from seed 7"), "{section}");
+    // Each variant's set and mean ± std over its seeds; base-d9 was not run.
+    for row in [
+        "| base | 2 | 2 | 2 | 0.450 ± 0.071 | 0.00 ± 0.00 |",
+        "| base-d5 | 5 | 4 | 2 | 0.650 ± 0.071 | 0.00 ± 0.00 |",
+        "| a-d5 | 5 | 4 | 2 | 0.550 ± 0.071 | 0.00 ± 0.00 |",
+        "| base-d9 | 9 | | | not run yet | |",
+    ] {
+        assert!(section.contains(row), "{row:?} not in {section}");
+    }
+    let png = std::fs::read(dir.join("score_vs_demos.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    // One seed has no spread to show.
+    let one = results_of(
+        parse(DEMO_SETS),
+        vec![run_result("base-d5", 0, &[(100, 0.6)])],
+    );
+    let md = results_markdown(&one, &dir).unwrap();
+    assert!(
+        md.contains("| base-d5 | **0.600** (1 seed) | 0.00 |"),
+        "{md}"
+    );
+    assert!(
+        md.contains("| base-d5 | 5 | not recorded | 1 | 0.600 | 0.00 |"),
+        "{md}"
+    );
+    // Without variants of their own sets there is no such section.
+    let plain = results_of(
+        parse(TWO_VARIANTS),
+        vec![run_result("base", 0, &[(100, 0.4)])],
+    );
+    assert!(!results_markdown(&plain, &dir)
+        .unwrap()
+        .contains("against demonstrations"));
     std::fs::remove_dir_all(&dir).unwrap();
 }
