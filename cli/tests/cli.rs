@@ -543,17 +543,23 @@ fn bench_whole_run_reports_the_loop_beside_the_bare_step() {
     }
 }
 
+/// The trainer config of the tiny experiments below, `DIR/train.toml`: the edge preset, two
+/// steps of batch 4, a checkpoint at each.
+fn write_tiny_train_config(dir: &std::path::Path) {
+    std::fs::write(
+        dir.join("train.toml"),
+        "preset = \"edge\"\n[data]\npath = \"demos.zarr\"\n\
+         [train]\nbatch_size = 4\nsteps = 2\ncheckpoint_every = 1\nval_batches = 1\n",
+    )
+    .unwrap();
+}
+
 /// `experiment --only` trains the named run alone and leaves the others pending; a later
 /// invocation trains the rest and takes the first from its records, training nothing twice.
 #[test]
 fn experiment_only_trains_the_named_runs_and_the_rest_later() {
     let dir = tempfile::tempdir().unwrap();
-    std::fs::write(
-        dir.path().join("train.toml"),
-        "preset = \"edge\"\n[data]\npath = \"demos.zarr\"\n\
-         [train]\nbatch_size = 4\nsteps = 2\ncheckpoint_every = 1\nval_batches = 1\n",
-    )
-    .unwrap();
+    write_tiny_train_config(dir.path());
     let config = dir.path().join("experiment.toml");
     std::fs::write(
         &config,
@@ -645,12 +651,7 @@ fn experiment_only_trains_the_named_runs_and_the_rest_later() {
 #[test]
 fn experiment_variants_train_on_their_own_demonstrations() {
     let dir = tempfile::tempdir().unwrap();
-    std::fs::write(
-        dir.path().join("train.toml"),
-        "preset = \"edge\"\n[data]\npath = \"demos.zarr\"\n\
-         [train]\nbatch_size = 4\nsteps = 2\ncheckpoint_every = 1\nval_batches = 1\n",
-    )
-    .unwrap();
+    write_tiny_train_config(dir.path());
     let config = dir.path().join("experiment.toml");
     std::fs::write(
         &config,

@@ -56,14 +56,8 @@ pub fn results_markdown(r: &Results, out: &Path) -> Result<String> {
             writeln!(t, "| {} | not run yet | | | | | |", v.name)?;
             continue;
         }
-        let scores: Vec<f64> = rs.iter().map(|x| x.eval.result.summary.score).collect();
-        let succ: Vec<f64> = rs
-            .iter()
-            .map(|x| x.eval.result.summary.success_rate)
-            .collect();
-        let (m, s) = mean_std(&scores);
-        let (sm, ss) = mean_std(&succ);
-        let per: Vec<String> = scores.iter().map(|x| format!("{x:.3}")).collect();
+        let o = over_seeds(&rs);
+        let per: Vec<String> = o.scores.iter().map(|x| format!("{x:.3}")).collect();
         let vd: Vec<f64> = rs
             .iter()
             .filter_map(|x| x.train.result.val_diffusion.map(f64::from))
@@ -91,15 +85,13 @@ pub fn results_markdown(r: &Results, out: &Path) -> Result<String> {
                 format!("{m:.4} ± {s:.4}")
             }
         };
-        // One seed has no spread to show.
-        let (score, success) = match rs.len() {
-            1 => (format!("**{m:.3}** (1 seed)"), format!("{sm:.2}")),
-            _ => (format!("**{m:.3} ± {s:.3}**"), format!("{sm:.2} ± {ss:.2}")),
-        };
+        let seeds = if rs.len() == 1 { " (1 seed)" } else { "" };
         writeln!(
             t,
-            "| {} | {score} | {success} | {} | {} | {} | {} |",
+            "| {} | **{}**{seeds} | {} | {} | {} | {} | {} |",
             v.name,
+            o.score,
+            o.success,
             per.join(", "),
             opt(&vd),
             opt(&vr),
@@ -169,6 +161,38 @@ pub fn results_markdown(r: &Results, out: &Path) -> Result<String> {
         }
     }
     Ok(t)
+}
+
+/// A variant's final scores over its training seeds, and the table's cells for them.
+struct OverSeeds {
+    scores: Vec<f64>,
+    mean: f64,
+    sd: f64,
+    /// `mean ± std`, or the one seed's score alone (one seed has no spread to show).
+    score: String,
+    /// The success rate the same way.
+    success: String,
+}
+
+fn over_seeds(rs: &[&RunResult]) -> OverSeeds {
+    let scores: Vec<f64> = rs.iter().map(|x| x.eval.result.summary.score).collect();
+    let succ: Vec<f64> = rs
+        .iter()
+        .map(|x| x.eval.result.summary.success_rate)
+        .collect();
+    let (mean, sd) = mean_std(&scores);
+    let (sm, ss) = mean_std(&succ);
+    let (score, success) = match rs.len() {
+        1 => (format!("{mean:.3}"), format!("{sm:.2}")),
+        _ => (format!("{mean:.3} ± {sd:.3}"), format!("{sm:.2} ± {ss:.2}")),
+    };
+    OverSeeds {
+        scores,
+        mean,
+        sd,
+        score,
+        success,
+    }
 }
 
 /// Final scores of one variant's runs, in training order.
@@ -319,31 +343,23 @@ fn demos_markdown(r: &Results, out: &Path, t: &mut String) -> Result<()> {
         // The set's record is read with every run that trained on it; without it the row
         // has no number of demonstrations and no point in the figure.
         let kept = kept_of(episodes);
-        let scores: Vec<f64> = rs.iter().map(|x| x.eval.result.summary.score).collect();
-        let succ: Vec<f64> = rs
-            .iter()
-            .map(|x| x.eval.result.summary.success_rate)
-            .collect();
-        let (m, sd) = mean_std(&scores);
-        let (sm, ss) = mean_std(&succ);
-        let (score, success) = match rs.len() {
-            1 => (format!("{m:.3}"), format!("{sm:.2}")),
-            _ => (format!("{m:.3} ± {sd:.3}"), format!("{sm:.2} ± {ss:.2}")),
-        };
+        let o = over_seeds(&rs);
         writeln!(
             t,
-            "| {} | {episodes} | {} | {} | {score} | {success} |",
+            "| {} | {episodes} | {} | {} | {} | {} |",
             v.name,
             kept.map_or("not recorded".to_string(), |k| k.to_string()),
-            rs.len()
+            rs.len(),
+            o.score,
+            o.success
         )?;
         let Some(kept) = kept else {
             continue;
         };
         let point = PlotPoint {
             x: kept as f64,
-            y: m,
-            err: if scores.len() > 1 { sd } else { 0.0 },
+            y: o.mean,
+            err: if rs.len() > 1 { o.sd } else { 0.0 },
             apart: false,
         };
         match lines
