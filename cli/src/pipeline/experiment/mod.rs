@@ -237,29 +237,30 @@ pub fn run(config: &Path, out: &Path, only: &[String]) -> Result<Results> {
     Ok(results)
 }
 
-/// Where the demonstrations of `episodes` expert episodes are recorded: `demos.zarr` for the
-/// experiment's `[demos]`, `demos-<episodes>.zarr` for a variant's own number.
-fn demo_set_path(cfg: &ExperimentConfig, out: &Path, episodes: usize) -> PathBuf {
+/// The stage of the demonstrations of `episodes` expert episodes: `demos` for the
+/// experiment's `[demos]`, `demos-<episodes>` for a variant's own number.
+fn demo_set_stage(cfg: &ExperimentConfig, episodes: usize) -> String {
     if episodes == cfg.demos.episodes {
-        out.join("demos.zarr")
+        "demos".to_string()
     } else {
-        out.join(format!("demos-{episodes}.zarr"))
+        format!("demos-{episodes}")
     }
 }
 
+/// Where those demonstrations are recorded: `DIR/<stage>.zarr`.
+fn demo_set_path(cfg: &ExperimentConfig, out: &Path, episodes: usize) -> PathBuf {
+    out.join(format!("{}.zarr", demo_set_stage(cfg, episodes)))
+}
+
 /// Records (or reads the record of) the demonstrations of `episodes` expert episodes from
-/// the experiment's first seed; stage `demos`, or `demos-<episodes>` for a variant's own.
+/// the experiment's first seed.
 fn record_demo_set(
     st: &mut Stages,
     cfg: &ExperimentConfig,
     out: &Path,
     episodes: usize,
 ) -> Result<Record<DemoStats>> {
-    let stage = if episodes == cfg.demos.episodes {
-        "demos".to_string()
-    } else {
-        format!("demos-{episodes}")
-    };
+    let stage = demo_set_stage(cfg, episodes);
     let path = demo_set_path(cfg, out, episodes);
     st.run(
         &stage,
