@@ -67,22 +67,26 @@ pub fn score_vs_steps(series: &[(String, Vec<StepPoint>)], title: &str, out: &Pa
 }
 
 /// Plots Push-T score against training steps: one line per variant, each point with its error
-/// bar (the spread over training seeds).
+/// bar (the spread over training seeds), and dashed grey lines for reference curves measured
+/// elsewhere (no error bars: their spread is not known here).
 pub fn score_vs_training(
     series: &[(String, Vec<PlotPoint>)],
+    references: &[(String, Vec<(f64, f64)>)],
+    x_desc: &str,
     title: &str,
     out: &Path,
 ) -> Result<()> {
     let max = series
         .iter()
-        .flat_map(|(_, p)| p)
-        .map(|p| p.x)
+        .flat_map(|(_, p)| p.iter().map(|p| p.x))
+        .chain(references.iter().flat_map(|(_, p)| p.iter().map(|p| p.0)))
         .fold(1.0f64, f64::max);
-    plot_scores(
+    plot_scores_with(
         series,
+        references,
         &Axes {
             title,
-            x_desc: "training steps",
+            x_desc,
             x_range: (0.0, max * 1.05),
             log_x: false,
         },
@@ -128,10 +132,19 @@ struct Axes<'a> {
 }
 
 fn plot_scores(series: &[(String, Vec<PlotPoint>)], axes: &Axes, out: &Path) -> Result<()> {
+    plot_scores_with(series, &[], axes, out)
+}
+
+fn plot_scores_with(
+    series: &[(String, Vec<PlotPoint>)],
+    references: &[(String, Vec<(f64, f64)>)],
+    axes: &Axes,
+    out: &Path,
+) -> Result<()> {
     let hi = series
         .iter()
-        .flat_map(|(_, p)| p)
-        .map(|p| p.y + p.err)
+        .flat_map(|(_, p)| p.iter().map(|p| p.y + p.err))
+        .chain(references.iter().flat_map(|(_, p)| p.iter().map(|p| p.1)))
         .fold(0.0f64, f64::max)
         .clamp(0.1, 1.0);
     let y_range = 0f64..(hi * 1.15).min(1.05);
@@ -150,10 +163,10 @@ fn plot_scores(series: &[(String, Vec<PlotPoint>)], axes: &Axes, out: &Path) -> 
         let (x0, x1) = axes.x_range;
         if axes.log_x {
             let mut chart = chart.build_cartesian_2d((x0..x1).log_scale(), y_range)?;
-            draw_scores(&mut chart, series, axes, text)?;
+            draw_scores(&mut chart, series, references, axes, text)?;
         } else {
             let mut chart = chart.build_cartesian_2d(x0..x1, y_range)?;
-            draw_scores(&mut chart, series, axes, text)?;
+            draw_scores(&mut chart, series, references, axes, text)?;
         }
         root.present()?;
         Ok(())
@@ -163,6 +176,7 @@ fn plot_scores(series: &[(String, Vec<PlotPoint>)], axes: &Axes, out: &Path) -> 
 fn draw_scores<'a, DB, X>(
     chart: &mut ChartContext<'a, DB, Cartesian2d<X, plotters::coord::types::RangedCoordf64>>,
     series: &[(String, Vec<PlotPoint>)],
+    references: &[(String, Vec<(f64, f64)>)],
     axes: &Axes,
     text: bool,
 ) -> Result<()>
@@ -215,6 +229,22 @@ where
         }))?;
         chart.draw_series(points.iter().map(|p| {
             PathElement::new(vec![(p.x, (p.y - p.err).max(0.0)), (p.x, p.y + p.err)], c)
+        }))?;
+    }
+    let grey = RGBColor(110, 110, 110);
+    for (label, points) in references {
+        let line = DashedLineSeries::new(points.iter().copied(), 6, 4, grey.stroke_width(2));
+        let s = chart.draw_series(line)?;
+        if text {
+            s.label(label.as_str())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], grey));
+        }
+        chart.draw_series(points.iter().map(|&(x, y)| {
+            let (dx, dy) = match axes.log_x {
+                true => (x * 0.03, 0.008),
+                false => ((axes.x_range.1 - axes.x_range.0) * 0.005, 0.008),
+            };
+            Rectangle::new([(x - dx, y - dy), (x + dx, y + dy)], grey.filled())
         }))?;
     }
     if text {

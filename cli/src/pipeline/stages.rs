@@ -219,6 +219,10 @@ pub struct TrainStats {
     /// The last validation losses.
     pub val_diffusion: Option<f32>,
     pub val_recon_image: Option<f32>,
+    /// Training steps an epoch (the training windows over the batch size); `None` for a run
+    /// shorter than one epoch and for records written before this was recorded.
+    #[serde(default)]
+    pub steps_per_epoch: Option<usize>,
 }
 
 /// What an export stage recorded.
@@ -350,6 +354,11 @@ pub fn train_stage(
         last_recon_image: last.and_then(|m| m.recon_image),
         val_diffusion: val.map(|m| m.diffusion),
         val_recon_image: val.and_then(|m| m.recon_image),
+        // An epoch's record is written after its last step: step `(e + 1) * per_epoch`.
+        steps_per_epoch: ms
+            .iter()
+            .find(|m| m.kind == "epoch")
+            .map(|m| m.step / (m.epoch + 1)),
     })
 }
 

@@ -25,6 +25,22 @@ pub struct ExperimentConfig {
     /// schedule: a learning curve along one run, as the reference's intermediate checkpoints.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub curve: Vec<usize>,
+    /// Published or separately measured learning curves drawn beside the runs' (the PyTorch
+    /// reference of the same model, say). They change only the report, never a run.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub reference: Vec<ReferenceCurve>,
+}
+
+/// `[[reference]]`: a learning curve measured elsewhere, with where it comes from.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ReferenceCurve {
+    pub label: String,
+    /// Where the figures come from (a paper's table, a measurement and its setting).
+    pub source: String,
+    /// Training steps, increasing, with the score at each.
+    pub steps: Vec<usize>,
+    pub score: Vec<f64>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -169,6 +185,27 @@ impl ExperimentConfig {
             path.display(),
             cfg.curve
         );
+        for (i, r) in cfg.reference.iter().enumerate() {
+            let at = format!("{}: reference {i} ({:?})", path.display(), r.label);
+            ensure!(
+                !r.label.trim().is_empty() && !r.source.trim().is_empty(),
+                "{at}: label and source must not be empty"
+            );
+            ensure!(
+                !r.steps.is_empty() && r.steps.len() == r.score.len(),
+                "{at}: {} steps and {} scores: give one score per step, at least one",
+                r.steps.len(),
+                r.score.len()
+            );
+            ensure!(
+                r.steps.windows(2).all(|w| w[0] < w[1]) && r.steps[0] > 0,
+                "{at}: steps = {:?}: steps must be positive and increasing",
+                r.steps
+            );
+            if let Some(s) = r.score.iter().find(|s| !(0.0..=1.0).contains(*s)) {
+                bail!("{at}: score {s} is outside [0, 1]");
+            }
+        }
         if let Some(sweep) = &cfg.sweep {
             for &steps in sweep.ddim_steps.iter().chain(&sweep.ddpm_steps) {
                 parse_sampler("ddim", steps)
@@ -176,6 +213,17 @@ impl ExperimentConfig {
             }
         }
         Ok((cfg, train))
+    }
+
+    /// Whether `other` trains, exports and evaluates the same runs: equal but for what only
+    /// the report draws (`reference`), so a reference added later does not orphan a
+    /// directory's runs.
+    pub fn same_runs(&self, other: &ExperimentConfig) -> bool {
+        let runs_of = |c: &ExperimentConfig| ExperimentConfig {
+            reference: Vec::new(),
+            ..c.clone()
+        };
+        runs_of(self) == runs_of(other)
     }
 
     /// The expert episodes of a variant's demonstrations.

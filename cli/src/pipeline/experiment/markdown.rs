@@ -396,12 +396,14 @@ fn demos_markdown(r: &Results, out: &Path, t: &mut String) -> Result<()> {
 }
 
 /// Score against training steps for every variant (mean ± std over seeds at each of the
-/// experiment's curve steps and at the end), as a table and `learning_curve.png`.
+/// experiment's curve steps and at the end) and the experiment's reference curves, as a table
+/// and `learning_curve.png`.
 fn learning_curve_markdown(r: &Results, out: &Path, t: &mut String) -> Result<()> {
     if r.config.curve.is_empty() {
         return Ok(());
     }
-    // Each variant's (step, scores over seeds), the end of the schedule last.
+    // Each variant's (step, scores over seeds), the end of the schedule last, and its steps
+    // an epoch where every run recorded the same.
     let mut series = Vec::new();
     let mut steps: Vec<usize> = Vec::new();
     for v in &r.config.variant {
@@ -419,26 +421,34 @@ fn learning_curve_markdown(r: &Results, out: &Path, t: &mut String) -> Result<()
         }
         at.sort_by_key(|(s, _)| *s);
         steps.extend(at.iter().map(|(s, _)| *s));
+        let per_epoch = runs.first().and_then(|x| x.train.result.steps_per_epoch);
+        let per_epoch = per_epoch.filter(|&n| {
+            runs.iter()
+                .all(|x| x.train.result.steps_per_epoch == Some(n))
+        });
         if !at.is_empty() {
-            series.push((v.name.clone(), runs.len(), at));
+            series.push((v.name.clone(), runs.len(), at, per_epoch));
         }
     }
     if series.is_empty() {
         return Ok(());
     }
+    let references = &r.config.reference;
+    steps.extend(references.iter().flat_map(|c| c.steps.iter().copied()));
     steps.sort_unstable();
     steps.dedup();
     writeln!(
         t,
         "\n## Learning curve\n\nScore (mean ± std over training seeds) at steps of each run's \
          schedule: the runs are exported and evaluated on their way, so every point is the \
-         same run at an earlier step.\n\n![learning curve](learning_curve.png)\n"
+         same run at an earlier step. An epoch is one pass over a run's training windows: \
+         epochs = steps / (steps an epoch).\n\n![learning curve](learning_curve.png)\n"
     )?;
     let head: Vec<String> = steps.iter().map(|s| format!("step {s}")).collect();
-    writeln!(t, "| variant | {} |", head.join(" | "))?;
-    writeln!(t, "|---|{}", "---|".repeat(steps.len()))?;
+    writeln!(t, "| variant | {} | steps an epoch |", head.join(" | "))?;
+    writeln!(t, "|---|{}---|", "---|".repeat(steps.len()))?;
     let mut plot = Vec::new();
-    for (name, n, at) in &series {
+    for (name, n, at, per_epoch) in &series {
         let cells: Vec<String> = steps
             .iter()
             .map(|s| match at.iter().find(|(x, _)| x == s) {
@@ -450,7 +460,8 @@ fn learning_curve_markdown(r: &Results, out: &Path, t: &mut String) -> Result<()
                 None => "-".into(),
             })
             .collect();
-        writeln!(t, "| {name} | {} |", cells.join(" | "))?;
+        let per_epoch = per_epoch.map_or("not recorded".into(), |e| e.to_string());
+        writeln!(t, "| {name} | {} | {per_epoch} |", cells.join(" | "))?;
         let pts = at
             .iter()
             .map(|(s, xs)| {
@@ -466,8 +477,35 @@ fn learning_curve_markdown(r: &Results, out: &Path, t: &mut String) -> Result<()
         let seeds = if *n == 1 { "seed" } else { "seeds" };
         plot.push((format!("{name} ({n} {seeds})"), pts));
     }
+    let mut drawn_references = Vec::new();
+    for c in references {
+        let cells: Vec<String> = steps
+            .iter()
+            .map(|s| match c.steps.iter().position(|x| x == s) {
+                Some(i) => format!("{:.3}", c.score[i]),
+                None => "-".into(),
+            })
+            .collect();
+        writeln!(t, "| {} (reference) | {} | |", c.label, cells.join(" | "))?;
+        let pts = c.steps.iter().zip(&c.score);
+        let pts = pts.map(|(&s, &y)| (s as f64, y)).collect();
+        drawn_references.push((format!("{} (reference)", c.label), pts));
+    }
+    for c in references {
+        writeln!(t, "\n{}: {}", c.label, c.source)?;
+    }
+    // The epochs on the axis when every variant has the same.
+    let epoch = series[0]
+        .3
+        .filter(|&e| series.iter().all(|s| s.3 == Some(e)));
+    let x_desc = match epoch {
+        Some(e) => format!("training steps (an epoch is {e} steps)"),
+        None => "training steps".into(),
+    };
     score_vs_training(
         &plot,
+        &drawn_references,
+        &x_desc,
         "Push-T score vs training steps (± std over seeds)",
         &out.join("learning_curve.png"),
     )

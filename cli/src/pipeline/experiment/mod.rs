@@ -26,7 +26,7 @@ mod markdown;
 mod tests;
 
 use config::parse_sampler;
-pub use config::{DemosSpec, EvalSpec, ExperimentConfig, SweepSpec, Variant};
+pub use config::{DemosSpec, EvalSpec, ExperimentConfig, ReferenceCurve, SweepSpec, Variant};
 pub use markdown::results_markdown;
 
 /// A run's score at one step of its schedule.
@@ -282,7 +282,7 @@ fn claim_out(cfg: &ExperimentConfig, out: &Path) -> Result<()> {
             let had: ExperimentConfig = serde_json::from_slice(&b)
                 .with_context(|| format!("{}: invalid", stored.display()))?;
             ensure!(
-                had == *cfg,
+                had.same_runs(cfg),
                 "{} holds another experiment ({}); choose another --out",
                 out.display(),
                 stored.display()

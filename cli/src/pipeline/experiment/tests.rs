@@ -191,6 +191,7 @@ fn run_result(variant: &str, seed: u64, scores: &[(usize, f64)]) -> RunResult {
             last_recon_image: None,
             val_diffusion: None,
             val_recon_image: None,
+            steps_per_epoch: Some(50),
         },
     };
     let (&(end, last), points) = scores.split_last().unwrap();
@@ -258,15 +259,104 @@ fn the_results_compare_every_variant_with_the_first_and_draw_the_curve() {
         "{md}"
     );
     assert!(md.contains("| extra | 1 | +0.109 | - (one seed"), "{md}");
-    assert!(md.contains("| variant | step 100 | step 200 |"), "{md}");
     assert!(
-        md.contains("| base | 0.300 ± 0.100 | 0.391 ± 0.048 |"),
+        md.contains("| variant | step 100 | step 200 | steps an epoch |"),
         "{md}"
     );
-    assert!(md.contains("| extra | 0.100 | 0.500 |"), "{md}");
+    assert!(
+        md.contains("| base | 0.300 ± 0.100 | 0.391 ± 0.048 | 50 |"),
+        "{md}"
+    );
+    assert!(md.contains("| extra | 0.100 | 0.500 | 50 |"), "{md}");
     let png = std::fs::read(dir.join("learning_curve.png")).unwrap();
     assert_eq!(&png[1..4], b"PNG");
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+fn reference(steps: &[usize], score: &[f64]) -> ReferenceCurve {
+    ReferenceCurve {
+        label: "torch".into(),
+        source: "the same model in PyTorch, 30 episodes".into(),
+        steps: steps.to_vec(),
+        score: score.to_vec(),
+    }
+}
+
+#[test]
+fn reference_curves_join_the_learning_curve_and_epochs_are_given_where_recorded() {
+    let mut cfg = parse(TWO_VARIANTS);
+    cfg.curve = vec![100];
+    cfg.reference = vec![reference(&[150, 200], &[0.25, 0.45])];
+    let mut old = run_result("a", 0, &[(100, 0.3), (200, 0.362)]);
+    // A record written before steps an epoch were recorded.
+    old.train.result.steps_per_epoch = None;
+    let runs = vec![
+        run_result("base", 0, &[(100, 0.2), (200, 0.336)]),
+        old,
+        run_result("extra", 5, &[(100, 0.1), (200, 0.5)]),
+    ];
+    let r = results_of(cfg, runs);
+    let dir = std::env::temp_dir().join(format!("crossway-exp-ref-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let md = results_markdown(&r, &dir).unwrap();
+    for row in [
+        "| variant | step 100 | step 150 | step 200 | steps an epoch |",
+        "| base | 0.200 | - | 0.336 | 50 |",
+        "| a | 0.300 | - | 0.362 | not recorded |",
+        "| torch (reference) | - | 0.250 | 0.450 | |",
+        "torch: the same model in PyTorch, 30 episodes",
+    ] {
+        assert!(md.contains(row), "{row:?} not in {md}");
+    }
+    let png = std::fs::read(dir.join("learning_curve.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn reference_curves_are_checked_and_change_no_run() {
+    let dir = std::env::temp_dir().join(format!("crossway-exp-refs-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("train.toml"), "preset = \"edge\"\n").unwrap();
+    let p = dir.join("e.toml");
+    let with = |body: &str| format!("{TWO_VARIANTS}[[reference]]\nlabel = \"torch\"\n{body}");
+    for (text, needle) in [
+        (
+            with("source = \"s\"\nsteps = [100, 200]\nscore = [0.5]\n"),
+            "reference 0 (\"torch\"): 2 steps and 1 scores",
+        ),
+        (
+            with("source = \"s\"\nsteps = [200, 100]\nscore = [0.5, 0.6]\n"),
+            "steps = [200, 100]: steps must be positive and increasing",
+        ),
+        (
+            with("source = \"s\"\nsteps = [100]\nscore = [79.0]\n"),
+            "score 79 is outside [0, 1]",
+        ),
+        (
+            with("source = \" \"\nsteps = [100]\nscore = [0.5]\n"),
+            "label and source must not be empty",
+        ),
+    ] {
+        std::fs::write(&p, text).unwrap();
+        let e = format!("{:#}", ExperimentConfig::load(&p).unwrap_err());
+        assert!(e.contains(needle), "{needle:?} not in {e}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+    // A directory made before a reference was added keeps its runs; other seeds do not.
+    let before = parse(TWO_VARIANTS);
+    let mut after = before.clone();
+    after.reference = vec![reference(&[100], &[0.5])];
+    assert!(before.same_runs(&after) && after.same_runs(&before));
+    let mut reseeded = after.clone();
+    reseeded.seeds = vec![7];
+    assert!(!before.same_runs(&reseeded));
+    // Records written before steps an epoch were recorded read back.
+    let old = r#"{"steps": 10, "train_wall_s": 1.0, "first_loss": 1.0, "last_loss": 0.5,
+        "last_diffusion": 0.5, "last_recon_image": null, "val_diffusion": null,
+        "val_recon_image": null}"#;
+    let t: TrainStats = serde_json::from_str(old).unwrap();
+    assert_eq!(t.steps_per_epoch, None);
 }
 
 #[test]
