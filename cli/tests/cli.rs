@@ -659,7 +659,8 @@ fn experiment_variants_train_on_their_own_demonstrations() {
          [demos]\nepisodes = 2\nseed = 0\n\
          [[variant]]\nname = \"d2\"\nset = ['decoder.design = \"baseline\"']\n\
          [[variant]]\nname = \"d3\"\nset = ['decoder.design = \"baseline\"']\ndemos = 3\n\
-         [eval]\nepisodes = 1\nseed = 100000\nscheduler = \"ddim\"\nsteps = 2\n",
+         [eval]\nepisodes = 1\nseed = 100000\nscheduler = \"ddim\"\nsteps = 2\n\
+         [int8]\ncalib = 4\n",
     )
     .unwrap();
     let out = dir.path().join("out");
@@ -687,6 +688,15 @@ fn experiment_variants_train_on_their_own_demonstrations() {
     assert!(md.contains("## Score against demonstrations"), "{md}");
     assert!(md.contains("| d3 | 3 | "), "{md}");
     assert!(out.join("score_vs_demos.png").is_file());
+    // [int8]: the best run quantized, its file read back as int8 and evaluated.
+    let best = r["best"].as_str().unwrap();
+    assert_eq!(r["int8"]["run"], best, "{r}");
+    let int8 = out.join("models").join(format!("{best}-int8.crwy"));
+    let bytes = std::fs::read(&int8).unwrap();
+    let model = crossway_core::model_file::Model::parse(&bytes).unwrap();
+    assert!(model.int8_unet().is_ok(), "{} is not int8", int8.display());
+    assert_eq!(r["int8"]["eval"]["result"]["summary"]["episodes"], 1);
+    assert!(md.contains("## int8") && md.contains("| int8 | "), "{md}");
     // Run again: both sets are taken from their records.
     let (ok, stdout, stderr) = crossway(&args);
     assert!(ok, "{stdout}\n{stderr}");
@@ -698,4 +708,26 @@ fn experiment_variants_train_on_their_own_demonstrations() {
             "{set} was not skipped:\n{stderr}"
         );
     }
+    // The experiment gains a variant after its last: only its run trains. A changed variant
+    // is another experiment, refused before anything trains.
+    let text = std::fs::read_to_string(&config).unwrap();
+    let grown = text.replace(
+        "[eval]",
+        "[[variant]]\nname = \"d3b\"\nset = ['decoder.design = \"baseline\"']\ndemos = 3\n\
+         seeds = [1]\n[eval]",
+    );
+    std::fs::write(&config, &grown).unwrap();
+    let (ok, stdout, stderr) = crossway(&args);
+    assert!(ok, "{stdout}\n{stderr}");
+    assert!(stderr.contains("gains variant(s) d3b"), "{stderr}");
+    let r: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("results.json")).unwrap()).unwrap();
+    assert_eq!(r["runs"].as_array().unwrap().len(), 3, "{r}");
+    assert!(stderr.contains("train d2-seed0") && stderr.contains("skipped"));
+    std::fs::write(&config, grown.replace("name = \"d2\"", "name = \"d2x\"")).unwrap();
+    let (ok, _, stderr) = crossway(&args);
+    assert!(
+        !ok && stderr.contains("holds another experiment"),
+        "{stderr}"
+    );
 }

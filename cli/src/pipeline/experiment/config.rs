@@ -29,6 +29,21 @@ pub struct ExperimentConfig {
     /// reference of the same model, say). They change only the report, never a run.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub reference: Vec<ReferenceCurve>,
+    /// The best run quantized to int8 and evaluated as the runs are: the file a board runs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub int8: Option<Int8Spec>,
+}
+
+/// `[int8]`.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Int8Spec {
+    /// Training windows of the best run's dataset the activation ranges are calibrated on.
+    pub calib: usize,
+    /// Also run the int8 firmware under QEMU (Cortex-M7, the STM32H743's budgets): parity
+    /// with the host, instructions, flash and RAM.
+    #[serde(default)]
+    pub firmware: bool,
 }
 
 /// `[[reference]]`: a learning curve measured elsewhere, with where it comes from.
@@ -206,6 +221,14 @@ impl ExperimentConfig {
                 bail!("{at}: score {s} is outside [0, 1]");
             }
         }
+        if let Some(q) = &cfg.int8 {
+            ensure!(
+                (1..=100_000).contains(&q.calib),
+                "{}: int8.calib = {} is outside 1..=100000",
+                path.display(),
+                q.calib
+            );
+        }
         if let Some(sweep) = &cfg.sweep {
             for &steps in sweep.ddim_steps.iter().chain(&sweep.ddpm_steps) {
                 parse_sampler("ddim", steps)
@@ -216,14 +239,28 @@ impl ExperimentConfig {
     }
 
     /// Whether `other` trains, exports and evaluates the same runs: equal but for what only
-    /// the report draws (`reference`), so a reference added later does not orphan a
-    /// directory's runs.
+    /// the report draws (`reference`) and the stages after every run (`int8`), so adding
+    /// either later does not orphan a directory's runs.
     pub fn same_runs(&self, other: &ExperimentConfig) -> bool {
         let runs_of = |c: &ExperimentConfig| ExperimentConfig {
             reference: Vec::new(),
+            int8: None,
             ..c.clone()
         };
         runs_of(self) == runs_of(other)
+    }
+
+    /// Whether this experiment is `earlier` with variants added after its last one (and
+    /// perhaps other references or `[int8]`): every run of `earlier` is a run of this one,
+    /// trained the same way, so a directory of `earlier` can grow into it.
+    pub fn extends(&self, earlier: &ExperimentConfig) -> bool {
+        let n = earlier.variant.len();
+        self.variant.len() > n
+            && self.variant[..n] == earlier.variant[..]
+            && earlier.same_runs(&ExperimentConfig {
+                variant: earlier.variant.clone(),
+                ..self.clone()
+            })
     }
 
     /// The expert episodes of a variant's demonstrations.

@@ -9,9 +9,9 @@ use anyhow::Result;
 use super::config::parse_sampler;
 use super::{mean_std, run_name, Results, RunResult};
 use crate::pipeline::format::{
-    minutes, score_vs_demos, score_vs_steps, score_vs_training, PlotPoint, StepPoint,
+    kb, mb, minutes, score_vs_demos, score_vs_steps, score_vs_training, PlotPoint, StepPoint,
 };
-use crate::pipeline::stages::sampler_name;
+use crate::pipeline::stages::{sampler_name, EVAL_STEPS};
 
 /// The paper-style table and the sweep, as markdown (figures next to it in `out`).
 pub fn results_markdown(r: &Results, out: &Path) -> Result<String> {
@@ -160,7 +160,79 @@ pub fn results_markdown(r: &Results, out: &Path) -> Result<String> {
             }
         }
     }
+    int8_markdown(r, &mut t)?;
     Ok(t)
+}
+
+/// The best run in int8 beside its f32 evaluation, and its firmware figures.
+fn int8_markdown(r: &Results, t: &mut String) -> Result<()> {
+    let Some(q) = &r.int8 else {
+        return Ok(());
+    };
+    let c = &r.config;
+    let f32_eval = r
+        .runs
+        .iter()
+        .find(|x| run_name(&x.variant, x.seed) == q.run)
+        .map(|x| &x.eval.result.summary);
+    let e = &q.eval.result.summary;
+    writeln!(
+        t,
+        "\n## int8\n\nThe best run, `{}`, quantized to int8 (activation ranges calibrated on {} \
+         of its training windows; `models/{}-int8.crwy`, {}), on the same {} seeds with {}:\n",
+        q.run,
+        q.calib,
+        q.run,
+        mb(q.export.result.bytes as f64),
+        c.eval.episodes,
+        sampler_name(parse_sampler(&c.eval.scheduler, c.eval.steps)?)
+    )?;
+    writeln!(
+        t,
+        "| model | score (± 95% CI over episodes) | success rate |\n|---|---|---|"
+    )?;
+    if let Some(f) = f32_eval {
+        writeln!(
+            t,
+            "| f32 | {:.3} ± {:.3} | {:.2} |",
+            f.score, f.score_ci95, f.success_rate
+        )?;
+    }
+    writeln!(
+        t,
+        "| int8 | {:.3} ± {:.3} | {:.2} |",
+        e.score, e.score_ci95, e.success_rate
+    )?;
+    if let Some(fw) = &q.firmware {
+        let f = &fw.result;
+        let m = &f.memory;
+        writeln!(
+            t,
+            "\nThe int8 firmware on QEMU {} ({}, the {}'s budgets), DDIM-{EVAL_STEPS}: {} to \
+             the host's int8 policy; {:.1} M instructions per action chunk (encoder {:.1} M, each \
+             U-Net step {:.1} M; {:.0} ms at {:.0} MHz and one instruction a cycle); flash {} \
+             (model {} + code {}); RAM {} static + {} stack.",
+            f.machine,
+            f.cpu,
+            f.part,
+            if f.parity.bit_identical {
+                "bit-identical"
+            } else {
+                "NOT bit-identical"
+            },
+            f.instructions.action_chunk / 1e6,
+            f.instructions.encoder / 1e6,
+            f.instructions.unet_step / 1e6,
+            f.estimate.action_chunk_ms,
+            f.estimate.clock_mhz,
+            mb((m.flash_model + m.flash_code) as f64),
+            mb(m.flash_model as f64),
+            kb(m.flash_code as f64),
+            kb(m.ram_static as f64),
+            kb(m.stack_used as f64),
+        )?;
+    }
+    Ok(())
 }
 
 /// A variant's final scores over its training seeds, and the table's cells for them.

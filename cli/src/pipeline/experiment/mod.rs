@@ -14,8 +14,8 @@ use serde::{Deserialize, Serialize};
 
 use super::format::host_description;
 use super::stages::{
-    demos_stage, eval_model, export_stage, sampler_name, train_stage, DemoStats, EvalResult,
-    Record, Stages, TrainStats,
+    demos_stage, eval_model, export_stage, firmware_stage, sampler_name, train_stage, DemoStats,
+    EvalResult, ExportStats, FirmwareFigures, Record, Stages, TrainStats,
 };
 use crossway_host_common::files::write_atomic;
 use crossway_train::train::provenance::Provenance;
@@ -26,7 +26,9 @@ mod markdown;
 mod tests;
 
 use config::parse_sampler;
-pub use config::{DemosSpec, EvalSpec, ExperimentConfig, ReferenceCurve, SweepSpec, Variant};
+pub use config::{
+    DemosSpec, EvalSpec, ExperimentConfig, Int8Spec, ReferenceCurve, SweepSpec, Variant,
+};
 pub use markdown::results_markdown;
 
 /// A run's score at one step of its schedule.
@@ -80,6 +82,9 @@ pub struct Results {
     pub runs: Vec<RunResult>,
     pub best: Option<String>,
     pub sweep: Vec<Record<EvalResult>>,
+    /// The best run in int8 (`[int8]`), once no run is pending.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub int8: Option<Int8Result>,
     /// Runs of the plan neither recorded nor chosen by `--only` this time: left for a later
     /// invocation (the table covers the others).
     #[serde(default)]
@@ -87,6 +92,18 @@ pub struct Results {
     /// Sum of the stages' wall times (training as recorded by the trainer: 0 for runs trained
     /// before it recorded time).
     pub wall_s: f64,
+}
+
+/// The best run quantized to int8: its file, its closed loop on the experiment's seeds and
+/// sampler, and the firmware where `[int8] firmware` asks.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Int8Result {
+    pub run: String,
+    pub calib: usize,
+    pub export: Record<ExportStats>,
+    pub eval: Record<EvalResult>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub firmware: Option<Record<FirmwareFigures>>,
 }
 
 fn run_name(variant: &str, seed: u64) -> String {
@@ -135,7 +152,8 @@ pub fn run(config: &Path, out: &Path, only: &[String]) -> Result<Results> {
             .iter()
             .map(|p| 3 * (1 + curve_steps(&cfg, &p.2).len()))
             .sum::<usize>()
-        + sweep_samplers.len();
+        + sweep_samplers.len()
+        + cfg.int8.as_ref().map_or(0, |q| 2 + usize::from(q.firmware));
     let mut st = Stages::new(out, n_stages)?;
     let demos = record_demo_set(&mut st, &cfg, out, cfg.demos.episodes)?;
     // A variant's own demonstrations are recorded before the first run that trains on them.
@@ -204,6 +222,10 @@ pub fn run(config: &Path, out: &Path, only: &[String]) -> Result<Results> {
             )?);
         }
     }
+    let int8 = match (&cfg.int8, &best, pending.is_empty()) {
+        (Some(q), Some(b), true) => Some(int8_of(&mut st, &cfg, q, out, b, eval_sampler)?),
+        _ => None,
+    };
     let wall_s = demos.wall_s
         + variant_demos.iter().map(|d| d.wall_s).sum::<f64>()
         + runs
@@ -213,7 +235,10 @@ pub fn run(config: &Path, out: &Path, only: &[String]) -> Result<Results> {
                 r.train.result.train_wall_s + r.eval.wall_s + curve
             })
             .sum::<f64>()
-        + sweep.iter().map(|s| s.wall_s).sum::<f64>();
+        + sweep.iter().map(|s| s.wall_s).sum::<f64>()
+        + int8.as_ref().map_or(0.0, |q| {
+            q.export.wall_s + q.eval.wall_s + q.firmware.as_ref().map_or(0.0, |f| f.wall_s)
+        });
     let results = Results {
         config: cfg,
         host: host_description(),
@@ -222,6 +247,7 @@ pub fn run(config: &Path, out: &Path, only: &[String]) -> Result<Results> {
         runs,
         best,
         sweep,
+        int8,
         pending,
         wall_s,
     };
@@ -235,6 +261,78 @@ pub fn run(config: &Path, out: &Path, only: &[String]) -> Result<Results> {
     )?;
     eprintln!("wrote {}", out.join("results.md").display());
     Ok(results)
+}
+
+/// Quantizes the best run `b` to int8 (calibrated on its own training windows), evaluates
+/// it as the runs are, and runs the firmware where asked. Quantizing reads the run
+/// directory, so records copied from elsewhere need the run trained here first.
+fn int8_of(
+    st: &mut Stages,
+    cfg: &ExperimentConfig,
+    q: &Int8Spec,
+    out: &Path,
+    b: &str,
+    sampler: SamplerConfig,
+) -> Result<Int8Result> {
+    let run_dir = out.join("runs").join(b);
+    let models = out.join("models");
+    let (f32_model, model) = (
+        models.join(format!("{b}.crwy")),
+        models.join(format!("{b}-int8.crwy")),
+    );
+    let (export, eval, fw) = (
+        format!("int8-{b}"),
+        format!("eval-int8-{b}"),
+        format!("firmware-int8-{b}"),
+    );
+    ensure!(
+        crossway_train::train::RunDir(run_dir.clone())
+            .config()
+            .is_file()
+            || (st.has(&export) && st.has(&eval) && (!q.firmware || st.has(&fw))),
+        "[int8] quantizes the best run, {b}, whose run directory {} is not here (its records \
+         came from elsewhere): delete the run's stage records under {} and rerun with --only \
+         {b} to train it again (bit for bit)",
+        run_dir.display(),
+        out.join("stages").display()
+    );
+    let export = st.run(
+        &export,
+        &format!("quantize {b} to int8 ({} calibration windows)", q.calib),
+        || export_stage(&run_dir, &model, Some(q.calib)),
+    )?;
+    let eval = st.run(
+        &eval,
+        &format!(
+            "evaluate {b} in int8 on {} seeds ({})",
+            cfg.eval.episodes,
+            sampler_name(sampler)
+        ),
+        || {
+            eval_model(
+                &model,
+                sampler,
+                cfg.eval.episodes,
+                cfg.eval.seed,
+                1,
+                &out.join("eval-int8").join(b),
+            )
+        },
+    )?;
+    let firmware = if q.firmware {
+        let m = crossway_firmware_sim::Machine::Mps2An500;
+        let what = format!("{b} in int8 on QEMU {} ({})", m.name(), m.cpu());
+        Some(st.run(&fw, &what, || firmware_stage(&model, &f32_model, m))?)
+    } else {
+        None
+    };
+    Ok(Int8Result {
+        run: b.to_string(),
+        calib: q.calib,
+        export,
+        eval,
+        firmware,
+    })
 }
 
 /// The stage of the demonstrations of `episodes` expert episodes: `demos` for the
@@ -281,13 +379,26 @@ fn claim_out(cfg: &ExperimentConfig, out: &Path) -> Result<()> {
         Ok(b) => {
             let had: ExperimentConfig = serde_json::from_slice(&b)
                 .with_context(|| format!("{}: invalid", stored.display()))?;
+            if had.same_runs(cfg) {
+                return Ok(());
+            }
             ensure!(
-                had.same_runs(cfg),
-                "{} holds another experiment ({}); choose another --out",
+                cfg.extends(&had),
+                "{} holds another experiment ({}); choose another --out (an experiment may \
+                 only gain variants after its last one)",
                 out.display(),
                 stored.display()
             );
-            Ok(())
+            eprintln!(
+                "{}: the experiment gains variant(s) {}",
+                out.display(),
+                cfg.variant[had.variant.len()..]
+                    .iter()
+                    .map(|v| v.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+            write_atomic(&stored, serde_json::to_string_pretty(cfg)?.as_bytes())
         }
         Err(_) => write_atomic(&stored, serde_json::to_string_pretty(cfg)?.as_bytes()),
     }

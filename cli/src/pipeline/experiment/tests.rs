@@ -231,6 +231,7 @@ fn results_of(config: ExperimentConfig, runs: Vec<RunResult>) -> Results {
         runs,
         best: None,
         sweep: vec![],
+        int8: None,
         pending: vec![],
         wall_s: 1.0,
     }
@@ -357,6 +358,115 @@ fn reference_curves_are_checked_and_change_no_run() {
         "val_recon_image": null}"#;
     let t: TrainStats = serde_json::from_str(old).unwrap();
     assert_eq!(t.steps_per_epoch, None);
+}
+
+#[test]
+fn the_best_run_in_int8_is_reported_beside_its_f32_score_with_its_firmware() {
+    use crate::pipeline::stages::{
+        ExportStats, FirmwareEstimate, FirmwareFigures, FirmwareInstructions, FirmwareMemory,
+        FirmwareParity,
+    };
+    let mut cfg = parse(TWO_VARIANTS);
+    cfg.int8 = Some(Int8Spec {
+        calib: 64,
+        firmware: true,
+    });
+    let runs = vec![
+        run_result("base", 0, &[(200, 0.336)]),
+        run_result("a", 0, &[(200, 0.362)]),
+    ];
+    let best = run_result("a", 0, &[(200, 0.31)]).eval;
+    let mut r = results_of(cfg, runs);
+    r.best = Some("a-seed0".into());
+    r.int8 = Some(Int8Result {
+        run: "a-seed0".into(),
+        calib: 64,
+        export: Record {
+            wall_s: 1.0,
+            result: ExportStats {
+                path: PathBuf::from("models/a-seed0-int8.crwy"),
+                bytes: 1_550_000,
+            },
+        },
+        eval: best,
+        firmware: Some(Record {
+            wall_s: 1.0,
+            result: FirmwareFigures {
+                machine: "mps2-an500".into(),
+                cpu: "Cortex-M7".into(),
+                part: "STM32H743".into(),
+                instructions: FirmwareInstructions {
+                    encoder: 30.2e6,
+                    unet_step: 6.6e6,
+                    action_chunk: 96.0e6,
+                },
+                estimate: FirmwareEstimate {
+                    clock_mhz: 480.0,
+                    action_chunk_ms: 200.0,
+                },
+                memory: FirmwareMemory {
+                    flash_code: 123_000,
+                    flash_model: 1_550_000,
+                    ram_static: 185_000,
+                    stack_used: 23_600,
+                },
+                parity: FirmwareParity {
+                    bit_identical: true,
+                },
+                f32_fit: "fits".into(),
+                f32_model_bytes: 5_540_000,
+            },
+        }),
+    });
+    let dir = std::env::temp_dir().join(format!("crossway-exp-int8-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let md = results_markdown(&r, &dir).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    for row in [
+        "## int8",
+        "The best run, `a-seed0`, quantized to int8 (activation ranges calibrated on 64",
+        "| f32 | 0.362 ± 0.030 | 0.00 |",
+        "| int8 | 0.310 ± 0.030 | 0.00 |",
+        "bit-identical to the host's int8 policy; 96.0 M instructions per action chunk",
+        "flash 1.67 MB (model 1.55 MB + code 123.0 KB); RAM 185.0 KB static + 23.6 KB stack",
+    ] {
+        assert!(md.contains(row), "{row:?} not in {md}");
+    }
+    // Adding [int8] to an experiment keeps its runs; a bad calibration fails on reading.
+    assert!(parse(TWO_VARIANTS).same_runs(&r.config));
+    let dir = std::env::temp_dir().join(format!("crossway-exp-int8c-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("train.toml"), "preset = \"edge\"\n").unwrap();
+    let p = dir.join("e.toml");
+    std::fs::write(&p, format!("{TWO_VARIANTS}[int8]\ncalib = 0\n")).unwrap();
+    let e = format!("{:#}", ExperimentConfig::load(&p).unwrap_err());
+    assert!(e.contains("int8.calib = 0 is outside"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn an_experiment_grows_only_by_variants_after_its_last() {
+    let earlier = parse(TWO_VARIANTS);
+    let mut grown = earlier.clone();
+    grown.variant.push(Variant {
+        name: "longer".into(),
+        set: vec!["train.steps = 400".into()],
+        seeds: Some(vec![0]),
+        demos: Some(3),
+    });
+    grown.reference = vec![reference(&[100], &[0.5])];
+    assert!(grown.extends(&earlier) && !earlier.extends(&grown));
+    assert!(!earlier.extends(&earlier), "nothing added");
+    // A variant put before the last one, or changed, or other seeds: another experiment.
+    let mut inserted = earlier.clone();
+    inserted.variant.insert(1, grown.variant[3].clone());
+    assert!(!inserted.extends(&earlier));
+    let mut changed = grown.clone();
+    changed.variant[0].set = vec!["decoder.design = \"a\"".into()];
+    assert!(!changed.extends(&earlier));
+    let mut reseeded = grown.clone();
+    reseeded.seeds = vec![0, 1, 2];
+    assert!(!reseeded.extends(&earlier));
 }
 
 #[test]
