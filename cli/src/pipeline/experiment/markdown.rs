@@ -232,6 +232,9 @@ fn int8_markdown(r: &Results, t: &mut String) -> Result<()> {
             kb(m.stack_used as f64),
         )?;
     }
+    if let Some(why) = &q.firmware_missing {
+        writeln!(t, "\nThe firmware did not run: {why}")?;
+    }
     Ok(())
 }
 

@@ -104,6 +104,9 @@ pub struct Int8Result {
     pub eval: Record<EvalResult>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub firmware: Option<Record<FirmwareFigures>>,
+    /// Why the firmware asked for did not run (no QEMU, no Arm target, a failed build).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub firmware_missing: Option<String>,
 }
 
 fn run_name(variant: &str, seed: u64) -> String {
@@ -319,19 +322,26 @@ fn int8_of(
             )
         },
     )?;
-    let firmware = if q.firmware {
+    // A host without QEMU or the Arm toolchain still gets its tables; the reason is reported.
+    let (mut firmware, mut firmware_missing) = (None, None);
+    if q.firmware {
         let m = crossway_firmware_sim::Machine::Mps2An500;
         let what = format!("{b} in int8 on QEMU {} ({})", m.name(), m.cpu());
-        Some(st.run(&fw, &what, || firmware_stage(&model, &f32_model, m))?)
-    } else {
-        None
-    };
+        match st.run(&fw, &what, || firmware_stage(&model, &f32_model, m)) {
+            Ok(rec) => firmware = Some(rec),
+            Err(e) => {
+                eprintln!("    skipped: {e:#}");
+                firmware_missing = Some(format!("{e:#}"));
+            }
+        }
+    }
     Ok(Int8Result {
         run: b.to_string(),
         calib: q.calib,
         export,
         eval,
         firmware,
+        firmware_missing,
     })
 }
 

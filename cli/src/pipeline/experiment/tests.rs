@@ -417,6 +417,7 @@ fn the_best_run_in_int8_is_reported_beside_its_f32_score_with_its_firmware() {
                 f32_model_bytes: 5_540_000,
             },
         }),
+        firmware_missing: None,
     });
     let dir = std::env::temp_dir().join(format!("crossway-exp-int8-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -432,6 +433,19 @@ fn the_best_run_in_int8_is_reported_beside_its_f32_score_with_its_firmware() {
     ] {
         assert!(md.contains(row), "{row:?} not in {md}");
     }
+    // Without QEMU the int8 table stays and says why the firmware is missing.
+    let q = r.int8.as_mut().unwrap();
+    q.firmware = None;
+    q.firmware_missing = Some("qemu-system-arm is not installed".into());
+    let dir = std::env::temp_dir().join(format!("crossway-exp-int8q-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let md = results_markdown(&r, &dir).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert!(md.contains("| int8 | 0.310 ± 0.030 | 0.00 |"), "{md}");
+    assert!(
+        md.contains("The firmware did not run: qemu-system-arm is not installed"),
+        "{md}"
+    );
     // Adding [int8] to an experiment keeps its runs; a bad calibration fails on reading.
     assert!(parse(TWO_VARIANTS).same_runs(&r.config));
     let dir = std::env::temp_dir().join(format!("crossway-exp-int8c-{}", std::process::id()));
