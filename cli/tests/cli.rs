@@ -691,7 +691,7 @@ fn experiment_variants_train_on_their_own_demonstrations() {
     // [int8]: the best run quantized, its file read back as int8 and evaluated.
     let best = r["best"].as_str().unwrap();
     assert_eq!(r["int8"]["run"], best, "{r}");
-    let int8 = out.join("models").join(format!("{best}-int8.crwy"));
+    let int8 = out.join("models").join(format!("{best}-int8-calib4.crwy"));
     let bytes = std::fs::read(&int8).unwrap();
     let model = crossway_core::model_file::Model::parse(&bytes).unwrap();
     assert!(model.int8_unet().is_ok(), "{} is not int8", int8.display());
@@ -708,6 +708,27 @@ fn experiment_variants_train_on_their_own_demonstrations() {
             "{set} was not skipped:\n{stderr}"
         );
     }
+    // Another calibration count is another model: quantized and evaluated anew beside the
+    // first, whose file and records stay.
+    let text = std::fs::read_to_string(&config).unwrap();
+    std::fs::write(&config, text.replace("calib = 4", "calib = 2")).unwrap();
+    let (ok, stdout, stderr) = crossway(&args);
+    assert!(ok, "{stdout}\n{stderr}");
+    let r: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("results.json")).unwrap()).unwrap();
+    assert_eq!(r["int8"]["calib"], 2, "{r}");
+    let quantize = format!("quantize {best} to int8 (2 calibration windows)");
+    assert!(
+        stderr
+            .lines()
+            .any(|l| l.contains(&quantize) && !l.ends_with("skipped")),
+        "{quantize} did not run:\n{stderr}"
+    );
+    let int8_2 = out.join("models").join(format!("{best}-int8-calib2.crwy"));
+    assert!(int8_2.is_file() && int8.is_file(), "{stderr}");
+    assert!(std::fs::read_to_string(out.join("results.md"))
+        .unwrap()
+        .contains(&format!("`models/{best}-int8-calib2.crwy`")));
     // The experiment gains a variant after its last: only its run trains. A changed variant
     // is another experiment, refused before anything trains.
     let text = std::fs::read_to_string(&config).unwrap();

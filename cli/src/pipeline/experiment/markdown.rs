@@ -7,7 +7,7 @@ use std::path::Path;
 use anyhow::Result;
 
 use super::config::parse_sampler;
-use super::{mean_std, run_name, Results, RunResult};
+use super::{int8_tag, mean_std, run_name, Results, RunResult};
 use crate::pipeline::format::{
     kb, mb, minutes, score_vs_demos, score_vs_steps, score_vs_training, PlotPoint, StepPoint,
 };
@@ -179,10 +179,10 @@ fn int8_markdown(r: &Results, t: &mut String) -> Result<()> {
     writeln!(
         t,
         "\n## int8\n\nThe best run, `{}`, quantized to int8 (activation ranges calibrated on {} \
-         of its training windows; `models/{}-int8.crwy`, {}), on the same {} seeds with {}:\n",
+         of its training windows; `models/{}.crwy`, {}), on the same {} seeds with {}:\n",
         q.run,
         q.calib,
-        q.run,
+        int8_tag(&q.run, q.calib),
         mb(q.export.result.bytes as f64),
         c.eval.episodes,
         sampler_name(parse_sampler(&c.eval.scheduler, c.eval.steps)?)

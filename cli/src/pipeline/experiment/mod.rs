@@ -279,14 +279,17 @@ fn int8_of(
 ) -> Result<Int8Result> {
     let run_dir = out.join("runs").join(b);
     let models = out.join("models");
+    // The calibration count is in every name: another `calib` is another model, never the
+    // records of an earlier one.
+    let tag = int8_tag(b, q.calib);
     let (f32_model, model) = (
         models.join(format!("{b}.crwy")),
-        models.join(format!("{b}-int8.crwy")),
+        models.join(format!("{tag}.crwy")),
     );
     let (export, eval, fw) = (
-        format!("int8-{b}"),
-        format!("eval-int8-{b}"),
-        format!("firmware-int8-{b}"),
+        format!("quantize-{tag}"),
+        format!("eval-{tag}"),
+        format!("firmware-{tag}"),
     );
     ensure!(
         crossway_train::train::RunDir(run_dir.clone())
@@ -318,7 +321,7 @@ fn int8_of(
                 cfg.eval.episodes,
                 cfg.eval.seed,
                 1,
-                &out.join("eval-int8").join(b),
+                &out.join("eval-int8").join(&tag),
             )
         },
     )?;
@@ -343,6 +346,12 @@ fn int8_of(
         firmware,
         firmware_missing,
     })
+}
+
+/// What names the int8 model of run `run` calibrated on `calib` windows: its file
+/// (`models/<tag>.crwy`), its stages and its evaluation's directory.
+pub(crate) fn int8_tag(run: &str, calib: usize) -> String {
+    format!("{run}-int8-calib{calib}")
 }
 
 /// The stage of the demonstrations of `episodes` expert episodes: `demos` for the

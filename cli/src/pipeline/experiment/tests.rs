@@ -384,7 +384,7 @@ fn the_best_run_in_int8_is_reported_beside_its_f32_score_with_its_firmware() {
         export: Record {
             wall_s: 1.0,
             result: ExportStats {
-                path: PathBuf::from("models/a-seed0-int8.crwy"),
+                path: PathBuf::from("models/a-seed0-int8-calib64.crwy"),
                 bytes: 1_550_000,
             },
         },
@@ -426,6 +426,7 @@ fn the_best_run_in_int8_is_reported_beside_its_f32_score_with_its_firmware() {
     for row in [
         "## int8",
         "The best run, `a-seed0`, quantized to int8 (activation ranges calibrated on 64",
+        "`models/a-seed0-int8-calib64.crwy`, 1.55 MB",
         "| f32 | 0.362 ± 0.030 | 0.00 |",
         "| int8 | 0.310 ± 0.030 | 0.00 |",
         "bit-identical to the host's int8 policy; 96.0 M instructions per action chunk",
