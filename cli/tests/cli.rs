@@ -7,6 +7,12 @@ fn fixtures() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/golden/fixtures")
 }
 
+/// A fresh directory `PREFIX-XXXXXX` under the system's temporary directory, removed with its
+/// contents when the guard drops, pass or panic.
+fn scratch(prefix: &str) -> tempfile::TempDir {
+    tempfile::Builder::new().prefix(prefix).tempdir().unwrap()
+}
+
 fn crossway(args: &[&str]) -> (bool, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_crossway"))
         .args(args)
@@ -42,8 +48,8 @@ fn sample_from_dataset(
 
 #[test]
 fn import_inspect_sample_trace() {
-    let dir = std::env::temp_dir().join(format!("crossway-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let scratch = scratch("crossway-cli-");
+    let dir = scratch.path();
     let model = dir.join("a.crwy");
     let f = fixtures();
     let (ok, out, err) = crossway(&[
@@ -146,14 +152,12 @@ fn import_inspect_sample_trace() {
         err.contains("broken.crwy") && err.contains("checksum mismatch"),
         "{err}"
     );
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
 fn train_export_and_sample_from_observations() {
-    let dir = std::env::temp_dir().join(format!("crossway-cli-train-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let scratch = scratch("crossway-cli-train-");
+    let dir = scratch.path();
     let data = fixtures().join("replay/pusht_like.zarr");
     let run = dir.join("run");
     let data_set = format!("data.path={:?}", data.to_str().unwrap());
@@ -384,9 +388,8 @@ fn train_quantize_and_sample_on_a_lerobot_dataset() {
 
 #[test]
 fn gen_demos_then_replay() {
-    let dir = std::env::temp_dir().join(format!("crossway-cli-demos-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let scratch = scratch("crossway-cli-demos-");
+    let dir = scratch.path();
     let out = dir.join("d.zarr");
     let (ok, text, err) = crossway(&[
         "gen-demos",
@@ -412,15 +415,15 @@ fn gen_demos_then_replay() {
         dir.join("none.zarr").to_str().unwrap(),
     ]);
     assert!(!ok && err.contains("none.zarr"), "{err}");
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 /// The main job at toy size, the firmware included (QEMU): every stage runs, the report
 /// holds the summary and its figures exist, and a rerun redoes nothing.
 #[test]
 fn quickstart_runs_every_stage_and_resumes() {
-    let dir = std::env::temp_dir().join(format!("crossway-quickstart-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    // `--out` does not exist yet: quickstart creates it.
+    let scratch = scratch("crossway-quickstart-");
+    let dir = scratch.path().join("out");
     let out = dir.to_str().unwrap();
     let args = [
         "quickstart",
@@ -480,7 +483,6 @@ fn quickstart_runs_every_stage_and_resumes() {
     other[6] = "3";
     let (ok, _, stderr) = crossway(&other);
     assert!(!ok && stderr.contains("other settings"), "{stderr}");
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 /// `bench --train --whole-run` trains its two runs on the data it is given and reports the

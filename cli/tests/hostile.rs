@@ -11,7 +11,7 @@ use crossway_datasets::ReplayWriter;
 const FAILURE: i32 = 1;
 const USAGE: i32 = 2;
 
-fn tmp(name: &str) -> PathBuf {
+fn tmp(name: &str) -> crossway_test_support::TmpPath {
     crossway_test_support::tmp_dir("hostile", name)
 }
 
@@ -558,7 +558,6 @@ fn hostile_inputs_are_refused_by_name_and_touch_nothing() {
     for c in &cases {
         check(c);
     }
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 /// Every option of every command says what it is in `--help`.

@@ -20,8 +20,12 @@ fn run(args: &[&str]) -> (Option<i32>, String) {
 
 #[test]
 fn usage_errors_and_failed_runs_have_their_own_statuses() {
-    let dir = std::env::temp_dir().join(format!("crossway-fwsim-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    // Removed when the guard drops, pass or panic.
+    let scratch = tempfile::Builder::new()
+        .prefix("crossway-fwsim-cli-")
+        .tempdir()
+        .unwrap();
+    let dir = scratch.path();
     let model = dir.join("model.crwy");
     std::fs::write(&model, b"not a model file").unwrap();
     let m = model.display().to_string();
@@ -55,5 +59,4 @@ fn usage_errors_and_failed_runs_have_their_own_statuses() {
         );
     }
     assert_eq!(std::fs::read(&model).unwrap(), b"not a model file");
-    std::fs::remove_dir_all(&dir).unwrap();
 }

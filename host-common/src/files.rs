@@ -86,9 +86,12 @@ mod tests {
 
     #[test]
     fn atomic_writes_replace_whole_files_and_leave_nothing_else() {
-        let dir = std::env::temp_dir().join(format!("crossway-atomic-{}", std::process::id()));
-        let _ = fs::remove_dir_all(&dir);
-        fs::create_dir_all(&dir).unwrap();
+        // Removed when the guard drops, pass or panic.
+        let scratch = tempfile::Builder::new()
+            .prefix("crossway-atomic-")
+            .tempdir()
+            .unwrap();
+        let dir = scratch.path();
         let path = dir.join("report.json");
         // A file of the user's with the name a fixed temporary suffix would have taken.
         fs::write(dir.join("report.json.partial"), b"mine").unwrap();
@@ -103,7 +106,7 @@ mod tests {
         .unwrap_err();
         assert!(format!("{err:#}").contains("the writer failed"), "{err:#}");
         assert_eq!(fs::read(&path).unwrap(), b"second");
-        let mut names: Vec<String> = fs::read_dir(&dir)
+        let mut names: Vec<String> = fs::read_dir(dir)
             .unwrap()
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
             .collect();
@@ -119,6 +122,5 @@ mod tests {
             let mode = |p: &Path| fs::metadata(p).unwrap().permissions().mode() & 0o777;
             assert_eq!(mode(&path), mode(&plain));
         }
-        let _ = fs::remove_dir_all(&dir);
     }
 }

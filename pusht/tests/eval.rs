@@ -37,9 +37,12 @@ fn expert_scores_high_and_random_scores_low() {
 
 #[test]
 fn demonstrations_round_trip_and_replay_exactly() {
-    let dir = std::env::temp_dir().join(format!("crossway-demos-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    // Removed when the guard drops, pass or panic.
+    let scratch = tempfile::Builder::new()
+        .prefix("crossway-demos-")
+        .tempdir()
+        .unwrap();
+    let dir = scratch.path();
     let out = dir.join("demos.zarr");
     let s = gen_demos(&out, 3, 0, false, None).unwrap();
     assert_eq!(s.episodes, 3);
@@ -81,5 +84,4 @@ fn demonstrations_round_trip_and_replay_exactly() {
             "{e:?}"
         );
     }
-    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -107,18 +107,52 @@ pub fn write_dataset(dir: &Path, episodes: usize, len: usize, seed: u64) {
     w.write_episode_ends(&ends).unwrap();
 }
 
-/// A path `crossway-{what}-{pid}-{name}` under the system's temporary directory that does not
-/// exist (removed first if an earlier run left it), for a command to create.
-pub fn tmp_path(what: &str, name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("crossway-{what}-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+/// A scratch path `name` inside a fresh directory `crossway-{what}-XXXXXX` under the system's
+/// temporary directory. Dropping it removes that directory and everything under it, so a test
+/// that keeps it in a variable leaves nothing behind, pass or panic. It derefs to the path.
+pub struct TmpPath {
+    path: PathBuf,
+    /// Removes the enclosing directory on drop.
+    _root: tempfile::TempDir,
+}
+
+impl TmpPath {
+    /// The scratch path, `name` inside the guarded directory.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+}
+
+impl std::ops::Deref for TmpPath {
+    type Target = Path;
+
+    fn deref(&self) -> &Path {
+        &self.path
+    }
+}
+
+impl AsRef<Path> for TmpPath {
+    fn as_ref(&self) -> &Path {
+        &self.path
+    }
+}
+
+/// A [`TmpPath`] that does not exist yet, for a command to create.
+pub fn tmp_path(what: &str, name: &str) -> TmpPath {
+    let root = tempfile::Builder::new()
+        .prefix(&format!("crossway-{what}-"))
+        .tempdir()
+        .unwrap();
+    TmpPath {
+        path: root.path().join(name),
+        _root: root,
+    }
 }
 
 /// [`tmp_path`], created empty.
-pub fn tmp_dir(what: &str, name: &str) -> PathBuf {
+pub fn tmp_dir(what: &str, name: &str) -> TmpPath {
     let d = tmp_path(what, name);
-    std::fs::create_dir_all(&d).unwrap();
+    std::fs::create_dir(&d).unwrap();
     d
 }
 

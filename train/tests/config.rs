@@ -158,75 +158,70 @@ proptest::proptest! {
     }
 }
 
-/// A tiny image dataset: 4 episodes of 24 steps of 32x32 frames, states and actions.
-fn tiny_dataset() -> std::path::PathBuf {
-    use std::sync::OnceLock;
-    static PATH: OnceLock<std::path::PathBuf> = OnceLock::new();
-    PATH.get_or_init(|| {
-        let dir = std::env::temp_dir().join(format!("crossway-config-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("tiny.zarr");
-        let rows = 96;
-        let img: Vec<f32> = (0..rows * 32 * 32 * 3)
-            .map(|i| (i * 7 % 251) as f32)
-            .collect();
-        let state: Vec<f32> = (0..rows * 5).map(|i| (i % 97) as f32 * 3.0).collect();
-        let action: Vec<f32> = (0..rows * 2).map(|i| (i % 89) as f32 * 4.0).collect();
-        let w = crossway_datasets::ReplayWriter::create(&path).unwrap();
-        w.write_f32("img", &[32, 32, 3], &img, 32).unwrap();
-        w.write_f32("state", &[5], &state, rows).unwrap();
-        w.write_f32("action", &[2], &action, rows).unwrap();
-        w.write_episode_ends(&[24, 48, 72, 96]).unwrap();
-        path
-    })
-    .clone()
+/// A tiny image dataset at `path`: 4 episodes of 24 steps of 32x32 frames, states and actions.
+fn write_tiny_dataset(path: &std::path::Path) {
+    let rows = 96;
+    let img: Vec<f32> = (0..rows * 32 * 32 * 3)
+        .map(|i| (i * 7 % 251) as f32)
+        .collect();
+    let state: Vec<f32> = (0..rows * 5).map(|i| (i % 97) as f32 * 3.0).collect();
+    let action: Vec<f32> = (0..rows * 2).map(|i| (i % 89) as f32 * 4.0).collect();
+    let w = crossway_datasets::ReplayWriter::create(path).unwrap();
+    w.write_f32("img", &[32, 32, 3], &img, 32).unwrap();
+    w.write_f32("state", &[5], &state, rows).unwrap();
+    w.write_f32("action", &[2], &action, rows).unwrap();
+    w.write_episode_ends(&[24, 48, 72, 96]).unwrap();
 }
 
-proptest::proptest! {
-    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(96))]
-    /// A configuration that loads also trains: one real optimizer step on a tiny dataset gives
-    /// a run or an error naming one of the keys that were changed, never a panic.
-    #[test]
-    fn random_values_that_load_train_a_step_or_name_the_key(
-        picks in proptest::collection::vec((0..KEYS.len(), 0..VALUES.len()), 1..3),
-        design in 0..2usize,
-    ) {
-        let data = tiny_dataset();
-        let mut o: Vec<String> = vec![
-            format!("data.path={:?}", data.display().to_string()),
-            "data.val_ratio=0.25".into(),
-            format!("decoder.design={:?}", ["baseline", "a"][design]),
-            "train.batch_size=4".into(),
-            "train.val_batches=1".into(),
-        ];
-        o.extend(support::tiny_image_model());
-        let picks: Vec<_> = picks
-            .into_iter()
-            .filter(|&(k, _)| {
-                !matches!(KEYS[k], "train.steps" | "train.epochs" | "train.checkpoint_every")
-            })
-            .collect();
-        o.extend(picks.iter().map(|&(k, v)| format!("{}={}", KEYS[k], VALUES[v])));
-        o.extend(["train.steps=1".to_string(), "train.checkpoint_every=1".to_string()]);
-        let keys: Vec<&str> = picks.iter().map(|&(k, _)| KEYS[k]).collect();
-        let leaf = |k: &str| k.rsplit('.').next().unwrap().to_string();
-        let names_a_key =
-            |msg: &str| keys.iter().any(|k| msg.contains(k) || msg.contains(&leaf(k)));
-        match Config::load(None, &o) {
-            Err(e) => proptest::prop_assert!(names_a_key(&format!("{e:#}")), "{o:?}: {e:#}"),
-            Ok(cfg) => {
-                let out = data.with_file_name("run");
-                let _ = std::fs::remove_dir_all(&out);
-                let options = crossway_train::train::TrainOptions::new(&out);
-                match crossway_train::train::train(&cfg, &options) {
-                    Ok(s) => proptest::prop_assert_eq!(s.steps, 1),
-                    Err(e) => {
-                        proptest::prop_assert!(names_a_key(&format!("{e:#}")), "{o:?}: {e:#}")
+/// A configuration that loads also trains: one real optimizer step on a tiny dataset gives
+/// a run or an error naming one of the keys that were changed, never a panic.
+#[test]
+fn random_values_that_load_train_a_step_or_name_the_key() {
+    // One dataset for every case; the cases' runs go beside it, and the test's end, pass or
+    // fail, removes both.
+    let data = support::tmp_path("config", "tiny.zarr");
+    write_tiny_dataset(&data);
+    proptest::proptest!(
+        proptest::prelude::ProptestConfig::with_cases(96),
+        |(
+            picks in proptest::collection::vec((0..KEYS.len(), 0..VALUES.len()), 1..3),
+            design in 0..2usize,
+        )| {
+            let mut o: Vec<String> = vec![
+                format!("data.path={:?}", data.display().to_string()),
+                "data.val_ratio=0.25".into(),
+                format!("decoder.design={:?}", ["baseline", "a"][design]),
+                "train.batch_size=4".into(),
+                "train.val_batches=1".into(),
+            ];
+            o.extend(support::tiny_image_model());
+            let picks: Vec<_> = picks
+                .into_iter()
+                .filter(|&(k, _)| {
+                    !matches!(KEYS[k], "train.steps" | "train.epochs" | "train.checkpoint_every")
+                })
+                .collect();
+            o.extend(picks.iter().map(|&(k, v)| format!("{}={}", KEYS[k], VALUES[v])));
+            o.extend(["train.steps=1".to_string(), "train.checkpoint_every=1".to_string()]);
+            let keys: Vec<&str> = picks.iter().map(|&(k, _)| KEYS[k]).collect();
+            let leaf = |k: &str| k.rsplit('.').next().unwrap().to_string();
+            let names_a_key =
+                |msg: &str| keys.iter().any(|k| msg.contains(k) || msg.contains(&leaf(k)));
+            match Config::load(None, &o) {
+                Err(e) => proptest::prop_assert!(names_a_key(&format!("{e:#}")), "{o:?}: {e:#}"),
+                Ok(cfg) => {
+                    let out = data.with_file_name("run");
+                    let _ = std::fs::remove_dir_all(&out);
+                    let options = crossway_train::train::TrainOptions::new(&out);
+                    match crossway_train::train::train(&cfg, &options) {
+                        Ok(s) => proptest::prop_assert_eq!(s.steps, 1),
+                        Err(e) => {
+                            proptest::prop_assert!(names_a_key(&format!("{e:#}")), "{o:?}: {e:#}")
+                        }
                     }
+                    let _ = std::fs::remove_dir_all(&out);
                 }
-                let _ = std::fs::remove_dir_all(&out);
             }
         }
-    }
+    );
 }

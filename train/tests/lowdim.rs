@@ -3,7 +3,8 @@
 
 use crossway_test_support as support;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
+use std::sync::{Arc, Mutex, PoisonError, Weak};
 
 use crossway_core::model_file::Model;
 use crossway_core::observation::{BlockPose, LowDimLayout};
@@ -14,8 +15,8 @@ use crossway_pusht::demos::gen_demos;
 use crossway_pusht::eval::evaluate_model;
 use crossway_train::train::{self, Config, TrainOptions};
 
-fn tmp(name: &str) -> PathBuf {
-    crossway_test_support::tmp_path("lowdim", name)
+fn tmp(name: &str) -> support::TmpPath {
+    support::tmp_path("lowdim", name)
 }
 
 /// The `lowdim` preset's data table (keypoint, then state[:2]) over `path`.
@@ -83,20 +84,26 @@ fn rewrite_keypoints(demos: &Path, out: &Path, local: &[[f32; 2]], nudge_row: Op
     w.write_episode_ends(&ends).unwrap();
 }
 
-fn demos() -> PathBuf {
-    static DEMOS: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
-    DEMOS
-        .get_or_init(|| {
-            let d = tmp("demos.zarr");
-            gen_demos(&d, 3, 0, false, None).unwrap();
-            d
-        })
-        .clone()
+/// Three expert demonstrations, shared by the tests that run at the same time. A static
+/// holding them would never be dropped, so it holds them weakly: the last test to let go
+/// removes them, and a later one generates them again.
+fn demos() -> Arc<support::TmpPath> {
+    static DEMOS: Mutex<Weak<support::TmpPath>> = Mutex::new(Weak::new());
+    // A test that panicked while generating them left none; generate them again.
+    let mut shared = DEMOS.lock().unwrap_or_else(PoisonError::into_inner);
+    if let Some(d) = shared.upgrade() {
+        return d;
+    }
+    let d = Arc::new(tmp("demos.zarr"));
+    gen_demos(&d, 3, 0, false, None).unwrap();
+    *shared = Arc::downgrade(&d);
+    d
 }
 
 #[test]
 fn our_demos_record_the_corners_and_centre_of_gravity() {
-    let k = keypoints(&layout_of(&demos()).unwrap());
+    let demos = demos();
+    let k = keypoints(&layout_of(&demos).unwrap());
     // gym-pusht's T: the bar's and the stem's corners, and the body's centre of gravity,
     // the mean of the two boxes' centroids (0, 15) and (0, 75).
     let mut want = vec![
@@ -117,7 +124,7 @@ fn our_demos_record_the_corners_and_centre_of_gravity() {
             "{k:?}"
         );
     }
-    let described = crossway_pusht::demos::describe_layout(&layout_of(&demos()).unwrap());
+    let described = crossway_pusht::demos::describe_layout(&layout_of(&demos).unwrap());
     assert!(described.contains("crossway"), "{described}");
 }
 
@@ -154,7 +161,6 @@ fn another_keypoint_convention_is_fitted_from_its_dataset() {
         }
         assert_eq!(&obs[18..], &s[..2]);
     }
-    std::fs::remove_dir_all(&path).unwrap();
 }
 
 #[test]
@@ -166,7 +172,6 @@ fn keypoints_that_do_not_move_with_the_block_are_refused() {
         err.contains("data/keypoint") && err.contains("row 5") && err.contains("keypoint 3"),
         "{err}"
     );
-    std::fs::remove_dir_all(&path).unwrap();
 }
 
 #[test]
@@ -185,7 +190,7 @@ fn a_lowdim_policy_records_its_layout_and_evaluates_with_it() {
         "train.val_batches=1".into(),
     ];
     let cfg = Config::load(None, &overrides).unwrap();
-    train::train(&cfg, &TrainOptions::new(run.clone())).unwrap();
+    train::train(&cfg, &TrainOptions::new(run.to_path_buf())).unwrap();
     let bytes = crossway_train::export::export_run(&run).unwrap();
     let model = Model::parse(&bytes).unwrap();
     assert_eq!(
@@ -226,7 +231,4 @@ fn a_lowdim_policy_records_its_layout_and_evaluates_with_it() {
         err.contains("20 low-dim values") && err.contains("export it again"),
         "{err}"
     );
-    for d in [path, run] {
-        std::fs::remove_dir_all(d).unwrap();
-    }
 }

@@ -4,7 +4,7 @@
 
 use crossway_test_support as support;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor};
@@ -30,8 +30,8 @@ fn write_rows(dir: &Path, actions: &[f32], ends: &[i64]) {
     w.write_episode_ends(ends).unwrap();
 }
 
-fn tmp(name: &str) -> PathBuf {
-    crossway_test_support::tmp_path("train", name)
+fn tmp(name: &str) -> support::TmpPath {
+    support::tmp_path("train", name)
 }
 
 fn small_config(data: &Path, steps: usize, extra: &[&str]) -> Config {
@@ -62,7 +62,7 @@ fn losses_fall_and_the_export_runs_in_the_core() {
     write_dataset(&data, 6, 30, 1);
     let run = tmp("learn-run");
     let cfg = small_config(&data, 80, &[]);
-    let s = train::train(&cfg, &TrainOptions::new(run.clone())).unwrap();
+    let s = train::train(&cfg, &TrainOptions::new(run.to_path_buf())).unwrap();
     assert_eq!(s.steps, 80);
     let ms: Vec<_> = read_metrics(&run.join("metrics.jsonl"))
         .unwrap()
@@ -157,24 +157,24 @@ fn a_killed_run_resumes_to_the_same_result() {
     write_dataset(&data, 4, 24, 4);
     let cfg = small_config(&data, 20, &[]);
     let whole = tmp("resume-whole");
-    train::train(&cfg, &TrainOptions::new(whole.clone())).unwrap();
+    train::train(&cfg, &TrainOptions::new(whole.to_path_buf())).unwrap();
     let parts = tmp("resume-parts");
     train::train(
         &cfg,
         &TrainOptions {
             stop_after: Some(13),
-            ..TrainOptions::new(parts.clone())
+            ..TrainOptions::new(parts.to_path_buf())
         },
     )
     .unwrap();
     // A second start without --resume refuses to overwrite the run.
-    let err = train::train(&cfg, &TrainOptions::new(parts.clone())).unwrap_err();
+    let err = train::train(&cfg, &TrainOptions::new(parts.to_path_buf())).unwrap_err();
     assert!(format!("{err:#}").contains("--resume"), "{err:#}");
     train::train(
         &cfg,
         &TrainOptions {
             resume: true,
-            ..TrainOptions::new(parts.clone())
+            ..TrainOptions::new(parts.to_path_buf())
         },
     )
     .unwrap();
@@ -267,7 +267,7 @@ fn every_decoder_design_and_backend_trains() {
             }];
         }
         let run = tmp(&format!("design-{i}"));
-        let s = train::train(&cfg, &TrainOptions::new(run.clone()))
+        let s = train::train(&cfg, &TrainOptions::new(run.to_path_buf()))
             .unwrap_or_else(|e| panic!("{extra:?}: {e:#}"));
         assert_eq!(s.steps, 3, "{extra:?}");
         assert!(s.last.loss.is_finite(), "{extra:?}");

@@ -484,8 +484,12 @@ mod tests {
 
     #[test]
     fn a_recorded_stage_is_skipped_and_returns_its_record() {
-        let dir = std::env::temp_dir().join(format!("crossway-stages-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
+        // `out` does not exist yet (Stages creates it); the guard removes it, pass or panic.
+        let scratch = tempfile::Builder::new()
+            .prefix("crossway-stages-")
+            .tempdir()
+            .unwrap();
+        let dir = scratch.path().join("out");
         let mut st = Stages::new(&dir, 2).unwrap();
         let a = st.run("a", "first", || Ok(41u32)).unwrap();
         assert_eq!(a.result, 41);
@@ -506,6 +510,5 @@ mod tests {
         std::fs::write(dir.join("stages/c.json"), b"{oops").unwrap();
         let e = again.get::<u32>("c").unwrap_err();
         assert!(format!("{e:#}").contains("c.json"), "{e:#}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

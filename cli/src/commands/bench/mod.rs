@@ -320,7 +320,7 @@ pub fn run(a: Args) -> Result<()> {
     // The whole-run mode's scratch directory and the demonstrations it trains on, together.
     let whole = if a.whole_run {
         let dir = whole_run::scratch_dir()?;
-        let data = whole_run_data(a.data.as_deref(), &dir)?;
+        let data = whole_run_data(a.data.as_deref(), dir.path())?;
         Some((dir, data))
     } else {
         None
@@ -345,7 +345,7 @@ pub fn run(a: Args) -> Result<()> {
                 let w = WholeRun {
                     cfg,
                     measured: a.measure_steps,
-                    scratch,
+                    scratch: scratch.path(),
                 };
                 let label = format!("{preset:<6} {:<8} {b:<8} batch {:>3}", t.design, a.batch);
                 print_whole_run(&label, &measure_whole_run(&w)?, bare_s, torch_s);
@@ -353,8 +353,9 @@ pub fn run(a: Args) -> Result<()> {
         }
     }
     if let Some((dir, _)) = whole {
-        std::fs::remove_dir_all(&dir)
-            .with_context(|| format!("removing the benchmark's {}", dir.display()))?;
+        let path = dir.path().to_path_buf();
+        dir.close()
+            .with_context(|| format!("removing the benchmark's {}", path.display()))?;
     }
     Ok(())
 }

@@ -67,14 +67,12 @@ pub fn measure_whole_run(w: &WholeRun<'_>) -> Result<WholeRunTimes> {
 }
 
 /// A new directory for the benchmark's runs (and generated data) under the system's
-/// temporary directory.
-pub fn scratch_dir() -> Result<PathBuf> {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos());
-    let dir = std::env::temp_dir().join(format!("crossway-bench-{}-{nanos}", std::process::id()));
-    std::fs::create_dir(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    Ok(dir)
+/// temporary directory, removed when dropped: on success and on any error alike.
+pub fn scratch_dir() -> Result<tempfile::TempDir> {
+    tempfile::Builder::new()
+        .prefix("crossway-bench-")
+        .tempdir()
+        .context("creating the benchmark's scratch directory")
 }
 
 /// The data a whole run trains on: `data` if given, else 200 expert demonstrations generated
