@@ -543,6 +543,12 @@ fn bench_whole_run_reports_the_loop_beside_the_bare_step() {
     ] {
         assert!(parts.contains(part), "{part} missing from {parts}");
     }
+    assert!(
+        out.lines().any(|l| l
+            .trim_start()
+            .starts_with("beside the loop: the batch thread")),
+        "no batch-thread line in\n{out}"
+    );
 }
 
 /// The trainer config of the tiny experiments below, `DIR/train.toml`: the edge preset, two

@@ -151,6 +151,29 @@ fn reconstruction_gradients_reach_the_unet() {
     );
 }
 
+/// A run that fails mid-way (here its loss diverges) reports the error at once, while the
+/// batch thread, blocked two batches ahead, is told to stop instead of being waited for.
+#[test]
+fn a_run_that_fails_mid_way_returns_its_error() {
+    let data = tmp("diverge.zarr");
+    write_dataset(&data, 6, 30, 1);
+    let run = tmp("diverge-run");
+    let cfg = small_config(&data, 400, &["train.lr=1e30", "train.warmup_steps=0"]);
+    let (tx, rx) = std::sync::mpsc::channel();
+    let out = run.to_path_buf();
+    std::thread::spawn(move || {
+        let _ = tx.send(train::train(&cfg, &TrainOptions::new(out)).map(|s| s.steps));
+    });
+    let result = rx
+        .recv_timeout(std::time::Duration::from_secs(120))
+        .expect("the failed run did not return within 120 s");
+    let err = format!(
+        "{:#}",
+        result.expect_err("a loss of 1e30-sized weights stayed finite")
+    );
+    assert!(err.contains("loss became"), "{err}");
+}
+
 #[test]
 fn a_killed_run_resumes_to_the_same_result() {
     let data = tmp("resume.zarr");

@@ -124,6 +124,10 @@ pub struct LoopTimes {
     pub checkpoints: Duration,
     /// The loss figure.
     pub figures: Duration,
+    /// The batch thread's own time preparing the batches (windows, crops, normalization,
+    /// noise). It runs beside the loop, on the cores the step uses too, so it is not one of
+    /// [`LoopTimes::parts`]: a loop that never waits for it still shares the cores with it.
+    pub batch_prepare: Duration,
 }
 
 impl LoopTimes {
@@ -454,16 +458,21 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
     let batches = plan.batches(cfg);
     let (start, start_rng) = (live.state.step, live.state.rng.clone());
     let live = std::thread::scope(|scope| -> Result<Loaded> {
-        scope.spawn(move || {
-            let (mut rng, mut order) = (start_rng, None);
+        // The receiver is the loop's own, so that it is dropped when the loop returns, an
+        // error included: the batch thread's next send then fails and it stops, where a
+        // receiver outliving the scope would leave it blocked and the scope waiting on it.
+        let rx = rx;
+        let batcher = scope.spawn(move || {
+            let (mut rng, mut order, mut busy) = (start_rng, None, Duration::ZERO);
             for step in start..end {
-                if tx
-                    .send(batches.prepare(step, &mut rng, &mut order))
-                    .is_err()
-                {
+                let t = Instant::now();
+                let prep = batches.prepare(step, &mut rng, &mut order);
+                busy += t.elapsed();
+                if tx.send(prep).is_err() {
                     break; // the training loop stopped early (an error)
                 }
             }
+            busy
         });
         while live.state.step < total {
             let mut mark = Instant::now();
@@ -517,6 +526,10 @@ pub fn train(cfg: &Config, opts: &TrainOptions) -> Result<TrainSummary> {
                 break;
             }
         }
+        drop(rx);
+        times.batch_prepare = batcher
+            .join()
+            .map_err(|_| anyhow::anyhow!("the batch thread panicked"))?;
         Ok(live)
     })?;
     bar.finish_and_clear();

@@ -34,6 +34,8 @@ pub struct WholeRunTimes {
     pub measured: usize,
     /// Seconds per step of each part ([`LoopTimes::parts`]).
     pub parts: Vec<(&'static str, f64)>,
+    /// Seconds per step the batch thread spent preparing batches, beside the loop.
+    pub batch_prepare_s: f64,
 }
 
 /// Trains the two runs and returns the loop's time per step.
@@ -63,6 +65,7 @@ pub fn measure_whole_run(w: &WholeRun<'_>) -> Result<WholeRunTimes> {
         step_s: per(long, short),
         measured: w.measured,
         parts,
+        batch_prepare_s: per(long_parts.batch_prepare, short_parts.batch_prepare),
     })
 }
 
@@ -112,5 +115,9 @@ pub fn print_whole_run(label: &str, w: &WholeRunTimes, bare_s: f64, torch_s: Opt
         "  per step: {} (outside these parts: {:.1} ms)",
         parts.join(", "),
         (w.step_s - loop_s) * 1e3
+    );
+    println!(
+        "  beside the loop: the batch thread {:.1} ms a step preparing batches (on the same cores)",
+        w.batch_prepare_s * 1e3
     );
 }
