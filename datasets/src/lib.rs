@@ -405,7 +405,9 @@ impl Dataset {
 }
 
 /// Appends the `crop` window at `(top, left)` of an HWC `u8` frame as CHW values `2 p/255 - 1`
-/// (the same f32 arithmetic as the core's `load_crop`).
+/// (the same f32 arithmetic as the core's `load_crop`). The batch thread runs this for every
+/// frame of every batch, beside the training step on the same cores, so it reads each pixel
+/// once and looks its value up in a table of those same 256 results.
 pub fn push_chw(
     out: &mut Vec<f32>,
     frame: &[u8],
@@ -414,12 +416,64 @@ pub fn push_chw(
     left: usize,
     crop: usize,
 ) {
-    for c in 0..3 {
-        for y in 0..crop {
-            for x in 0..crop {
-                let p = frame[((top + y) * side + left + x) * 3 + c];
-                out.push(p as f32 / 255.0 * 2.0 - 1.0);
+    let unit = unit_values();
+    let plane = crop * crop;
+    let start = out.len();
+    out.resize(start + 3 * plane, 0.0);
+    let (r, rest) = out[start..].split_at_mut(plane);
+    let (g, b) = rest.split_at_mut(plane);
+    for y in 0..crop {
+        let at = ((top + y) * side + left) * 3;
+        let row = &frame[at..at + 3 * crop];
+        let o = y * crop..(y + 1) * crop;
+        let (r, g, b) = (&mut r[o.clone()], &mut g[o.clone()], &mut b[o]);
+        for (x, px) in row.chunks_exact(3).enumerate() {
+            r[x] = unit[px[0] as usize];
+            g[x] = unit[px[1] as usize];
+            b[x] = unit[px[2] as usize];
+        }
+    }
+}
+
+/// `p as f32 / 255.0 * 2.0 - 1.0` for every code `p`, computed once.
+fn unit_values() -> &'static [f32; 256] {
+    static UNIT: std::sync::OnceLock<[f32; 256]> = std::sync::OnceLock::new();
+    UNIT.get_or_init(|| std::array::from_fn(|p| p as f32 / 255.0 * 2.0 - 1.0))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::push_chw;
+
+    /// The window read pixel by pixel, channel plane by plane: the definition.
+    fn chw_direct(frame: &[u8], side: usize, top: usize, left: usize, crop: usize) -> Vec<f32> {
+        let mut out = Vec::new();
+        for c in 0..3 {
+            for y in 0..crop {
+                for x in 0..crop {
+                    let p = frame[((top + y) * side + left + x) * 3 + c];
+                    out.push(p as f32 / 255.0 * 2.0 - 1.0);
+                }
             }
+        }
+        out
+    }
+
+    #[test]
+    fn push_chw_is_the_window_in_channel_planes_bit_for_bit() {
+        let side = 12;
+        // Every code appears (12 * 12 * 3 = 432 values).
+        let frame: Vec<u8> = (0..side * side * 3)
+            .map(|i| ((i * 97 + 13) % 256) as u8)
+            .collect();
+        for (top, left, crop) in [(0, 0, 12), (0, 0, 1), (2, 3, 7), (4, 1, 8), (11, 11, 1)] {
+            let mut out = vec![7.0];
+            push_chw(&mut out, &frame, side, top, left, crop);
+            let want = chw_direct(&frame, side, top, left, crop);
+            assert_eq!(out[0], 7.0, "appends after what is there");
+            let got: Vec<u32> = out[1..].iter().map(|v| v.to_bits()).collect();
+            let want: Vec<u32> = want.iter().map(|v| v.to_bits()).collect();
+            assert_eq!(got, want, "window at ({top}, {left}), side {crop}");
         }
     }
 }
