@@ -3,16 +3,20 @@
 //! transposed convolution is the backward-data pass of the convolution it inverts, so these
 //! three passes serve both (and 1-D convolutions, as frames of height 1).
 //!
-//! Three ways to lay the input out for `gemm`, chosen by geometry (docs/training-speed.md):
-//! [`row_shift`] (stride 1, 2-D), [`joined`] (stride 1, 1-D) and [`columns`] (im2col, any
-//! stride). Work is split by frames over rayon's pool, each thread with its own scratch, in
+//! Four ways to lay the work out for `gemm`, chosen by geometry (docs/training-speed.md):
+//! [`plane`] (small planes, any stride), [`row_shift`] (stride 1, 2-D), [`joined`] (stride 1,
+//! 1-D) and [`columns`] (im2col, any stride). Work is split by frames over rayon's pool, each thread with its own scratch, in
 //! chunks fixed by the shape alone so that any thread count gives the same bits. The input
 //! gradient of a stride-1 layer is the forward pass of the flipped kernel.
 
 use super::par::PARTS;
 
+/// Input positions times output positions up to which a convolution takes the plane path.
+const PLANE_MAX: usize = 16 * 16;
+
 mod columns;
 mod joined;
+mod plane;
 mod row_shift;
 
 /// Geometry of a convolution of `n` frames of `c_in x h x w` by `c_out` filters of
@@ -81,6 +85,13 @@ impl ConvGeom {
             stride: [1, 1],
             pad,
         })
+    }
+    /// Planes small enough for the plane path: its matrix holds `h * w` entries per output
+    /// position and channel pair where im2col's columns hold `kh * kw`, and below this size the
+    /// per-frame products of the other paths cost more in overhead than the extra zeros do
+    /// (measured on the decoder's layers; `conv_rates` below).
+    fn planar(&self) -> bool {
+        self.h * self.w * self.positions() <= PLANE_MAX && self.h > 1
     }
     /// A 1-D convolution with stride 1 (height 1): the joined path (below).
     fn joined(&self) -> bool {
@@ -199,16 +210,77 @@ fn add_pairs(
     (a, b)
 }
 
+/// The ways a convolution's passes can be laid out for `gemm` (the modules above).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Path {
+    Plane,
+    Joined,
+    RowShift,
+    Columns,
+}
+
+impl Path {
+    /// Every path, for tests and benchmarks that run each one that [`takes`](Self::takes) a
+    /// geometry.
+    #[cfg(test)]
+    pub const ALL: [Path; 4] = [Path::Plane, Path::Joined, Path::RowShift, Path::Columns];
+
+    /// The path [`forward`] and the backward passes take for `g`: the fastest on the layers
+    /// measured (`conv_rates` below).
+    pub fn of(g: &ConvGeom) -> Path {
+        if g.planar() {
+            Path::Plane
+        } else if g.joined() {
+            Path::Joined
+        } else if g.row_shifted() {
+            Path::RowShift
+        } else {
+            Path::Columns
+        }
+    }
+
+    /// Can this path compute `g`? The plane and column paths take any geometry.
+    #[cfg(test)]
+    pub fn takes(self, g: &ConvGeom) -> bool {
+        match self {
+            Path::Plane | Path::Columns => true,
+            Path::Joined => g.joined(),
+            Path::RowShift => g.row_shifted(),
+        }
+    }
+}
+
 /// `y = conv(x, w) + bias`: `x (n, c_in, h, w)`, `w (c_out, c_in, kh, kw)`, `y (n, c_out,
 /// out_h, out_w)`.
 pub fn forward(g: &ConvGeom, x: &[f32], w: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
+    forward_on(Path::of(g), g, x, w, bias)
+}
+
+/// The gradient of [`forward`] with respect to `x`, from the output gradient `dy`.
+pub fn backward_data(g: &ConvGeom, dy: &[f32], w: &[f32]) -> Vec<f32> {
+    backward_data_on(Path::of(g), g, dy, w)
+}
+
+/// The gradients of [`forward`] with respect to the weights `(c_out, c_in, kh, kw)` and the
+/// bias `(c_out)`, from the input `x` and the output gradient `dy`.
+pub fn backward_weight(g: &ConvGeom, x: &[f32], dy: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    backward_weight_on(Path::of(g), g, x, dy)
+}
+
+/// [`forward`] on `path`, which must [`take`](Path::takes) `g`.
+pub fn forward_on(
+    path: Path,
+    g: &ConvGeom,
+    x: &[f32],
+    w: &[f32],
+    bias: Option<&[f32]>,
+) -> Vec<f32> {
     let mut y = vec![0.0f32; g.n * g.out_frame()];
-    if g.joined() {
-        joined::forward(g, x, w, &mut y);
-    } else if g.row_shifted() {
-        row_shift::forward(g, x, w, &mut y);
-    } else {
-        columns::forward(g, x, w, &mut y);
+    match path {
+        Path::Plane => plane::forward(g, x, w, &mut y),
+        Path::Joined => joined::forward(g, x, w, &mut y),
+        Path::RowShift => row_shift::forward(g, x, w, &mut y),
+        Path::Columns => columns::forward(g, x, w, &mut y),
     }
     if let Some(b) = bias {
         for (row, &bv) in y.chunks_mut(g.positions()).zip(b.iter().cycle()) {
@@ -218,27 +290,29 @@ pub fn forward(g: &ConvGeom, x: &[f32], w: &[f32], bias: Option<&[f32]>) -> Vec<
     y
 }
 
-/// The gradient of [`forward`] with respect to `x`, from the output gradient `dy`.
-pub fn backward_data(g: &ConvGeom, dy: &[f32], w: &[f32]) -> Vec<f32> {
-    // Stride 1: the forward pass of the flipped kernel (column copies, no scatter-add).
+/// [`backward_data`] on `path`, which must [`take`](Path::takes) `g`.
+pub fn backward_data_on(path: Path, g: &ConvGeom, dy: &[f32], w: &[f32]) -> Vec<f32> {
+    if path == Path::Plane {
+        return plane::backward_data(g, dy, w);
+    }
+    // Stride 1: the forward pass of the flipped kernel (column copies, no scatter-add), on the
+    // same path (the flipped geometry keeps the kernel, the stride and the height).
     match g.flipped() {
-        Some(f) => forward(&f, dy, &flipped_weights(g, w), None),
+        Some(f) => forward_on(path, &f, dy, &flipped_weights(g, w), None),
         None => columns::backward_data(g, dy, w),
     }
 }
 
-/// The gradients of [`forward`] with respect to the weights `(c_out, c_in, kh, kw)` and the
-/// bias `(c_out)`, from the input `x` and the output gradient `dy`.
-pub fn backward_weight(g: &ConvGeom, x: &[f32], dy: &[f32]) -> (Vec<f32>, Vec<f32>) {
-    if g.row_shifted() {
-        return row_shift::backward_weight(g, x, dy);
+/// [`backward_weight`] on `path`, which must [`take`](Path::takes) `g`.
+pub fn backward_weight_on(path: Path, g: &ConvGeom, x: &[f32], dy: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    match path {
+        Path::Plane => plane::backward_weight(g, x, dy),
+        Path::RowShift => row_shift::backward_weight(g, x, dy),
+        // The joined weight pass beats the column one only while the channels are few
+        // (measured on the U-Net's layers; `conv_rates` below).
+        Path::Joined if g.c_in * g.c_out <= 64 * 64 => joined::backward_weight(g, x, dy),
+        Path::Joined | Path::Columns => columns::backward_weight(g, x, dy),
     }
-    // The joined weight pass beats the column one only while the channels are few (measured
-    // on the U-Net's layers; `conv_rates` below).
-    if g.joined() && g.c_in * g.c_out <= 64 * 64 {
-        return joined::backward_weight(g, x, dy);
-    }
-    columns::backward_weight(g, x, dy)
 }
 
 #[cfg(test)]
@@ -299,6 +373,8 @@ mod tests {
             g(2, 4, 6, 6, 3, 5, 5, 1, 2),
             g(9, 4, 5, 5, 3, 1, 1, 1, 0),
             g(2, 3, 4, 4, 2, 4, 4, 2, 1),
+            g(20, 5, 4, 4, 3, 5, 5, 1, 2),
+            g(9, 3, 4, 4, 17, 3, 3, 1, 1),
             ConvGeom {
                 h: 1,
                 kh: 1,
@@ -316,39 +392,42 @@ mod tests {
     }
 
     /// `<forward(x), v> = <x, backward_data(v)>` and `<forward(x), v>` is linear in `w` with
-    /// gradient `backward_weight(x, v)`: the two backward kernels are the adjoints of the
-    /// forward one, which itself matches the definition.
+    /// gradient `backward_weight(x, v)`: on every path the two backward kernels are the
+    /// adjoints of the forward one, which itself matches the definition.
     #[test]
     fn forward_matches_the_definition_and_the_backward_passes_are_its_adjoints() {
-        for g in geoms() {
-            let x = values(g.n * g.c_in * g.h * g.w, 0.0);
-            let w = values(g.c_out * g.c_in * g.kh * g.kw, 3.0);
-            let b = values(g.c_out, 7.0);
-            let y = forward(&g, &x, &w, Some(&b));
-            let want = direct(&g, &x, &w);
-            let p = g.out_h() * g.out_w();
-            for (i, (a, d)) in y.iter().zip(&want).enumerate() {
-                let bias = b[(i / p) % g.c_out];
-                assert!((a - d - bias).abs() < 1e-4, "{g:?} forward at {i}");
-            }
-            let v = values(y.len(), 11.0);
-            let dot = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f32>();
-            let yv = dot(&want, &v);
-            let dx = backward_data(&g, &v, &w);
-            assert!(
-                (dot(&x, &dx) - yv).abs() < 1e-3 * yv.abs().max(1.0),
-                "{g:?} data"
-            );
-            let (dw, db) = backward_weight(&g, &x, &v);
-            assert!(
-                (dot(&w, &dw) - yv).abs() < 1e-3 * yv.abs().max(1.0),
-                "{g:?} weight"
-            );
-            for (co, d) in db.iter().enumerate() {
-                let s: f32 = (0..g.n)
-                    .flat_map(|n| v[(n * g.c_out + co) * p..(n * g.c_out + co + 1) * p].iter())
-                    .sum();
-                assert!((d - s).abs() < 1e-3, "{g:?} bias");
+        for path in Path::ALL {
+            for g in geoms().into_iter().filter(|g| path.takes(g)) {
+                let name = format!("{path:?}");
+                let x = values(g.n * g.c_in * g.h * g.w, 0.0);
+                let w = values(g.c_out * g.c_in * g.kh * g.kw, 3.0);
+                let b = values(g.c_out, 7.0);
+                let y = forward_on(path, &g, &x, &w, Some(&b));
+                let want = direct(&g, &x, &w);
+                let p = g.out_h() * g.out_w();
+                for (i, (a, d)) in y.iter().zip(&want).enumerate() {
+                    let bias = b[(i / p) % g.c_out];
+                    assert!((a - d - bias).abs() < 1e-4, "{name} {g:?} forward at {i}");
+                }
+                let v = values(y.len(), 11.0);
+                let dot = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f32>();
+                let yv = dot(&want, &v);
+                let dx = backward_data_on(path, &g, &v, &w);
+                assert!(
+                    (dot(&x, &dx) - yv).abs() < 1e-3 * yv.abs().max(1.0),
+                    "{name} {g:?} data"
+                );
+                let (dw, db) = backward_weight_on(path, &g, &x, &v);
+                assert!(
+                    (dot(&w, &dw) - yv).abs() < 1e-3 * yv.abs().max(1.0),
+                    "{name} {g:?} weight"
+                );
+                for (co, d) in db.iter().enumerate() {
+                    let s: f32 = (0..g.n)
+                        .flat_map(|n| v[(n * g.c_out + co) * p..(n * g.c_out + co + 1) * p].iter())
+                        .sum();
+                    assert!((d - s).abs() < 1e-3, "{name} {g:?} bias");
+                }
             }
         }
     }
@@ -386,7 +465,21 @@ mod timing {
             pad: [1, 1],
             ..g(n, c_in, h, c_out, 3)
         };
+        let up = |n, c, h: usize| ConvGeom {
+            stride: [2, 2],
+            pad: [1, 1],
+            ..g(n, c, 2 * h, c, 4)
+        };
         for g in [
+            // The edge decoder's (16x16 reconstruction, 128 frames) 5x5 layers and, as the
+            // convolution each transposed one inverts, its upsampling.
+            g(128, 48, 4, 32, 5),
+            g(128, 32, 4, 32, 5),
+            g(128, 48, 8, 16, 5),
+            g(128, 16, 8, 16, 5),
+            g(128, 16, 16, 16, 5),
+            up(128, 32, 4),
+            up(128, 16, 8),
             g(128, 16, 32, 16, 5),
             g(128, 48, 16, 16, 5),
             g(128, 32, 8, 32, 5),
@@ -410,19 +503,27 @@ mod timing {
                 }
                 t.elapsed().as_secs_f64() / 5.0
             };
-            let mut y = Vec::new();
-            let tf = time(&mut || y = forward(&g, &x, &w, None));
-            let td = time(&mut || {
-                backward_data(&g, &y, &w);
-            });
-            let tw = time(&mut || {
-                backward_weight(&g, &x, &y);
-            });
-            println!(
-                "{:?}x{}x{} k{} s{}: fwd {:.1} ms ({:.1} GMAC/s), data {:.1} ms ({:.1}), weight {:.1} ms ({:.1})",
-                [g.c_in, g.c_out], g.h, g.w, g.kh, g.stride[0],
-                tf * 1e3, macs / tf / 1e9, td * 1e3, macs / td / 1e9, tw * 1e3, macs / tw / 1e9
-            );
+            // The plane path only where its matrix stays small (it grows as the plane squared).
+            let small = g.out_frame() * g.in_frame() <= 1 << 22;
+            for path in Path::ALL {
+                if !path.takes(&g) || (path == Path::Plane && !small) {
+                    continue;
+                }
+                let mut y = Vec::new();
+                let tf = time(&mut || y = forward_on(path, &g, &x, &w, None));
+                let td = time(&mut || {
+                    backward_data_on(path, &g, &y, &w);
+                });
+                let tw = time(&mut || {
+                    backward_weight_on(path, &g, &x, &y);
+                });
+                println!(
+                    "{:?}x{}x{} k{} s{} {:>8?}{}: fwd {:.2} ms ({:.1} GMAC/s), data {:.2} ms ({:.1}), weight {:.2} ms ({:.1})",
+                    [g.c_in, g.c_out], g.h, g.w, g.kh, g.stride[0], path,
+                    if path == Path::of(&g) { " (chosen)" } else { "" },
+                    tf * 1e3, macs / tf / 1e9, td * 1e3, macs / td / 1e9, tw * 1e3, macs / tw / 1e9
+                );
+            }
         }
     }
 }
