@@ -3,14 +3,10 @@
 use std::path::PathBuf;
 use std::process::Command;
 
+use crossway_test_support as support;
+
 fn fixtures() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/golden/fixtures")
-}
-
-/// A fresh directory `PREFIX-XXXXXX` under the system's temporary directory, removed with its
-/// contents when the guard drops, pass or panic.
-fn scratch(prefix: &str) -> tempfile::TempDir {
-    tempfile::Builder::new().prefix(prefix).tempdir().unwrap()
 }
 
 fn crossway(args: &[&str]) -> (bool, String, String) {
@@ -48,7 +44,7 @@ fn sample_from_dataset(
 
 #[test]
 fn import_inspect_sample_trace() {
-    let scratch = scratch("crossway-cli-");
+    let scratch = support::tmp_dir("cli", "scratch");
     let dir = scratch.path();
     let model = dir.join("a.crwy");
     let f = fixtures();
@@ -156,7 +152,7 @@ fn import_inspect_sample_trace() {
 
 #[test]
 fn train_export_and_sample_from_observations() {
-    let scratch = scratch("crossway-cli-train-");
+    let scratch = support::tmp_dir("cli-train", "scratch");
     let dir = scratch.path();
     let data = fixtures().join("replay/pusht_like.zarr");
     let run = dir.join("run");
@@ -388,7 +384,7 @@ fn train_quantize_and_sample_on_a_lerobot_dataset() {
 
 #[test]
 fn gen_demos_then_replay() {
-    let scratch = scratch("crossway-cli-demos-");
+    let scratch = support::tmp_dir("cli-demos", "scratch");
     let dir = scratch.path();
     let out = dir.join("d.zarr");
     let (ok, text, err) = crossway(&[
@@ -422,7 +418,7 @@ fn gen_demos_then_replay() {
 #[test]
 fn quickstart_runs_every_stage_and_resumes() {
     // `--out` does not exist yet: quickstart creates it.
-    let scratch = scratch("crossway-quickstart-");
+    let scratch = support::tmp_dir("quickstart", "scratch");
     let dir = scratch.path().join("out");
     let out = dir.to_str().unwrap();
     let args = [
