@@ -18,6 +18,12 @@ use crate::par::{each_chunk, PARTS};
 /// pass alike, in a fixed order.
 fn for_each_tap(g: &ConvGeom, mut f: impl FnMut(usize, usize, usize)) {
     let (ho, wo, q) = (g.out_h(), g.out_w(), g.h * g.w);
+    // The input index that tap `k` of output `o` reads along one axis, if inside the plane.
+    let input = |o: usize, k: usize, axis: usize, size: usize| {
+        (o * g.stride[axis] + k)
+            .checked_sub(g.pad[axis])
+            .filter(|&i| i < size)
+    };
     for co in 0..g.c_out {
         for ci in 0..g.c_in {
             let w0 = (co * g.c_in + ci) * g.kh * g.kw;
@@ -25,20 +31,13 @@ fn for_each_tap(g: &ConvGeom, mut f: impl FnMut(usize, usize, usize)) {
                 for ox in 0..wo {
                     let row = co * ho * wo + oy * wo + ox;
                     for ky in 0..g.kh {
-                        let Some(iy) = (oy * g.stride[0] + ky)
-                            .checked_sub(g.pad[0])
-                            .filter(|&iy| iy < g.h)
-                        else {
+                        let Some(iy) = input(oy, ky, 0, g.h) else {
                             continue;
                         };
                         for kx in 0..g.kw {
-                            let Some(ix) = (ox * g.stride[1] + kx)
-                                .checked_sub(g.pad[1])
-                                .filter(|&ix| ix < g.w)
-                            else {
-                                continue;
-                            };
-                            f(row, ci * q + iy * g.w + ix, w0 + ky * g.kw + kx);
+                            if let Some(ix) = input(ox, kx, 1, g.w) {
+                                f(row, ci * q + iy * g.w + ix, w0 + ky * g.kw + kx);
+                            }
                         }
                     }
                 }
