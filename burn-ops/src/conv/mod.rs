@@ -3,11 +3,12 @@
 //! transposed convolution is the backward-data pass of the convolution it inverts, so these
 //! three passes serve both (and 1-D convolutions, as frames of height 1).
 //!
-//! Four ways to lay the work out for `gemm`, chosen by geometry (docs/training-speed.md):
-//! [`plane`] (small planes, any stride), [`row_shift`] (stride 1, 2-D), [`joined`] (stride 1,
-//! 1-D) and [`columns`] (im2col, any stride). Work is split by frames over rayon's pool, each thread with its own scratch, in
-//! chunks fixed by the shape alone so that any thread count gives the same bits. The input
-//! gradient of a stride-1 layer is the forward pass of the flipped kernel.
+//! Four ways to lay the work out for `gemm`, chosen by geometry ([`Path::of`],
+//! docs/training-speed.md): [`plane`] (small planes, any stride), [`row_shift`] (stride 1,
+//! 2-D), [`joined`] (stride 1, 1-D) and [`columns`] (im2col, any stride). Work is split by
+//! frames over rayon's pool, each thread with its own scratch, in chunks fixed by the shape
+//! alone so that any thread count gives the same bits. The input gradient of a stride-1 layer
+//! is the forward pass of the flipped kernel.
 
 use super::par::PARTS;
 

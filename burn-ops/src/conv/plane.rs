@@ -1,4 +1,4 @@
-//! The plane path, for small planes (the decoder's 4x4 and 8x8 layers): a frame's convolution
+//! The plane path, for small planes (the decoder's 4x4 layers): a frame's convolution
 //! is one fixed linear map from its `c_in * h * w` inputs to its `c_out * out_h * out_w`
 //! outputs, the plane matrix `M`, whose `(co, ci)` block holds weight `(co, ci, ky, kx)`
 //! wherever tap `(ky, kx)` of an output position lands inside the input plane. All frames then
@@ -47,8 +47,9 @@ fn for_each_tap(g: &ConvGeom, mut f: impl FnMut(usize, usize, usize)) {
 }
 
 /// The plane matrix of weights `w`, `(c_out * positions) x (c_in * h * w)`, stored
-/// column-major when `by_columns`: gemm runs fastest when the rows of its left operand, the
-/// plane matrix's in the forward pass and its columns in the data pass, are contiguous.
+/// column-major when `by_columns`, else row-major: so that the left operand of each product
+/// (`M` in the forward pass, `M^T` in the data pass) is column-major, which gemm ran about 3x
+/// faster than the other layout on the 4x4 layers.
 fn plane_matrix(g: &ConvGeom, w: &[f32], by_columns: bool) -> Vec<f32> {
     let (rows, cols) = (g.out_frame(), g.in_frame());
     let mut m = vec![0.0f32; rows * cols];
@@ -66,7 +67,7 @@ fn frames_per_chunk(g: &ConvGeom) -> usize {
 }
 
 /// `dst (frames x b.rows) = src (frames x b.cols) b^T` for each chunk of frames: `b` the
-/// plane matrix or its transpose, stored so that its rows are contiguous. Written as `dst^T =
+/// plane matrix or its transpose, column-major ([`plane_matrix`]). Written as `dst^T =
 /// b src^T`, so the long side of the plane matrix runs down gemm's tall micro-tiles. (Cutting
 /// by the rows of `b` instead, every frame in each product, measured 1.3x to 2x slower.)
 fn per_frames(g: &ConvGeom, dst: &mut [f32], src: &[f32], b: MatRef<'_>) {
